@@ -1,0 +1,136 @@
+"""The ``hwks-lab`` command line: thin verbs that parse, call the API and print.
+
+Each verb lives in a module of this package that defines ``register(subparsers)``; heavy
+imports happen inside the verb's function, so ``hwks-lab --help`` stays fast. Errors go to
+stderr as one readable line with a non-zero exit code (2 for bad input, 1 for anything
+else); ``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+import warnings
+
+VERB_MODULES = [
+    "hwks_lab.cli.mesh_verbs",        # info, spectrum
+]
+
+
+def _optional_verb_modules():
+    # modules added by later stages register themselves here; a missing one is skipped
+    extra = [
+        "hwks_lab.cli.descriptor_verbs",   # describe, gallery
+        "hwks_lab.cli.correspondence_verbs",  # correspond
+        "hwks_lab.cli.similarity_verbs",   # similarity, morph
+        "hwks_lab.cli.study_verbs",        # study, samples, ct, tune
+    ]
+    out = []
+    for name in extra:
+        if importlib.util.find_spec(name) is not None:
+            out.append(name)
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .. import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="hwks-lab",
+        description="Skull and face similarity with spectral shape descriptors (HWKS).",
+    )
+    parser.add_argument("--version", action="version", version=f"hwks-lab {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = parser.add_subparsers(dest="verb", metavar="VERB")
+    sub.required = True
+    for name in VERB_MODULES + _optional_verb_modules():
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def add_mesh_options(p: argparse.ArgumentParser) -> None:
+    """Clean-up options shared by every verb that reads meshes."""
+    p.add_argument("--no-cleanup", action="store_true", help="use the mesh exactly as read")
+    p.add_argument("--components", choices=["largest", "all"], default="largest",
+                   help="keep the largest connected component (default) or all of them")
+    p.add_argument("--normalize-area", action="store_true",
+                   help="scale to unit total area (results then do not depend on units)")
+
+
+def add_spectrum_options(p: argparse.ArgumentParser, k_default: int = 300) -> None:
+    p.add_argument("-k", type=int, default=k_default, help=f"eigenpairs (default {k_default})")
+    p.add_argument("--laplacian", choices=["cotangent", "robust"], default="cotangent")
+    p.add_argument("--mass", choices=["barycentric", "voronoi"], default="barycentric")
+    p.add_argument("--solver", choices=["auto", "lanczos", "eigsh", "dense"], default="auto")
+    p.add_argument("--cache", default="default",
+                   help="spectrum cache folder ('default': $HWKS_LAB_CACHE or ~/.cache/hwks_lab)")
+    p.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
+
+
+def mesh_from_args(path, args):
+    from ..mesh import load_mesh
+
+    return load_mesh(path, cleanup=not args.no_cleanup, components=args.components,
+                     normalize_area=args.normalize_area)
+
+
+def spectrum_from_args(mesh, args):
+    from ..spectral import compute_spectrum
+
+    return compute_spectrum(mesh, args.k, laplacian_type=args.laplacian, mass=args.mass,
+                            solver=args.solver, cache=False if args.no_cache else args.cache)
+
+
+def print_json(obj) -> None:
+    json.dump(obj, sys.stdout, indent=2, default=_json_default)
+    sys.stdout.write("\n")
+
+
+def _json_default(o):
+    import numpy as np
+
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    return str(o)
+
+
+def _showwarning(message, category, filename, lineno, file=None, line=None):
+    sys.stderr.write(f"hwks-lab: warning: {message}\n")
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    warnings.showwarning = _showwarning
+    from ..errors import HwksError
+
+    try:
+        rc = args.func(args)
+        return int(rc or 0)
+    except KeyboardInterrupt:
+        sys.stderr.write("hwks-lab: interrupted\n")
+        return 130
+    except (HwksError, FileNotFoundError, IsADirectoryError, PermissionError, ValueError) as exc:
+        if args.debug:
+            raise
+        sys.stderr.write(f"hwks-lab: error: {_one_line(exc)}\n")
+        return 2
+    except Exception as exc:  # noqa: BLE001 - the CLI must never dump a traceback by default
+        if args.debug:
+            raise
+        sys.stderr.write(f"hwks-lab: error: {type(exc).__name__}: {_one_line(exc)} "
+                         "(run with --debug for the traceback)\n")
+        return 1
+
+
+def _one_line(exc) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
