@@ -1,0 +1,43 @@
+"""The descriptor plugin contract.
+
+A descriptor plugin is a :class:`~hwks_lab.plugins.Plugin` subclass with explicit keyword
+parameters and a ``compute(spectrum) -> (n, d) float64 array`` method. ``scalar`` plugins
+return one column (HWKS, WKS at one energy, HKS at one time): the paper compares scalar
+fields; multi-column ones are compared column-stacked (SPEC section 3).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+from ..plugins import Plugin
+
+
+class Descriptor(Plugin):
+    """Base class of descriptor plugins."""
+
+    #: True when ``compute`` returns a single column
+    scalar: ClassVar[bool] = False
+    #: parameters a sweep may vary (name -> what it means), for ``hwks-lab tune``
+    tunable: ClassVar[dict] = {}
+    #: named parameter sets, e.g. {"face": {"H": 80, "L": 30}, "skull": {...}}
+    presets: ClassVar[dict] = {}
+
+    def compute(self, spectrum) -> np.ndarray:  # pragma: no cover - abstract
+        """Per-vertex values, shape (n, d), float64, finite."""
+        raise NotImplementedError
+
+    @classmethod
+    def from_preset(cls, preset: str | None = None, **params) -> "Descriptor":
+        """Build with a named preset's parameters, overridden by ``params``."""
+        base = {}
+        if preset is not None:
+            if preset not in cls.presets:
+                from ..errors import PluginError
+
+                raise PluginError(f"descriptor {cls.name!r} has no preset {preset!r}; "
+                                  f"presets: {sorted(cls.presets) or 'none'}")
+            base = dict(cls.presets[preset])
+        return cls(**{**base, **params})
