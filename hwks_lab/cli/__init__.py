@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import json
 import sys
 import warnings
@@ -25,7 +26,9 @@ def _optional_verb_modules():
         "hwks_lab.cli.descriptor_verbs",   # describe, gallery
         "hwks_lab.cli.correspondence_verbs",  # correspond
         "hwks_lab.cli.similarity_verbs",   # similarity, morph
-        "hwks_lab.cli.study_verbs",        # study, samples, ct, tune
+        "hwks_lab.cli.sample_verbs",       # samples, ct
+        "hwks_lab.cli.study_verbs",        # study
+        "hwks_lab.cli.tune_verbs",         # tune
     ]
     out = []
     for name in extra:
