@@ -1,0 +1,143 @@
+"""``hwks-lab similarity`` and ``hwks-lab morph``."""
+
+from __future__ import annotations
+
+from . import add_mesh_options, print_json
+
+
+def parse_params(items) -> dict:
+    """``["H=60", "L=10", "grid=pyfm"]`` -> ``{"H": 60, "L": 10, "grid": "pyfm"}``."""
+    import json
+
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"--param expects NAME=VALUE, got {item!r}")
+        name, value = item.split("=", 1)
+        try:
+            out[name.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            out[name.strip()] = value
+    return out
+
+
+def register(sub) -> None:
+    p = sub.add_parser("similarity", help="D_cosine similarity of two meshes (paper steps A-E)")
+    p.add_argument("a")
+    p.add_argument("b")
+    p.add_argument("--descriptor", default="hwks", help="any registered descriptor (default hwks)")
+    p.add_argument("--preset", help="descriptor preset, e.g. face or skull")
+    p.add_argument("--param", action="append", metavar="NAME=VALUE", help="descriptor parameter")
+    p.add_argument("--correspondence", default="zoomout",
+                   help="any registered correspondence, or identity (default zoomout)")
+    p.add_argument("--corr-param", action="append", metavar="NAME=VALUE",
+                   help="correspondence parameter")
+    p.add_argument("-k", type=int, default=300, help="eigenpairs per mesh (default 300)")
+    p.add_argument("--weighted", action="store_true", help="area-weighted z-score")
+    p.add_argument("--no-cache", action="store_true")
+    p.add_argument("--json", action="store_true")
+    add_mesh_options(p)
+    p.set_defaults(func=cmd_similarity)
+
+    p = sub.add_parser("morph", help="morph sequence S1 -> S2 and its similarity curves (Fig. 12-15)")
+    p.add_argument("s1", nargs="?")
+    p.add_argument("s2", nargs="?")
+    p.add_argument("--skull", nargs=2, metavar=("S1", "S2"), help="a skull pair")
+    p.add_argument("--face", nargs=2, metavar=("S1", "S2"), help="a face pair")
+    p.add_argument("--steps", type=int, default=4)
+    p.add_argument("--methods", default="hks,wks,hwks", help="comma-separated descriptors")
+    p.add_argument("--modality", choices=["skull", "face"], default="face",
+                   help="modality of the positional pair (sets the HWKS preset)")
+    p.add_argument("--correspondence", default="zoomout",
+                   help="to pull S2 onto S1's connectivity when they do not share a topology")
+    p.add_argument("-k", type=int, default=300)
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--no-cache", action="store_true")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_morph)
+
+
+def cmd_similarity(args) -> int:
+    from ..measure import similarity
+    from ..mesh import load_mesh
+
+    kw = dict(cleanup=not args.no_cleanup, components=args.components,
+              normalize_area=args.normalize_area)
+    res = similarity(load_mesh(args.a, **kw), load_mesh(args.b, **kw), args.descriptor,
+                     args.correspondence, preset=args.preset, k=args.k,
+                     descriptor_params=parse_params(args.param),
+                     correspondence_params=parse_params(args.corr_param),
+                     weighted=args.weighted, cache=False if args.no_cache else "default")
+    out = res.to_dict()
+    out["seconds_total"] = sum(res.seconds.values())
+    if args.json:
+        print_json(out)
+    else:
+        print(f"{args.a}  vs  {args.b}")
+        print(f"  similarity D_cosine = {res.similarity:.6f}   (cosine distance d = {res.distance:.6f};"
+              f" directions {res.distance_pq:.6f} / {res.distance_qp:.6f})")
+        print(f"  {res.points} corresponding points, k = {res.k}")
+        print(f"  descriptor {res.descriptor}")
+        print(f"  correspondence {res.correspondence}")
+        print("  seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in res.seconds.items()))
+    return 0
+
+
+def cmd_morph(args) -> int:
+    from pathlib import Path
+
+    import pandas as pd
+    from tqdm.auto import tqdm
+
+    from .. import morph
+    from ..mesh import write_ply
+
+    pairs = []
+    if args.s1 or args.s2:
+        if not (args.s1 and args.s2):
+            raise ValueError("morph needs two meshes S1 S2 (or --skull S1 S2 / --face S1 S2)")
+        pairs.append((args.modality, args.s1, args.s2))
+    if args.skull:
+        pairs.append(("skull", *args.skull))
+    if args.face:
+        pairs.append(("face", *args.face))
+    if not pairs:
+        raise ValueError("morph needs two meshes S1 S2, or --skull S1 S2 and/or --face S1 S2")
+    if len({m for m, _, _ in pairs}) < len(pairs):
+        raise ValueError("give each modality once")
+    out = Path(args.out)
+    cache = False if args.no_cache else "default"
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    tables, summary = [], []
+    for modality, s1, s2 in tqdm(pairs, desc="morphs", disable=len(pairs) < 2):
+        seq = morph.morph_sequence(s1, s2, steps=args.steps, correspondence=args.correspondence,
+                                   cache=cache)
+        folder = out if len(pairs) == 1 else out / modality
+        for i, m in enumerate(seq.morphs, 1):
+            write_ply(folder / f"M{i}.ply", m.vertices, m.faces)
+        curves = morph.morph_curves(seq, methods, modality=modality, k=args.k, cache=cache)
+        tables.append(curves)
+        summary.append({"modality": modality, "s1": s1, "s2": s2, "mode": seq.mode,
+                        "folder": str(folder)})
+    table = pd.concat(tables, ignore_index=True)
+    from .._atomic import write_text
+
+    write_text(out / "similarity.csv", table.to_csv(index=False))
+    morph.plot_curves(table, out / "similarity.png",
+                      title=" / ".join(f"{s['modality']}: {Path(s['s1']).stem} -> {Path(s['s2']).stem}"
+                                       for s in summary))
+    mono = morph.monotonicity(table)
+    write_text(out / "monotonicity.csv", mono.to_csv(index=False))
+    if args.json:
+        print_json({"pairs": summary, "steps": args.steps, "out": str(out),
+                    "monotonicity": mono.to_dict(orient="records"),
+                    "similarity": table.to_dict(orient="records")})
+    else:
+        for s in summary:
+            print(f"{s['modality']}: {s['s1']} -> {s['s2']} ({s['mode']}), morphs in {s['folder']}")
+        wide = table.pivot_table(index=["modality", "method"], columns="step", values="similarity",
+                                 sort=False)
+        print(wide.round(4).to_string())
+        print(mono.to_string(index=False))
+        print(f"written: {out / 'similarity.csv'}, {out / 'similarity.png'}")
+    return 0

@@ -1,0 +1,162 @@
+"""Morph sequences between two subjects and their similarity curves (paper Sec. 4.3).
+
+``M_i = (1 - i alpha) S_1 + i alpha S_2`` for ``i = 1..steps`` with ``alpha = 1/(steps+1)``
+(the paper: 4 steps, alpha = 1/5; SPEC section 6). Two meshes that share a topology morph
+vertex by vertex. Two that do not are morphed through a correspondence: S_2's points are
+pulled back onto S_1's connectivity (``S_2' = S_2[p2p_12]``), and the sequence ends at S_2'.
+
+The similarity curve of a descriptor is ``D_cosine(S_1, M_i)`` for ``i = 1..steps`` and then
+``D_cosine(S_1, S_2)``. Every morph mesh shares S_1's connectivity, so the correspondence
+between S_1 and M_i is the identity (ground truth, no matching error enters the curve);
+``correspondence="zoomout"`` runs the full pipeline on each pair instead. The theoretical
+curve is eq. 19 over the same corresponding points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .measure import (as_mesh, d_cosine, descriptor_field, field_distance, point_map,
+                      same_topology, theoretical_similarity)
+
+DEFAULT_METHODS = ("hks", "wks", "hwks")
+
+
+@dataclass
+class MorphSequence:
+    """S_1, the morphs M_1..M_steps and the end S_2 (on S_1's connectivity when pulled back)."""
+
+    start: object                  # Mesh S_1
+    morphs: list                   # [Mesh M_1, ..., M_steps]
+    end: object                    # Mesh S_2 (or S_2' on S_1's connectivity)
+    mode: str                      # "vertex-wise" or "through correspondence"
+    info: dict = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return len(self.morphs)
+
+    def meshes(self) -> list:
+        """[S_1, M_1, ..., M_steps, S_2] (step 0 .. steps+1)."""
+        return [self.start, *self.morphs, self.end]
+
+
+def morph_sequence(S1, S2, steps: int = 4, correspondence="zoomout", k: int = 100,
+                   cache="default") -> MorphSequence:
+    """The morph meshes between ``S1`` and ``S2`` (Mesh or path)."""
+    if steps < 1:
+        raise ValueError("steps must be at least 1")
+    a = as_mesh(S1)
+    b = as_mesh(S2)
+    info = {}
+    if same_topology(a, b):
+        end_vertices = b.vertices
+        mode = "vertex-wise"
+    else:
+        from .spectral import compute_spectrum
+
+        sa = compute_spectrum(a, min(k, a.n_vertices - 1), cache=cache)
+        sb = compute_spectrum(b, min(k, b.n_vertices - 1), cache=cache)
+        pm = point_map(a, sa, b, sb, correspondence, cache=cache)
+        end_vertices = b.vertices[pm.p2p_ab]
+        mode = "through correspondence"
+        info["correspondence"] = {kk: v for kk, v in pm.info.items() if kk != "params"}
+    alpha = 1.0 / (steps + 1)
+    morphs = [a.with_vertices((1 - i * alpha) * a.vertices + i * alpha * end_vertices,
+                              name=f"M{i}") for i in range(1, steps + 1)]
+    end = b if mode == "vertex-wise" else a.with_vertices(end_vertices, name=f"{b.name}_on_{a.name}")
+    return MorphSequence(a, morphs, end, mode, {**info, "alpha": alpha})
+
+
+def morph_curves(sequence: MorphSequence, methods=DEFAULT_METHODS, modality: str = "face",
+                 preset: str | None = None, k: int = 300, correspondence="identity",
+                 descriptor_params: dict | None = None, cache="default", weighted: bool = False):
+    """Tidy DataFrame of the similarity of S_1 to M_1..M_steps and S_2.
+
+    Columns: ``step`` (0 = S_1 .. steps+1 = S_2), ``modality``, ``method`` (``theoretical``
+    and each descriptor), ``similarity``, ``distance``. ``preset`` defaults to ``modality``
+    for descriptors that have such a preset (HWKS: face H=80 L=30, skull H=60 L=10).
+    """
+    import pandas as pd
+
+    from . import descriptors
+    from .spectral import compute_spectrum
+
+    meshes = sequence.meshes()
+    spectra = [compute_spectrum(m, k, cache=cache) for m in meshes]
+    rows = []
+    start = meshes[0]
+    for step, m in enumerate(meshes):
+        th = 1.0 if step == 0 else theoretical_similarity(start.vertices, m.vertices)
+        rows.append({"step": step, "modality": modality, "method": "theoretical",
+                     "similarity": th, "distance": 1.0 / th - 1.0})
+    for method in methods:
+        cls = descriptors.get_class(method) if isinstance(method, str) else type(method)
+        pre = preset if preset is not None else (modality if modality in getattr(cls, "presets", {}) else None)
+        params = dict((descriptor_params or {}).get(method, {})) if isinstance(method, str) else {}
+        plugin = descriptors.get(method, preset=pre, **params) if isinstance(method, str) else method
+        fields = [np.asarray(plugin.compute(s), dtype=np.float64) for s in spectra]
+        name = plugin.name
+        for step, m in enumerate(meshes):
+            if step == 0:
+                d = 0.0
+            else:
+                pm = point_map(start, spectra[0], m, spectra[step], correspondence, cache=cache)
+                d, _, _ = field_distance(fields[0], fields[step], pm.p2p_ab, pm.p2p_ba,
+                                         spectra[0].mass if weighted else None,
+                                         spectra[step].mass if weighted else None,
+                                         names=(start.name, m.name))
+            rows.append({"step": step, "modality": modality, "method": name,
+                         "similarity": d_cosine(d), "distance": d})
+    return pd.DataFrame(rows)
+
+
+def monotonicity(curves) -> "pd.DataFrame":
+    """Kendall tau of similarity against step, per modality and method (-1: strictly falling),
+    and the steps where the curve turns up (the paper's 'turning points')."""
+    import pandas as pd
+    from scipy.stats import kendalltau
+
+    out = []
+    for (modality, method), g in curves.groupby(["modality", "method"], sort=False):
+        g = g.sort_values("step")
+        tau = kendalltau(g["step"], g["similarity"]).statistic
+        s = g["similarity"].to_numpy()
+        turns = [int(st) for st, up in zip(g["step"].to_numpy()[1:], np.diff(s) > 0) if up]
+        out.append({"modality": modality, "method": method, "kendall_tau": float(tau),
+                    "turning_points": turns})
+    return pd.DataFrame(out)
+
+
+def plot_curves(curves, path=None, title: str | None = None):
+    """Similarity against morph step, one line per method; skull solid, face dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    styles = {"skull": "-", "face": "--"}
+    for (modality, method), g in curves.groupby(["modality", "method"], sort=False):
+        g = g.sort_values("step")
+        ax.plot(g["step"], g["similarity"], styles.get(modality, "-."), marker="o",
+                label=f"{modality} {method}", lw=2.4 if method == "theoretical" else 1.6)
+    n = int(curves["step"].max())
+    ax.set_xticks(range(n + 1))
+    ax.set_xticklabels(["S1"] + [f"M{i}" for i in range(1, n)] + ["S2"])
+    ax.set_ylabel("similarity to S1 (D_cosine; theoretical: eq. 19)")
+    ax.set_xlabel("morph step")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=2)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    if path is not None:
+        from ._atomic import atomic_path
+
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=120)
+        plt.close(fig)
+    return fig
