@@ -1,0 +1,47 @@
+"""JupyterLab widgets: mesh viewer, descriptor explorer, correspondence view, morph studio,
+cohort dashboard. These are the only modules that import ipywidgets and pythreejs;
+``import hwks_lab`` does not load them.
+
+Why pythreejs and not an anywidget viewer with a bundled three.js: pythreejs 2.4.2 (three.js
+r97) does every part here well enough. An indexed ``BufferGeometry`` of 100k vertices shows in
+a few seconds, a recolour swaps one 8-bit colour array in place, ``OrbitControls`` orbit and
+zoom, and ``morphAttributes`` with an ``AnimationClip`` play a morph in the browser with no
+Python loop. It works with jupyterlab_widgets 3.0.17 in JupyterLab 4.6. What it needs care
+with: lights must be children of the scene, not of the camera ("t.on is not a function").
+An anywidget would need a three.js bundle vendored into the package (no CDN is reachable
+here) and its own orbit, morph and colour code, for no gain measured here.
+
+Browser timings (JupyterLab 4.6, headless Chromium with software WebGL, 2 shared cores;
+``tests/test_browser.py`` measures them): see ``notebooks/README.md``.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_LAZY = {
+    "MeshViewer": "viewer",
+    "DescriptorExplorer": "explorer",
+    "CorrespondenceView": "correspondence_view",
+    "MorphStudio": "morph_studio",
+    "morph_viewer": "morph_studio",
+    "CohortDashboard": "dashboard",
+    "load_study": "dashboard",
+    "ranking_table": "dashboard",
+    "spectral_filters": "filters",
+    "scalar_to_rgb": "colors",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name):
+    if name not in _LAZY:
+        raise AttributeError(f"module 'hwks_lab.widgets' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return __all__
