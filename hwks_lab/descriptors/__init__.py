@@ -1,0 +1,101 @@
+"""Stage 3 of the pipeline: per-vertex spectral descriptors behind a plugin registry.
+
+Built-ins: ``gps``, ``hks``, ``wks``, ``hwks`` (one small module each, with the pure array
+functions ``gps``, ``hks``, ``wks``, ``hwks``, their ``auto_*`` forms that choose parameters
+from the eigenvalues, and the plugin class). Third-party packages add descriptors through the
+entry-point group ``hwks_lab.descriptors``; notebooks through :func:`register`.
+
+Examples
+--------
+>>> from hwks_lab import descriptors
+>>> descriptors.available()[:4]
+['gps', 'hks', 'wks', 'hwks']
+>>> descriptors.get("hwks", preset="face")
+HWKS(H=80, L=30, energies=100, variance=None, grid='paper', log=False)
+>>> values = descriptors.compute(spectrum, "wks", energies=100)     # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import PluginError
+from ..plugins import Registry
+from .base import Descriptor
+
+GROUP = "hwks_lab.descriptors"
+
+
+def _builtins():
+    from .gps import GPS
+    from .hks import HKS
+    from .hwks import HWKS
+    from .wks import WKS
+
+    return [GPS, HKS, WKS, HWKS]
+
+
+REGISTRY = Registry(GROUP, "descriptor", _builtins)
+
+
+def available() -> list[str]:
+    """Names of every installed descriptor, built-ins first."""
+    return REGISTRY.available()
+
+
+def get_class(name: str) -> type:
+    return REGISTRY.get_class(name)
+
+
+def get(name, preset: str | None = None, **params) -> Descriptor:
+    """Build descriptor ``name`` from a named ``preset`` and/or explicit parameters.
+
+    An instance passed as ``name`` is returned (with ``params`` applied, if any).
+    """
+    if isinstance(name, Descriptor):
+        if preset is not None:
+            params = {**type(name).presets.get(preset, {}), **params}
+        return name.set_params(**params) if params else name
+    cls = REGISTRY.get_class(name)
+    try:
+        return cls.from_preset(preset, **params)
+    except TypeError as exc:
+        raise PluginError(f"descriptor {name!r}: bad parameters {params}: {exc}; "
+                          f"parameters: {cls._param_names()}") from None
+
+
+def register(cls: type, name: str | None = None) -> type:
+    """Add a descriptor class at run time (for notebooks); built-ins cannot be overridden.
+
+    Usable as a decorator::
+
+        @descriptors.register
+        class Mine(Descriptor):
+            name = "mine"
+            ...
+    """
+    if not (isinstance(cls, type) and issubclass(cls, Descriptor)):
+        raise PluginError(f"descriptor plugin {cls!r} must subclass hwks_lab.descriptors.Descriptor")
+    return REGISTRY.register(cls, name)
+
+
+def unregister(name: str) -> None:
+    REGISTRY.unregister(name)
+
+
+def refresh() -> None:
+    """Re-read the entry points (after installing a plugin package)."""
+    REGISTRY.refresh()
+
+
+def compute(spectrum, name="hwks", preset: str | None = None, **params) -> np.ndarray:
+    """``get(name, preset, **params).compute(spectrum)``: an (n, d) float64 array."""
+    desc = get(name, preset, **params)
+    values = np.asarray(desc.compute(spectrum), dtype=np.float64)
+    if values.ndim == 1:
+        values = values[:, None]
+    return values
+
+
+__all__ = ["Descriptor", "available", "get", "get_class", "register", "unregister", "refresh",
+           "compute", "REGISTRY", "GROUP"]

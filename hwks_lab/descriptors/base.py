@@ -24,10 +24,21 @@ class Descriptor(Plugin):
     tunable: ClassVar[dict] = {}
     #: named parameter sets, e.g. {"face": {"H": 80, "L": 30}, "skull": {...}}
     presets: ClassVar[dict] = {}
+    #: False where values depend on eigenvector signs (GPS); the conformance suite then
+    #: compares up to a sign per column
+    sign_invariant: ClassVar[bool] = True
 
     def compute(self, spectrum) -> np.ndarray:  # pragma: no cover - abstract
         """Per-vertex values, shape (n, d), float64, finite."""
         raise NotImplementedError
+
+    def dim(self, spectrum) -> int | None:
+        """The documented number of columns ``d`` on ``spectrum`` (None: not documented)."""
+        return 1 if getattr(self, "scalar", False) else None
+
+    def columns(self, d: int) -> list[str]:
+        """Column labels for tables (``hwks``; ``wks_1`` ... ``wks_d``)."""
+        return [self.name] if d == 1 else [f"{self.name}_{j + 1}" for j in range(d)]
 
     @classmethod
     def from_preset(cls, preset: str | None = None, **params) -> "Descriptor":
