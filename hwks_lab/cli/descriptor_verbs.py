@@ -1,0 +1,215 @@
+"""``hwks-lab describe`` (per-vertex descriptor values) and ``hwks-lab gallery`` (pictures)."""
+
+from __future__ import annotations
+
+import ast
+import time
+from pathlib import Path
+
+from . import add_mesh_options, add_spectrum_options, mesh_from_args, print_json, spectrum_from_args
+
+OUT_FORMATS = (".npy", ".csv", ".ply")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("describe", help="per-vertex descriptor values (GPS, HKS, WKS, HWKS...)")
+    p.add_argument("mesh", help="PLY, OBJ, STL or OFF file")
+    p.add_argument("--descriptor", default="hwks", help="registered descriptor name (default hwks)")
+    p.add_argument("--preset", help="named parameter set, e.g. skull or face for hwks")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="descriptor parameter (repeatable), e.g. --param H=60 --param grid=pyfm")
+    p.add_argument("--out", help="FILE.npy (n_file, d) array in file order, NaN rows for "
+                                 "vertices removed by clean-up; FILE.csv a table with a vertex "
+                                 "column; FILE.ply the cleaned mesh coloured by --column")
+    p.add_argument("--column", type=int, default=1,
+                   help="1-based column shown in a .ply (default 1)")
+    p.add_argument("--cmap", default="viridis", help="colormap of a .ply (default viridis)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_spectrum_options(p)
+    add_mesh_options(p)
+    p.set_defaults(func=cmd_describe)
+
+    p = sub.add_parser("gallery", help="PNG pictures of GPS, HKS, WKS and HWKS on a skull and a "
+                                       "face, side by side (paper Fig. 5, 6, 9)")
+    p.add_argument("skull", help="skull mesh file")
+    p.add_argument("face", help="face mesh file")
+    p.add_argument("--out", required=True, help="folder for the PNG files")
+    p.add_argument("--view", default="auto", help="auto, front, back, left, right, top, bottom "
+                                                  "or ELEV,AZIM in degrees (z up)")
+    p.add_argument("--skull-view", help="view of the skull (default: --view)")
+    p.add_argument("--face-view", help="view of the face (default: --view)")
+    p.add_argument("--cmap", default="jet", help="colormap (default jet, as in the paper)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_spectrum_options(p)
+    add_mesh_options(p)
+    p.set_defaults(func=cmd_gallery)
+
+
+def parse_params(items) -> dict:
+    """``["H=60", "grid=pyfm", "energies=[0.1,0.2]"]`` -> ``{"H": 60, "grid": "pyfm", ...}``."""
+    out = {}
+    for item in items:
+        name, sep, raw = item.partition("=")
+        name = name.strip()
+        if not sep or not name.isidentifier():
+            raise ValueError(f"--param must look like NAME=VALUE, got {item!r}")
+        raw = raw.strip()
+        if raw.lower() in ("none", "null"):
+            value = None
+        elif raw.lower() in ("true", "false"):
+            value = raw.lower() == "true"
+        else:
+            try:
+                value = ast.literal_eval(raw)
+            except (ValueError, SyntaxError):
+                value = raw
+        out[name] = value
+    return out
+
+
+def cmd_describe(args) -> int:
+    import numpy as np
+
+    from .. import descriptors
+
+    out_path = Path(args.out) if args.out else None
+    if out_path is not None and out_path.suffix.lower() not in OUT_FORMATS:
+        raise ValueError(f"--out {args.out}: the file must end in {', '.join(OUT_FORMATS)}")
+    desc = descriptors.get(args.descriptor, preset=args.preset, **parse_params(args.param))
+    mesh = mesh_from_args(args.mesh, args)
+    spec = spectrum_from_args(mesh, args)
+    t0 = time.perf_counter()
+    values = descriptors.compute(spec, desc)  # (n, d)
+    seconds = time.perf_counter() - t0
+    n, d = values.shape
+    if out_path is not None:
+        write_values(out_path, mesh, values, desc.columns(d), column=args.column, cmap=args.cmap)
+    finite = values[np.isfinite(values)]
+    report = {
+        "mesh": str(args.mesh), "descriptor": desc.name, "params": desc.get_params(),
+        "repr": repr(desc), "vertices": n, "file_vertices": mesh.n_file_vertices,
+        "columns": d, "k": spec.k, "zero_eigenvalues": spec.n_zero,
+        "min": float(finite.min()) if finite.size else None,
+        "max": float(finite.max()) if finite.size else None,
+        "mean": float(finite.mean()) if finite.size else None,
+        "seconds": seconds, "spectrum_seconds": spec.info.get("seconds"),
+        "spectrum_from_cache": spec.info.get("from_cache", False),
+        "out": str(out_path) if out_path else None,
+    }
+    if hasattr(desc, "resolve"):
+        report["resolved"] = desc.resolve(spec)
+    if args.json:
+        print_json(report)
+        return 0
+    print(f"{args.mesh}: {n} vertices ({mesh.n_file_vertices} in the file), k={spec.k}")
+    print(f"  {desc!r}")
+    print(f"  values: ({n}, {d}) min {report['min']:.6g} max {report['max']:.6g} "
+          f"mean {report['mean']:.6g} ({seconds:.3f} s)")
+    if out_path is not None:
+        print(f"  written: {out_path}")
+    return 0
+
+
+def write_values(path: Path, mesh, values, columns, *, column: int = 1, cmap: str = "viridis"):
+    """Write (n, d) per-vertex ``values`` of ``mesh`` as .npy, .csv or a coloured .ply."""
+    import numpy as np
+
+    from .._atomic import atomic_path
+
+    suffix = path.suffix.lower()
+    if suffix == ".ply":
+        from matplotlib import colormaps
+
+        from ..mesh import write_ply
+        from ..render import _colour_range
+
+        d = values.shape[1]
+        if not 1 <= column <= d:
+            raise ValueError(f"--column {column}: the descriptor has {d} column(s)")
+        v = values[:, column - 1]
+        lo, hi = _colour_range(v, None)
+        colors = colormaps[cmap]((v - lo) / (hi - lo))[:, :3]
+        write_ply(path, mesh.vertices, mesh.faces, colors=(colors * 255).round().astype(np.uint8),
+                  values=v, value_name=columns[column - 1])
+        return
+    in_file_order = mesh.to_file_order(values)  # (n_file, d), NaN rows for removed vertices
+    with atomic_path(path, suffix=suffix) as tmp:
+        if suffix == ".npy":
+            with open(tmp, "wb") as fh:
+                np.save(fh, in_file_order.astype(np.float64))
+        else:
+            table = np.column_stack([np.arange(len(in_file_order)), in_file_order])
+            np.savetxt(tmp, table, delimiter=",", header=",".join(["vertex", *columns]),
+                       comments="", fmt=["%d"] + ["%.17g"] * len(columns))
+
+
+def _view(text: str):
+    if "," in text:
+        try:
+            elev, azim = (float(x) for x in text.split(","))
+        except ValueError:
+            raise ValueError(f"--view {text!r}: expected ELEV,AZIM in degrees") from None
+        return elev, azim
+    from ..render import VIEWS
+
+    if text != "auto" and text not in VIEWS:
+        raise ValueError(f"--view {text!r}: expected auto, {', '.join(VIEWS)} or ELEV,AZIM")
+    return text
+
+
+#: what the gallery draws: (file stem, descriptor, parameters, column indices, label)
+GALLERY = [
+    ("gps", "gps", {"n_eigen": 3}, [0, 1, 2], "GPS, eigenvector {j}"),
+    ("hks", "hks", {"times": 100}, [0, 33, 66, 99], "HKS, time {j} of 100"),
+    ("wks", "wks", {"energies": 100}, [0, 24, 49, 74, 99], "WKS, energy {j} of 100"),
+]
+
+
+def cmd_gallery(args) -> int:
+    from .. import descriptors
+    from ..render import render_grid
+
+    views = {"skull": _view(args.skull_view or args.view),
+             "face": _view(args.face_view or args.view)}
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    shapes = {}
+    for kind, path, preset in (("skull", args.skull, "skull"), ("face", args.face, "face")):
+        mesh = mesh_from_args(path, args)
+        shapes[kind] = (mesh, spectrum_from_args(mesh, args), preset)
+    written = []
+
+    def save(fig, stem):
+        p = out_dir / f"{stem}.png"
+        fig.savefig(p)
+        written.append(str(p))
+
+    comparison = {kind: [] for kind in shapes}
+    for stem, name, params, cols, label in GALLERY:
+        panels = []
+        for kind, (mesh, spec, _) in shapes.items():
+            values = descriptors.compute(spec, name, **params)
+            cols_here = [c for c in cols if c < values.shape[1]]
+            for j in cols_here:
+                panels.append((mesh, values[:, j], f"{kind}: {label.format(j=j + 1)}", views[kind]))
+            mid = cols_here[len(cols_here) // 2]
+            comparison[kind].append((mesh, values[:, mid], f"{kind}: {label.format(j=mid + 1)}",
+                                     views[kind]))
+        save(render_grid(panels, ncols=len(panels) // 2, cmap=args.cmap), stem)
+    panels = []
+    for kind, (mesh, spec, preset) in shapes.items():
+        desc = descriptors.get("hwks", preset=preset)
+        values = descriptors.compute(spec, desc)[:, 0]
+        panels.append((mesh, values, f"{kind}: HWKS H={desc.H} L={desc.L}", views[kind]))
+        comparison[kind].append(panels[-1])
+    save(render_grid(panels, ncols=2, cmap=args.cmap), "hwks")
+    rows = comparison["skull"] + comparison["face"]
+    save(render_grid(rows, ncols=len(comparison["skull"]), cmap=args.cmap), "comparison")
+    if args.json:
+        print_json({"out": str(out_dir), "files": written,
+                    "vertices": {k: v[0].n_vertices for k, v in shapes.items()},
+                    "k": args.k})
+    else:
+        for p in written:
+            print(f"written: {p}")
+    return 0

@@ -1,0 +1,167 @@
+"""Offscreen pictures of meshes coloured by per-vertex values (matplotlib Agg, no display).
+
+Triangles are projected orthographically and painted back to front as a 2-D
+``PolyCollection`` (much faster than matplotlib's 3-D axes for 10^5 faces), shaded by a
+headlight. Matplotlib is imported here only, never by ``import hwks_lab``.
+
+Examples
+--------
+>>> from hwks_lab.mesh import shapes
+>>> from hwks_lab.render import render_grid
+>>> s = shapes.icosphere(2)
+>>> fig = render_grid([(s, s.vertices[:, 2], "z")])
+>>> fig.savefig("z.png")                                          # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: named views as (elevation, azimuth) in degrees, matplotlib's convention
+VIEWS = {"front": (0.0, -90.0), "back": (0.0, 90.0), "left": (0.0, 180.0), "right": (0.0, 0.0),
+         "top": (90.0, -90.0), "bottom": (-90.0, -90.0)}
+
+
+def _frame(vertices: np.ndarray, view) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(right, up, toward-viewer) unit vectors of the camera."""
+    if isinstance(view, str) and view == "auto":
+        # look along the axis of least spread (a face is seen from the front), with the
+        # axis of most spread vertical; the sign makes the largest extent point up/right
+        c = vertices - vertices.mean(axis=0)
+        _, _, vt = np.linalg.svd(c[:: max(1, len(c) // 20000)], full_matrices=False)
+        up, right, toward = vt[0], vt[1], vt[2]
+        for ax in (up, right, toward):
+            proj = c @ ax
+            if abs(proj.max()) < abs(proj.min()):
+                ax *= -1
+        right = np.cross(up, toward)
+        return right, up, toward
+    elev, azim = VIEWS[view] if isinstance(view, str) else view
+    e, a = np.radians(elev), np.radians(azim)
+    toward = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+    zup = np.array([0.0, 0.0, 1.0]) if abs(np.sin(e)) < 0.999 else np.array([0.0, 1.0, 0.0])
+    right = np.cross(zup, toward)
+    right /= np.linalg.norm(right)
+    up = np.cross(toward, right)
+    return right, up, toward
+
+
+def _colour_range(values: np.ndarray, clip) -> tuple[float, float]:
+    finite = values[np.isfinite(values)]
+    if finite.size == 0:
+        return 0.0, 1.0
+    lo, hi = (np.percentile(finite, clip) if clip else (finite.min(), finite.max()))
+    if not hi > lo:
+        lo, hi = lo - 0.5 * (abs(lo) or 1.0), hi + 0.5 * (abs(hi) or 1.0)
+    return float(lo), float(hi)
+
+
+def render_mesh(mesh, values, ax=None, *, view="auto", cmap: str = "viridis",
+                title: str | None = None, clip=(1, 99), colorbar: bool = True,
+                vmin: float | None = None, vmax: float | None = None, shading: float = 0.6):
+    """Draw ``mesh`` coloured by per-vertex ``values`` on a matplotlib axes.
+
+    Parameters
+    ----------
+    mesh : Mesh (or anything with ``vertices`` (n,3) and ``faces`` (m,3))
+    values : (n,) array
+        One value per vertex; NaN vertices are drawn grey.
+    ax : matplotlib Axes or None
+        None: a new figure (Agg canvas, no display) with one axes.
+    view : "auto", a name of :data:`VIEWS`, or (elevation, azimuth) in degrees
+        "auto" looks along the mesh's axis of least spread.
+    cmap : str
+    title : str or None
+    clip : (low, high) percentiles or None
+        Colour range from these percentiles of the values (robust to a few extreme vertices),
+        unless ``vmin``/``vmax`` are given. None: the full range.
+    colorbar : bool
+    shading : float in [0, 1]
+        How much the headlight darkens faces turned away from the viewer.
+
+    Returns
+    -------
+    matplotlib Axes
+    """
+    from matplotlib import colormaps
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.collections import PolyCollection
+    from matplotlib.colors import Normalize
+
+    if ax is None:
+        fig = _figure((4.0, 4.0))
+        ax = fig.add_subplot(1, 1, 1)
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.faces, dtype=np.int64)
+    values = np.asarray(values, dtype=np.float64).reshape(-1)
+    if values.shape[0] != v.shape[0]:
+        raise ValueError(f"render_mesh: {values.shape[0]} values for {v.shape[0]} vertices")
+    right, up, toward = _frame(v, view)
+    xy = np.stack([v @ right, v @ up], axis=1)  # (n, 2)
+    depth = (v @ toward)[f].mean(axis=1)  # (m,)
+    normals = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    light = np.abs(normals @ toward)  # both sides lit: face orientation may be inconsistent
+    lo, hi = _colour_range(values, clip)
+    norm = Normalize(vmin if vmin is not None else lo, vmax if vmax is not None else hi)
+    cm = colormaps[cmap]
+    face_values = values[f].mean(axis=1)  # (m,)
+    rgba = cm(norm(np.nan_to_num(face_values, nan=lo)))
+    rgba[~np.isfinite(face_values), :3] = 0.6
+    rgba[:, :3] *= (1.0 - shading + shading * light)[:, None]
+    order = np.argsort(depth)  # far faces first
+    coll = PolyCollection(xy[f[order]], facecolors=rgba[order], edgecolors="none",
+                          antialiased=False)
+    ax.add_collection(coll)
+    ax.set_xlim(xy[:, 0].min(), xy[:, 0].max())
+    ax.set_ylim(xy[:, 1].min(), xy[:, 1].max())
+    ax.set_aspect("equal")
+    ax.set_axis_off()
+    if title:
+        ax.set_title(title, fontsize=9)
+    if colorbar:
+        sm = ScalarMappable(norm=norm, cmap=cm)
+        ax.figure.colorbar(sm, ax=ax, shrink=0.7, pad=0.02)
+    return ax
+
+
+def render_grid(panels, ncols: int | None = None, *, panel_size=(3.6, 3.4),
+                suptitle: str | None = None, **kwargs):
+    """A figure of several :func:`render_mesh` panels, each with its own colour bar.
+
+    Parameters
+    ----------
+    panels : sequence of (mesh, values, title) or (mesh, values, title, view) tuples
+        (title may be None; a panel's own view overrides ``view`` in ``kwargs``)
+    ncols : int or None
+        Panels per row (default: all in one row).
+    panel_size : (width, height) in inches of one panel
+    suptitle : str or None
+    **kwargs
+        Passed to :func:`render_mesh` (``view``, ``cmap``, ``clip``...).
+
+    Returns
+    -------
+    matplotlib Figure (Agg canvas; ``fig.savefig(path)`` writes it)
+    """
+    panels = list(panels)
+    if not panels:
+        raise ValueError("render_grid: no panels")
+    ncols = ncols or len(panels)
+    nrows = -(-len(panels) // ncols)
+    fig = _figure((panel_size[0] * ncols, panel_size[1] * nrows + (0.4 if suptitle else 0)))
+    for i, (mesh, values, title, *view) in enumerate(panels):
+        opts = {**kwargs, "view": view[0]} if view else kwargs
+        render_mesh(mesh, values, fig.add_subplot(nrows, ncols, i + 1), title=title, **opts)
+    if suptitle:
+        fig.suptitle(suptitle)
+    return fig
+
+
+def _figure(size):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, dpi=110)
+    FigureCanvasAgg(fig)
+    return fig
