@@ -1,0 +1,65 @@
+"""``hwks-lab study``: the main job, a cohort compared all against all."""
+
+from __future__ import annotations
+
+from . import add_mesh_options, add_spectrum_options, print_json
+
+
+def register(sub) -> None:
+    p = sub.add_parser("study", help="skull and face similarity of a cohort, all against all, "
+                                     "with heatmaps, rankings and a Mantel test")
+    p.add_argument("manifest", help="CSV with columns subject, group, skull, face, expression")
+    p.add_argument("--out", required=True, help="folder for the matrices, figures and index.html")
+    p.add_argument("--descriptor", default="hwks", help="registered descriptor (default hwks)")
+    p.add_argument("--skull-preset", default="skull", help="descriptor preset for skulls")
+    p.add_argument("--face-preset", default="face", help="descriptor preset for faces")
+    p.add_argument("--correspondence", default="zoomout",
+                   help="zoomout (default), nearest, any registered one, or identity "
+                        "(meshes that share a topology)")
+    p.add_argument("--scheduler", default="processes",
+                   help="serial, threads, processes (default: a local Dask cluster) or the "
+                        "address of a Dask scheduler, tcp://HOST:PORT")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes or threads (default: every core)")
+    p.add_argument("--resume", dest="resume", action="store_true", default=True,
+                   help="reuse what the cache holds from an earlier or interrupted run (default)")
+    p.add_argument("--no-resume", dest="resume", action="store_false",
+                   help="recompute everything (results are still cached)")
+    p.add_argument("--permutations", type=int, default=999, help="Mantel permutations (999)")
+    p.add_argument("--resamples", type=int, default=999, help="bootstrap resamples (999)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--weighted", action="store_true", help="area-weighted z-scores")
+    p.add_argument("--top", type=int, default=5, help="rows per ranking table in index.html")
+    p.add_argument("--force", action="store_true",
+                   help="write into an --out folder that holds other files (left alone)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    add_spectrum_options(p)
+    add_mesh_options(p)
+    p.set_defaults(func=cmd_study)
+
+
+def cmd_study(args) -> int:
+    from ..errors import HwksError
+    from ..studies.runner import run_study
+
+    if args.no_cache:
+        raise HwksError("a study needs its cache (pairs are stored there as they finish, so "
+                        "that an interrupted study resumes): drop --no-cache")
+    if args.permutations < 1:
+        raise HwksError(f"--permutations must be positive, got {args.permutations}")
+    res = run_study(args.manifest, args.out, descriptor=args.descriptor,
+                    presets={"skull": args.skull_preset, "face": args.face_preset}, k=args.k,
+                    correspondence=args.correspondence, scheduler=args.scheduler,
+                    resume=args.resume, permutations=args.permutations, seed=args.seed,
+                    progress=not args.no_progress, cache=args.cache, workers=args.workers,
+                    weighted=args.weighted, force=args.force, resamples=args.resamples,
+                    top=args.top, laplacian=args.laplacian, mass=args.mass, solver=args.solver,
+                    cleanup=not args.no_cleanup, components=args.components,
+                    normalize_area=args.normalize_area)
+    if args.json:
+        print_json({"out": str(res.out), "files": res.files, "cache": res.cache,
+                    "seconds": res.seconds, "relationship": res.relationship})
+    else:
+        print(res.summary())
+    return 0

@@ -1,0 +1,154 @@
+"""A study's cohort manifest: which meshes belong to which subject, read and checked.
+
+A manifest is a CSV file with the columns ``subject`` (required), ``group`` and ``expression``
+(optional), and ``skull`` and/or ``face`` (mesh paths, relative to the manifest's folder unless
+absolute). A manifest with only a ``skull`` or only a ``face`` column is valid. Every row is one
+row (and column) of the similarity matrices. When a subject appears in several rows (several
+facial expressions), those rows are labelled ``subject/expression``; otherwise ``subject``.
+
+Errors name the file and the line (the header is line 1), so that a cohort of a hundred rows
+can be fixed without guessing.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..errors import HwksError
+
+MODALITIES = ("skull", "face")
+OPTIONAL = ("group", "expression")
+
+
+class ManifestError(HwksError, ValueError):
+    """A manifest that cannot be used as a study's cohort."""
+
+
+@dataclass(frozen=True)
+class Manifest:
+    """The rows of a checked manifest.
+
+    Attributes
+    ----------
+    path : Path
+        The manifest file.
+    labels : list of str
+        One label per row: ``subject``, or ``subject/expression`` for subjects with several rows.
+    subjects, groups, expressions : list of str
+        Per row; ``group`` and ``expression`` are ``""`` where absent.
+    meshes : dict
+        ``modality -> list of Path`` (absolute), for the modalities the manifest has.
+    """
+
+    path: Path
+    labels: list
+    subjects: list
+    groups: list
+    expressions: list
+    meshes: dict = field(default_factory=dict)
+
+    @property
+    def modalities(self) -> list[str]:
+        return [m for m in MODALITIES if m in self.meshes]
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    def file_hashes(self, modality: str) -> list[str]:
+        """sha256 of each mesh file's bytes (cheap cache keys, computed before any mesh is read)."""
+        out = []
+        for p in self.meshes[modality]:
+            h = hashlib.sha256()
+            with open(p, "rb") as fh:
+                for block in iter(lambda: fh.read(1 << 20), b""):
+                    h.update(block)
+            out.append(h.hexdigest())
+        return out
+
+    def to_frame(self):
+        """The manifest as a pandas DataFrame indexed by label (absolute mesh paths)."""
+        import pandas as pd
+
+        data = {"subject": self.subjects, "group": self.groups, "expression": self.expressions}
+        data.update({m: [str(p) for p in self.meshes[m]] for m in self.modalities})
+        return pd.DataFrame(data, index=pd.Index(self.labels, name="label"))
+
+
+def read_manifest(path) -> Manifest:
+    """Read and check a manifest CSV file (see the module docstring for the format).
+
+    Raises
+    ------
+    ManifestError
+        Naming the file and line: a missing column, an empty cell, a mesh file that does not
+        exist, a duplicated row.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ManifestError(f"{path}: manifest not found")
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        reader = csv.DictReader(fh)
+        header = [h.strip() for h in (reader.fieldnames or [])]
+        rows = [{(k or "").strip(): (v or "").strip() for k, v in r.items()} for r in reader]
+    if "subject" not in header:
+        raise ManifestError(f"{path}: missing column 'subject' (columns: {', '.join(header) or 'none'}; "
+                            f"expected subject, group, skull, face, expression)")
+    modalities = [m for m in MODALITIES if m in header]
+    if not modalities:
+        raise ManifestError(f"{path}: needs a 'skull' or a 'face' column (or both); "
+                            f"columns: {', '.join(header)}")
+    rows = [(line, r) for line, r in enumerate(rows, start=2) if any(r.values())]  # skip blank lines
+    if not rows:
+        raise ManifestError(f"{path}: the manifest has no rows")
+    base = path.parent
+    meshes = {m: [] for m in modalities}
+    for line, r in rows:
+        if not r.get("subject"):
+            raise ManifestError(f"{path}, line {line}: empty 'subject'")
+        for m in modalities:
+            if not r.get(m):
+                raise ManifestError(f"{path}, line {line} (subject {r['subject']}): empty '{m}' path")
+            p = Path(r[m])
+            p = p if p.is_absolute() else base / p
+            if not p.is_file():
+                raise ManifestError(f"{path}, line {line} (subject {r['subject']}): {m} mesh "
+                                    f"'{r[m]}' not found (looked for {p})")
+            meshes[m].append(p.resolve())
+    subjects = [r["subject"] for _, r in rows]
+    expressions = [r.get("expression", "") for _, r in rows]
+    counts = {s: subjects.count(s) for s in subjects}
+    labels = []
+    seen: dict[str, int] = {}
+    for (line, r), s, e in zip(rows, subjects, expressions):
+        if counts[s] > 1 and not e:
+            raise ManifestError(f"{path}, line {line}: subject {s} appears in {counts[s]} rows; "
+                                "each needs a distinct 'expression'")
+        label = f"{s}/{e}" if counts[s] > 1 else s
+        if label in seen:
+            what = f"subject {s} with expression {e}" if counts[s] > 1 else f"subject {s}"
+            raise ManifestError(f"{path}, line {line}: duplicate row, {what} is already on line "
+                                f"{seen[label]}")
+        seen[label] = line
+        labels.append(label)
+    return Manifest(path=path, labels=labels, subjects=subjects,
+                    groups=[r.get("group", "") for _, r in rows], expressions=expressions,
+                    meshes=meshes)
+
+
+def write_manifest(path, rows: list[dict]) -> Path:
+    """Write a manifest CSV (atomically) from dictionaries with the manifest's columns."""
+    import io
+
+    from .._atomic import write_text
+
+    columns = [c for c in ("subject", "group", "skull", "face", "expression")
+               if any(c in r for r in rows)]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({c: r.get(c, "") for c in columns})
+    return write_text(path, buf.getvalue())

@@ -1,0 +1,235 @@
+"""A study's report: ranking tables, trend plots, heatmaps and the ``index.html`` that shows them.
+
+- per reference subject, the most similar subjects by face similarity with the skull
+  similarity beside them (paper Fig. 16-17): ``rankings.csv`` (every reference, every other
+  row) and the top rows in ``index.html``;
+- trend plots of skull and face similarity of a reference against the others, sorted by face
+  similarity (Fig. 18-19), one per group (the group's first row), and a scatter of all
+  between-subject pairs;
+- seaborn heatmaps of both matrices and of their difference, skull minus face (Fig. 20-21).
+
+Figures are drawn on ``matplotlib.figure.Figure`` objects (no pyplot, no display needed) and
+written atomically; ``index.html`` links them relatively, so the folder can be moved or
+served as it is.
+"""
+
+from __future__ import annotations
+
+import html
+import io
+import re
+
+import numpy as np
+
+from .._atomic import write_bytes, write_text
+
+FIGURES = "figures"
+
+
+def rankings(matrices: dict, manifest):
+    """Long table: for every reference row, every other row ranked by similarity.
+
+    Ranked by face similarity when the study has faces (as the paper's Fig. 16-17), else by
+    the one modality it has; rows of the reference's own subject come first and are marked.
+    """
+    import pandas as pd
+
+    by = "face" if "face" in matrices else next(iter(matrices))
+    labels = list(manifest.labels)
+    S = {m: M.to_numpy() for m, M in matrices.items()}
+    groups = list(manifest.groups)
+    out = []
+    for i, ref in enumerate(labels):
+        others = [j for j in range(len(labels)) if j != i]
+        others.sort(key=lambda j: (-S[by][i, j], labels[j]))
+        for rank, j in enumerate(others, start=1):
+            row = {"reference": ref, "rank": rank, "subject": labels[j], "group": groups[j],
+                   "same_subject": manifest.subjects[j] == manifest.subjects[i]}
+            for m in ("face", "skull"):
+                if m in S:
+                    row[f"{m}_similarity"] = S[m][i, j]
+            out.append(row)
+    return pd.DataFrame(out)
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_") or "row"
+
+
+def _save(fig, path) -> None:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    write_bytes(path, buf.getvalue())
+
+
+def heatmap(S, title: str, path, center=None, cmap="viridis", vmin=None, vmax=None) -> None:
+    """A seaborn heatmap of a labelled square matrix (annotated when small)."""
+    import seaborn as sns
+    from matplotlib.figure import Figure
+
+    n = len(S)
+    size = min(14.0, 2.5 + 0.45 * n)
+    fig = Figure(figsize=(size + 1.5, size))
+    ax = fig.subplots()
+    sns.heatmap(S, ax=ax, cmap=cmap, center=center, vmin=vmin, vmax=vmax, square=True,
+                annot=n <= 12, fmt=".2f", annot_kws={"size": 7},
+                xticklabels=n <= 60, yticklabels=n <= 60, cbar_kws={"shrink": 0.7})
+    ax.set_title(title)
+    ax.set_xlabel("")
+    ax.set_ylabel("")
+    _save(fig, path)
+
+
+def trend_plot(matrices: dict, i: int, labels, path) -> None:
+    """Skull and face similarity of row ``i`` against the others, by falling face similarity."""
+    from matplotlib.figure import Figure
+
+    by = "face" if "face" in matrices else next(iter(matrices))
+    others = [j for j in range(len(labels)) if j != i]
+    others.sort(key=lambda j: -matrices[by].to_numpy()[i, j])
+    fig = Figure(figsize=(max(5.0, 0.45 * len(others) + 2), 3.6))
+    ax = fig.subplots()
+    x = np.arange(len(others))
+    style = {"face": ("o-", "tab:orange"), "skull": ("s-", "tab:blue")}
+    for m in ("skull", "face"):
+        if m in matrices:
+            marker, color = style[m]
+            ax.plot(x, matrices[m].to_numpy()[i, others], marker, color=color, label=f"{m} similarity")
+    ax.set_xticks(x)
+    ax.set_xticklabels([labels[j] for j in others], rotation=60, ha="right", fontsize=7)
+    ax.set_ylabel("similarity D_cosine")
+    ax.set_title(f"{labels[i]} against the others")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    _save(fig, path)
+
+
+def scatter_plot(matrices: dict, subjects, relationship: dict, path) -> None:
+    """Skull against face similarity over all between-subject pairs, with a fitted line."""
+    from matplotlib.figure import Figure
+
+    from .stats import pair_index
+
+    iu, ju = pair_index(subjects)
+    x = matrices["skull"].to_numpy()[iu, ju]
+    y = matrices["face"].to_numpy()[iu, ju]
+    fig = Figure(figsize=(4.8, 4.2))
+    ax = fig.subplots()
+    ax.scatter(x, y, s=12, alpha=0.6)
+    if len(x) >= 2 and np.ptp(x) > 0:
+        slope, icpt = np.polyfit(x, y, 1)
+        xs = np.linspace(x.min(), x.max(), 2)
+        ax.plot(xs, slope * xs + icpt, color="k", lw=1)
+    ax.set_xlabel("skull similarity")
+    ax.set_ylabel("face similarity")
+    ax.set_title(f"Mantel r = {relationship['mantel_r']:.3f}, p = {relationship['mantel_p']:.3g}",
+                 fontsize=10)
+    ax.grid(alpha=0.3)
+    _save(fig, path)
+
+
+def reference_rows(manifest) -> list[int]:
+    """The rows the trend plots are drawn for: the first row of each group (or row 0)."""
+    seen, rows = set(), []
+    for i, g in enumerate(manifest.groups):
+        if g not in seen:
+            seen.add(g)
+            rows.append(i)
+    return rows or [0]
+
+
+def write_report(result, top: int = 5) -> list[str]:
+    """Rankings, figures and ``index.html`` into ``result.out``; returns the files written."""
+    out = result.out
+    manifest = result.manifest
+    labels = list(manifest.labels)
+    files = []
+    rank = rankings(result.matrices, manifest)
+    write_text(out / "rankings.csv", rank.to_csv(index=False, float_format="%.6f"))
+    files.append("rankings.csv")
+    figures = []  # (file, caption)
+    for m, S in result.matrices.items():
+        name = f"{FIGURES}/heatmap_{m}.png"
+        heatmap(S, f"{m} similarity", out / name)
+        figures.append((name, f"{m.capitalize()} similarity matrix (cf. paper Fig. 20-21)."))
+    if len(result.matrices) == 2:
+        diff = result.matrices["skull"] - result.matrices["face"]
+        lim = float(np.abs(diff.to_numpy()).max()) or 1.0
+        name = f"{FIGURES}/heatmap_difference.png"
+        heatmap(diff, "skull minus face similarity", out / name, center=0.0, cmap="RdBu_r",
+                vmin=-lim, vmax=lim)
+        figures.append((name, "Skull minus face similarity (cf. paper Fig. 20-21)."))
+        if result.relationship and result.relationship["pairs"] >= 2:
+            name = f"{FIGURES}/scatter.png"
+            scatter_plot(result.matrices, manifest.subjects, result.relationship, out / name)
+            figures.append((name, "Skull against face similarity, every pair of different subjects."))
+    if len(labels) >= 2:
+        for i in reference_rows(manifest):
+            name = f"{FIGURES}/trend_{_slug(labels[i])}.png"
+            trend_plot(result.matrices, i, labels, out / name)
+            grp = f" (group {manifest.groups[i]})" if manifest.groups[i] else ""
+            figures.append((name, f"Similarity trend of {labels[i]}{grp} against the others, by "
+                                  "falling face similarity (cf. paper Fig. 18-19)."))
+    files += [f for f, _ in figures]
+    write_text(out / "index.html", render_html(result, rank, figures, top))
+    files.append("index.html")
+    return files
+
+
+def _table(frame, float_format="{:.4f}") -> str:
+    return frame.to_html(index=False, border=0, classes="t", float_format=float_format.format,
+                         escape=True)
+
+
+def render_html(result, rank, figures, top: int = 5) -> str:
+    """The self-contained ``index.html`` (inline CSS, relative links to the PNGs and CSVs)."""
+    import pandas as pd
+
+    e = html.escape
+    m = result.manifest
+    parts = [f"<h1>Study of {len(m)} rows: {e(', '.join(result.matrices))}</h1>",
+             f"<p>Manifest <code>{e(str(m.path.name))}</code>; descriptor "
+             f"{e('; '.join(f'{k}: {v}' for k, v in result.params['descriptor'].items()))}; "
+             f"correspondence {e(result.params['correspondence'])}; k = {result.params['k']}.</p>"]
+    rel = result.relationship
+    if rel:
+        rows = [("Pearson r (between-subject pairs)", f"{rel['pearson']:.4f}"),
+                ("Spearman rho", f"{rel['spearman']:.4f}"),
+                ("Mantel r", f"{rel['mantel_r']:.4f}"),
+                (f"Mantel p (one-sided, {rel['permutations']} permutations of subjects)",
+                 f"{rel['mantel_p']:.4g}"),
+                (f"bootstrap {int(100 * rel['bootstrap_level'])}% interval of r "
+                 f"({rel['bootstrap_resamples']} resamples of subjects)",
+                 f"[{rel['bootstrap_low']:.4f}, {rel['bootstrap_high']:.4f}]"),
+                ("pairs / subjects", f"{rel['pairs']} / {rel['subjects']}")]
+        for g, gr in rel.get("per_group", {}).items():
+            rows.append((f"group {g}: Mantel r, p", f"{gr['mantel_r']:.4f}, {gr['mantel_p']:.4g}"))
+        parts.append("<h2>Skull against face similarity</h2>")
+        parts.append(_table(pd.DataFrame(rows, columns=["statistic", "value"]), "{}"))
+    parts.append("<h2>Figures</h2>")
+    for name, caption in figures:
+        parts.append(f'<figure><a href="{e(name)}"><img src="{e(name)}" alt="{e(caption)}"></a>'
+                     f"<figcaption>{e(caption)}</figcaption></figure>")
+    parts.append(f"<h2>Most similar subjects (top {top}; cf. paper Fig. 16-17)</h2>")
+    for i, (ref, block) in enumerate(rank.groupby("reference", sort=False)):
+        shown = block.head(top).drop(columns=["reference"])
+        parts.append(f"<details{' open' if i == 0 else ''}><summary>{e(str(ref))}</summary>"
+                     f"{_table(shown)}</details>")
+    links = [f"{mm}_similarity.csv" for mm in result.matrices]
+    links += (["relationship.json"] if rel else []) + ["rankings.csv", "study.json"]
+    parts.append("<h2>Data</h2><ul>" + "".join(f'<li><a href="{e(f)}">{e(f)}</a></li>'
+                                               for f in links) + "</ul>")
+    parts.append("<h2>Cache and timing</h2>")
+    cache_rows = [{"modality": mm, **{k: v for k, v in c.items() if not k.endswith("seconds")}}
+                  for mm, c in result.cache.items()]
+    parts.append(_table(pd.DataFrame(cache_rows), "{}"))
+    parts.append(f"<p>tasks {result.seconds.get('tasks', 0):.1f} s on "
+                 f"{e(result.params['scheduler'])}; statistics "
+                 f"{result.seconds.get('statistics', 0):.1f} s.</p>")
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
+             "img{max-width:100%}figure{margin:1em 0}table.t{border-collapse:collapse}"
+             "table.t td,table.t th{padding:2px 8px;border-bottom:1px solid #ddd;text-align:right}"
+             "details{margin:.3em 0}summary{cursor:pointer;font-weight:bold}")
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>hwks-lab study</title><style>{style}</style></head><body>\n"
+            + "\n".join(parts) + "\n</body></html>\n")

@@ -1,0 +1,153 @@
+"""Statistics of a study: how strongly skull similarity goes with face similarity.
+
+The paper shows the relationship only as curves and heatmaps (Sec. 4.5); SPEC section 6 asks
+for a test. The entries of two similarity matrices are not independent observations (every
+subject enters N-1 pairs), so the p-value of a plain correlation is wrong; the Mantel test
+permutes subjects instead, and the bootstrap interval resamples subjects.
+
+Pairs of two rows of the same subject (several expressions of one face) are left out of every
+statistic: they say how a subject varies, not how subjects relate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def pair_index(subjects) -> tuple[np.ndarray, np.ndarray]:
+    """``(iu, ju)``: the upper-triangle pairs ``i < j`` of rows of different subjects."""
+    s = np.asarray(subjects)
+    iu, ju = np.triu_indices(len(s), k=1)
+    keep = s[iu] != s[ju]
+    return iu[keep], ju[keep]
+
+
+def _pearson(x, y) -> float:
+    x = np.asarray(x, dtype=np.float64) - np.mean(x)
+    y = np.asarray(y, dtype=np.float64) - np.mean(y)
+    den = np.sqrt((x @ x) * (y @ y))
+    return float(x @ y / den) if den > 0 else float("nan")
+
+
+def pearson(A, B, subjects) -> float:
+    """Pearson correlation of the between-subject entries of two square matrices."""
+    iu, ju = pair_index(subjects)
+    return _pearson(np.asarray(A)[iu, ju], np.asarray(B)[iu, ju])
+
+
+def spearman(A, B, subjects) -> float:
+    """Spearman rank correlation of the between-subject entries of two square matrices."""
+    from scipy.stats import rankdata
+
+    iu, ju = pair_index(subjects)
+    return _pearson(rankdata(np.asarray(A)[iu, ju]), rankdata(np.asarray(B)[iu, ju]))
+
+
+def subject_permutation(subjects, rng) -> np.ndarray:
+    """A permutation of rows that moves whole subjects.
+
+    Subjects with the same number of rows are exchanged among themselves and each keeps its
+    rows in order, so that a permuted matrix has the same within-subject structure.
+    """
+    s = list(subjects)
+    order: dict = {}
+    for i, x in enumerate(s):
+        order.setdefault(x, []).append(i)
+    perm = np.arange(len(s))
+    by_size: dict[int, list] = {}
+    for x, rows in order.items():
+        by_size.setdefault(len(rows), []).append(x)
+    for group in by_size.values():
+        targets = [group[i] for i in rng.permutation(len(group))]
+        for src, dst in zip(group, targets):
+            perm[order[src]] = order[dst]
+    return perm
+
+
+def mantel(A, B, subjects, permutations: int = 999, seed: int = 0, method: str = "pearson") -> dict:
+    """Mantel test of the association of two similarity matrices.
+
+    The statistic is the correlation (``method``: pearson or spearman) of the between-subject
+    entries; its null distribution comes from ``permutations`` random permutations of the
+    subjects of ``B``. The p-value is one-sided (a positive association, as the paper expects):
+    ``(1 + #{r_perm >= r}) / (1 + permutations)``.
+
+    Returns
+    -------
+    dict
+        ``r``, ``p``, ``permutations``, ``method``, ``alternative``.
+    """
+    from scipy.stats import rankdata
+
+    A = np.asarray(A, dtype=np.float64)
+    B = np.asarray(B, dtype=np.float64)
+    iu, ju = pair_index(subjects)
+    if len(iu) < 3:
+        return {"r": float("nan"), "p": float("nan"), "permutations": 0, "method": method,
+                "alternative": "greater"}
+    rank = rankdata if method == "spearman" else (lambda x: x)
+    x = rank(A[iu, ju])
+    r = _pearson(x, rank(B[iu, ju]))
+    rng = np.random.default_rng(seed)
+    null = np.empty(permutations)
+    for t in range(permutations):
+        p = subject_permutation(subjects, rng)
+        null[t] = _pearson(x, rank(B[p[iu], p[ju]]))
+    p_value = (1 + int(np.sum(null >= r - 1e-12))) / (1 + permutations)
+    return {"r": r, "p": float(p_value), "permutations": int(permutations), "method": method,
+            "alternative": "greater"}
+
+
+def bootstrap(A, B, subjects, resamples: int = 999, level: float = 0.95, seed: int = 0) -> dict:
+    """Percentile bootstrap interval of the Pearson correlation, resampling subjects.
+
+    Each resample draws subjects with replacement and takes all their rows; pairs of two
+    copies of the same subject are left out.
+    """
+    A = np.asarray(A, dtype=np.float64)
+    B = np.asarray(B, dtype=np.float64)
+    s = np.asarray(subjects)
+    names, inverse = np.unique(s, return_inverse=True)
+    rows = [np.flatnonzero(inverse == k) for k in range(len(names))]
+    rng = np.random.default_rng(seed)
+    values = []
+    for _ in range(resamples):
+        pick = rng.integers(0, len(names), len(names))
+        idx = np.concatenate([rows[k] for k in pick])
+        draw = np.concatenate([np.full(len(rows[k]), t) for t, k in enumerate(pick)])
+        subj = s[idx]
+        iu, ju = np.triu_indices(len(idx), k=1)
+        keep = (subj[iu] != subj[ju]) & (draw[iu] != draw[ju])
+        if keep.sum() < 3:
+            continue
+        r = _pearson(A[idx[iu[keep]], idx[ju[keep]]], B[idx[iu[keep]], idx[ju[keep]]])
+        if np.isfinite(r):
+            values.append(r)
+    if not values:
+        return {"low": float("nan"), "high": float("nan"), "level": level, "resamples": 0}
+    lo, hi = np.quantile(values, [(1 - level) / 2, (1 + level) / 2])
+    return {"low": float(lo), "high": float(hi), "level": level, "resamples": len(values)}
+
+
+def relationship(S_skull, S_face, subjects, permutations: int = 999, seed: int = 0,
+                 resamples: int = 999) -> dict:
+    """Everything ``relationship.json`` holds for two similarity matrices (same row order)."""
+    A = np.asarray(S_skull, dtype=np.float64)
+    B = np.asarray(S_face, dtype=np.float64)
+    iu, _ = pair_index(subjects)
+    m = mantel(A, B, subjects, permutations, seed)
+    ms = mantel(A, B, subjects, permutations, seed, method="spearman")
+    boot = bootstrap(A, B, subjects, resamples, seed=seed)
+    return {
+        "pearson": pearson(A, B, subjects),
+        "spearman": spearman(A, B, subjects),
+        "mantel_r": m["r"], "mantel_p": m["p"], "permutations": m["permutations"],
+        "mantel_alternative": m["alternative"],
+        "mantel_spearman_r": ms["r"], "mantel_spearman_p": ms["p"],
+        "bootstrap_low": boot["low"], "bootstrap_high": boot["high"],
+        "bootstrap_level": boot["level"], "bootstrap_resamples": boot["resamples"],
+        "pairs": int(len(iu)), "subjects": int(len(set(subjects))), "rows": int(len(A)),
+        "seed": int(seed),
+        "note": "between-subject pairs only; Mantel permutes subjects, one-sided (greater); "
+                "bootstrap percentile interval of the Pearson r, resampling subjects",
+    }
