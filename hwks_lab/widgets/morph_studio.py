@@ -144,8 +144,10 @@ class MorphStudio(W.VBox):
         self.cache = cache
         self.correspondence = correspondence
         self._size = (width, height)
-        self.subject_a = W.Dropdown(options=labels, value=subject_a or labels[0], description="S1")
-        self.subject_b = W.Dropdown(options=labels, value=subject_b or labels[1], description="S2")
+        self.subject_a = W.Dropdown(options=labels, value=self._label(subject_a or labels[0]),
+                                    description="S1")
+        self.subject_b = W.Dropdown(options=labels, value=self._label(subject_b or labels[1]),
+                                    description="S2")
         mods = self.manifest.modalities
         self.modality = W.ToggleButtons(options=mods, value=modality if modality in mods else mods[0],
                                         description="modality")
@@ -169,6 +171,16 @@ class MorphStudio(W.VBox):
         self.add_class("hwks-morph-studio")
         if autorun:
             self.generate()
+
+    def _label(self, name: str) -> str:
+        """The manifest label of ``name``: itself, or a subject's first row ("S01/neutral")."""
+        labels = list(self.manifest.labels)
+        if name in labels:
+            return name
+        rows = [lab for lab, s in zip(labels, self.manifest.subjects) if s == name]
+        if not rows:
+            raise ValueError(f"no subject {name!r} in {self.manifest.path}; rows: {', '.join(labels)}")
+        return rows[0]
 
     def _mesh(self, label):
         from ..mesh import load_mesh
