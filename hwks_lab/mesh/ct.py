@@ -1,0 +1,409 @@
+"""CT volume to skull and skin (face) surfaces, as the paper's database was built.
+
+Steps of :func:`ct_to_meshes`:
+
+1. read the volume (:func:`read_volume`): NRRD (``.nrrd``, or a detached ``.nhdr`` header
+   whose data are one file, a numbered series ``data file: name.%d first last step`` or a
+   ``LIST``), MetaImage (``.mhd`` + raw), a headerless raw file given its shape and type,
+   or a folder holding a DICOM series (through pydicom; slices sorted along their normal,
+   rescale slope and intercept applied). Arrays are indexed ``[x, y, z]`` (z: slices) and
+   come with the voxel spacing in mm;
+2. marching cubes (scikit-image) at the bone threshold (skull) and the skin threshold (face),
+   with the voxel spacing, so that coordinates are in mm;
+3. for the face, optionally only the front part (``face_crop="front"``): the vertices in
+   front of the middle of the skin's extent along the front direction (given, or found as
+   the in-plane direction where the skin stands out farthest beyond the bone: the face);
+4. clean-up (:func:`hwks_lab.mesh.clean`), keeping the largest component;
+5. quadric decimation to the requested number of faces (open3d), and clean-up again.
+
+The results are ``skull.ply``, ``face.ply`` and ``ct_report.json`` in the output folder.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .._atomic import write_text
+from ..errors import HwksError
+
+NRRD_TYPES = {
+    "signed char": "i1", "int8": "i1", "int8_t": "i1", "uchar": "u1", "unsigned char": "u1",
+    "uint8": "u1", "uint8_t": "u1", "short": "i2", "short int": "i2", "signed short": "i2",
+    "signed short int": "i2", "int16": "i2", "int16_t": "i2", "ushort": "u2",
+    "unsigned short": "u2", "unsigned short int": "u2", "uint16": "u2", "uint16_t": "u2",
+    "int": "i4", "signed int": "i4", "int32": "i4", "int32_t": "i4", "uint": "u4",
+    "unsigned int": "u4", "uint32": "u4", "uint32_t": "u4", "float": "f4", "double": "f8",
+}
+META_TYPES = {"MET_CHAR": "i1", "MET_UCHAR": "u1", "MET_SHORT": "i2", "MET_USHORT": "u2",
+              "MET_INT": "i4", "MET_UINT": "u4", "MET_FLOAT": "f4", "MET_DOUBLE": "f8"}
+FRONTS = ("auto", "+x", "-x", "+y", "-y", "+z", "-z")
+
+
+class VolumeError(HwksError, ValueError):
+    """A CT volume that cannot be read or used."""
+
+    def __init__(self, source, problem: str):
+        self.source = str(source)
+        super().__init__(f"{source}: {problem}")
+
+
+@dataclass
+class Volume:
+    """A scalar volume indexed ``[x, y, z]`` with its voxel spacing (mm)."""
+
+    data: np.ndarray
+    spacing: tuple
+    source: str = ""
+    kind: str = ""
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple:
+        return tuple(int(s) for s in self.data.shape)
+
+
+def make_readable(*paths) -> None:
+    """Give files written through temporary files (mode 0600) the usual mode (0666 - umask)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    for p in paths:
+        os.chmod(p, 0o666 & ~mask)
+
+
+# ---------------------------------------------------------------------------------------
+# reading
+# ---------------------------------------------------------------------------------------
+def read_volume(path, *, shape=None, dtype=None, spacing=None, byte_order: str = "little") -> Volume:
+    """Read a CT volume: NRRD / NHDR, MetaImage, headerless raw (``shape`` and ``dtype``
+    given), or a folder with a DICOM series. ``spacing`` overrides the file's."""
+    path = Path(path)
+    if not path.exists():
+        raise VolumeError(path, "no such file or folder")
+    if path.is_dir():
+        vol = _read_dicom_series(path)
+    else:
+        if path.stat().st_size == 0:
+            raise VolumeError(path, "the file is empty")
+        ext = path.suffix.lower()
+        if ext in (".nrrd", ".nhdr"):
+            vol = _read_nrrd(path)
+        elif ext == ".mhd":
+            vol = _read_mhd(path)
+        elif shape is not None:
+            vol = _read_headerless(path, shape, dtype or "int16", byte_order)
+        elif ext == ".dcm" or _is_dicom(path):
+            raise VolumeError(path, "a single DICOM file: give the folder that holds the series")
+        else:
+            raise VolumeError(path, "not a volume: expected .nrrd, .nhdr, .mhd, a DICOM series "
+                                    "folder, or a raw file with its shape and type")
+    if spacing is not None:
+        vol.spacing = _check_spacing(path, spacing)
+    if vol.data.ndim != 3 or min(vol.data.shape) < 2:
+        raise VolumeError(path, f"not a 3D volume (shape {vol.data.shape}); need at least 2 "
+                                "voxels along each of 3 axes")
+    return vol
+
+
+def _check_spacing(path, spacing) -> tuple:
+    s = tuple(float(x) for x in np.ravel(spacing))
+    if len(s) != 3 or not all(np.isfinite(s)) or min(s) <= 0:
+        raise VolumeError(path, f"voxel spacing must be 3 positive numbers, got {spacing}")
+    return s
+
+
+def _np_dtype(code: str, endian: str):
+    return np.dtype(("<" if endian == "little" else ">") + code if code not in ("i1", "u1") else code)
+
+
+def _read_nrrd(path: Path) -> Volume:
+    import nrrd
+
+    try:
+        header = nrrd.read_header(str(path))
+    except Exception as exc:  # noqa: BLE001 - pynrrd raises several kinds
+        raise VolumeError(path, f"not a readable NRRD header ({exc})") from None
+    sizes = [int(s) for s in header.get("sizes", [])]
+    if len(sizes) != 3:
+        raise VolumeError(path, f"expected a 3D NRRD volume, the header says sizes {sizes}")
+    spacing = _nrrd_spacing(header)
+    datafile = header.get("data file") or header.get("datafile")
+    series = _nrrd_series(path, datafile) if datafile else None
+    if series is None:
+        try:
+            data, header = nrrd.read(str(path), index_order="F")
+        except Exception as exc:  # noqa: BLE001
+            raise VolumeError(path, f"cannot read the NRRD data ({exc})") from None
+    else:
+        if header.get("encoding", "raw") != "raw":
+            raise VolumeError(path, "a multi-file NRRD series must use raw encoding")
+        code = NRRD_TYPES.get(str(header.get("type", "")).lower())
+        if code is None:
+            raise VolumeError(path, f"unsupported NRRD type {header.get('type')!r}")
+        dt = _np_dtype(code, header.get("endian", "little"))
+        chunks = []
+        for f in series:
+            if not f.exists():
+                raise VolumeError(path, f"data file {f.name} of the series is missing")
+            chunks.append(np.fromfile(f, dtype=dt))
+        flat = np.concatenate(chunks)
+        if flat.size != np.prod(sizes):
+            raise VolumeError(path, f"the data files hold {flat.size} values, the header "
+                                    f"announces {sizes} = {int(np.prod(sizes))}")
+        data = flat.reshape(sizes, order="F")
+    return Volume(np.asarray(data), spacing, str(path), "nrrd",
+                  {"space": header.get("space"), "type": header.get("type")})
+
+
+def _nrrd_spacing(header) -> tuple:
+    if "spacings" in header:
+        s = [float(x) for x in header["spacings"]]
+        return tuple(x if np.isfinite(x) and x > 0 else 1.0 for x in s)
+    if header.get("space directions") is not None:
+        dirs = np.asarray(header["space directions"], dtype=float)
+        return tuple(float(np.linalg.norm(r)) if np.isfinite(r).all() else 1.0 for r in dirs)
+    return (1.0, 1.0, 1.0)
+
+
+def _nrrd_series(path: Path, datafile: str):
+    """Files of a multi-file NRRD ('name.%d first last step' or LIST); None for one file."""
+    datafile = str(datafile).strip()
+    if datafile.upper().startswith("LIST"):
+        names = []
+        with open(path, "rb") as fh:
+            lines = fh.read().decode("latin-1").splitlines()
+        for i, ln in enumerate(lines):
+            if ln.lower().replace(" ", "").startswith(("datafile:list", "data_file:list")):
+                names = [x.strip() for x in lines[i + 1:] if x.strip()]
+                break
+        return [path.parent / n for n in names]
+    m = re.match(r"^(\S*%\d*d\S*)\s+(-?\d+)\s+(-?\d+)\s+(-?\d+)(\s+\d+)?$", datafile)
+    if not m:
+        return None
+    fmt, first, last, step = m.group(1), int(m.group(2)), int(m.group(3)), int(m.group(4))
+    if step == 0:
+        raise VolumeError(path, "data file series with step 0")
+    return [path.parent / (fmt % i) for i in range(first, last + (1 if step > 0 else -1), step)]
+
+
+def _read_mhd(path: Path) -> Volume:
+    fields = {}
+    for ln in path.read_text(errors="replace").splitlines():
+        if "=" in ln:
+            k, v = ln.split("=", 1)
+            fields[k.strip()] = v.strip()
+    try:
+        sizes = [int(x) for x in fields["DimSize"].split()]
+        code = META_TYPES[fields["ElementType"]]
+        datafile = fields["ElementDataFile"]
+    except KeyError as exc:
+        raise VolumeError(path, f"not a MetaImage header (missing or unknown {exc})") from None
+    if fields.get("CompressedData", "False").lower() == "true":
+        raise VolumeError(path, "compressed MetaImage data is not supported")
+    spacing = [float(x) for x in fields.get("ElementSpacing", fields.get("ElementSize", "1 1 1")).split()]
+    msb = fields.get("BinaryDataByteOrderMSB", fields.get("ElementByteOrderMSB", "False")).lower() == "true"
+    raw = path.parent / datafile
+    if not raw.exists():
+        raise VolumeError(path, f"its data file {datafile} is missing")
+    flat = np.fromfile(raw, dtype=_np_dtype(code, "big" if msb else "little"))
+    if flat.size != np.prod(sizes):
+        raise VolumeError(path, f"{datafile} holds {flat.size} values, the header announces "
+                                f"{sizes}")
+    data = flat.reshape(sizes, order="F")
+    return Volume(data, _check_spacing(path, spacing[:3]), str(path), "metaimage")
+
+
+def _read_headerless(path: Path, shape, dtype, byte_order) -> Volume:
+    shape = tuple(int(s) for s in shape)
+    dt = np.dtype(dtype).newbyteorder("<" if byte_order == "little" else ">")
+    n = int(np.prod(shape))
+    size = path.stat().st_size
+    if size < n * dt.itemsize:
+        raise VolumeError(path, f"{size} bytes, too few for shape {shape} of {np.dtype(dtype).name} "
+                                f"({n * dt.itemsize} bytes)")
+    # skip a leading header, if any: the data are the file's last bytes
+    flat = np.fromfile(path, dtype=dt, offset=size - n * dt.itemsize)
+    return Volume(flat.reshape(shape, order="F"), (1.0, 1.0, 1.0), str(path), "raw")
+
+
+def _is_dicom(path: Path) -> bool:
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(132)
+    except OSError:
+        return False
+    return len(head) == 132 and head[128:132] == b"DICM"
+
+
+def _read_dicom_series(folder: Path) -> Volume:
+    import pydicom
+
+    slices = []
+    for f in sorted(p for p in folder.iterdir() if p.is_file()):
+        try:
+            ds = pydicom.dcmread(str(f), force=False)
+        except Exception:  # noqa: BLE001 - not a DICOM file: skip it
+            continue
+        if "PixelData" in ds:
+            slices.append(ds)
+    if not slices:
+        raise VolumeError(folder, "a folder without DICOM image files (not a volume)")
+    if len(slices) < 2:
+        raise VolumeError(folder, "a single DICOM slice is not a volume")
+    shapes = {(int(s.Rows), int(s.Columns)) for s in slices}
+    if len(shapes) > 1:
+        raise VolumeError(folder, f"slices of different sizes {sorted(shapes)}: not one series")
+    orient = np.asarray(getattr(slices[0], "ImageOrientationPatient", [1, 0, 0, 0, 1, 0]), float)
+    normal = np.cross(orient[:3], orient[3:])
+    if all(hasattr(s, "ImagePositionPatient") for s in slices):
+        pos = np.array([float(np.dot(normal, np.asarray(s.ImagePositionPatient, float))) for s in slices])
+    else:
+        pos = np.array([float(getattr(s, "InstanceNumber", i)) for i, s in enumerate(slices)])
+    order = np.argsort(pos, kind="stable")
+    slices = [slices[i] for i in order]
+    pos = pos[order]
+    gaps = np.diff(pos)
+    if np.any(np.abs(gaps) < 1e-6):
+        raise VolumeError(folder, "several slices at the same position: more than one series?")
+    dz = float(np.median(gaps)) if all(hasattr(s, "ImagePositionPatient") for s in slices) \
+        else float(getattr(slices[0], "SliceThickness", 1.0) or 1.0)
+    ps = [float(x) for x in getattr(slices[0], "PixelSpacing", [1.0, 1.0])]
+    planes = []
+    for s in slices:
+        a = s.pixel_array.astype(np.float32)
+        slope = float(getattr(s, "RescaleSlope", 1) or 1)
+        icpt = float(getattr(s, "RescaleIntercept", 0) or 0)
+        planes.append(a * slope + icpt)
+    data = np.stack(planes, axis=-1).transpose(1, 0, 2)   # (rows=y, cols=x, z) -> (x, y, z)
+    # PixelSpacing is (row spacing = along y, column spacing = along x)
+    return Volume(data, (ps[1], ps[0], abs(dz)), str(folder), "dicom",
+                  {"slices": len(slices), "modality": str(getattr(slices[0], "Modality", ""))})
+
+
+# ---------------------------------------------------------------------------------------
+# surfaces
+# ---------------------------------------------------------------------------------------
+def _direction(front: str) -> np.ndarray:
+    axis = "xyz".index(front[1])
+    d = np.zeros(3)
+    d[axis] = 1.0 if front[0] == "+" else -1.0
+    return d
+
+
+def find_front(volume: Volume, skin_iso: float) -> str:
+    """The in-plane direction (``+x``, ``-x``, ``+y`` or ``-y``; slices along z) of the face.
+
+    Air enclosed by the skin (nasal cavity, sinuses, mouth, airway) lies in front of the
+    head's centre: the direction is the axis and sign of the largest offset (mm) of that
+    air's centroid from the centroid of the head (everything inside the skin)."""
+    from scipy.ndimage import binary_fill_holes
+
+    skin = volume.data > skin_iso
+    inside = np.stack([binary_fill_holes(skin[:, :, k]) for k in range(skin.shape[2])], axis=2)
+    air = inside & ~skin
+    if air.sum() == 0 or inside.sum() == 0:
+        raise VolumeError(volume.source, "cannot find the front (no air inside the skin): "
+                                         "give the front direction")
+    sp = np.asarray(volume.spacing[:2], dtype=float)
+    off = (np.argwhere(air)[:, :2].mean(0) - np.argwhere(inside)[:, :2].mean(0)) * sp
+    axis = int(np.argmax(np.abs(off)))
+    return f"{'+' if off[axis] > 0 else '-'}{'xy'[axis]}"
+
+
+def extract_surface(volume: Volume, iso: float, *, faces: int | None = 20000,
+                    crop_front: np.ndarray | None = None, name: str = "surface"):
+    """Marching cubes at ``iso``, optional front crop, clean-up (largest component),
+    decimation to about ``faces`` faces. Returns ``(Mesh, report dict)``."""
+    from skimage.measure import marching_cubes
+
+    from . import from_arrays
+
+    data = volume.data
+    lo, hi = float(np.min(data)), float(np.max(data))
+    if not lo < iso < hi:
+        raise VolumeError(volume.source, f"{name} threshold {iso:g} lies outside the volume's "
+                                         f"values [{lo:g}, {hi:g}]: nothing to extract")
+    t0 = time.perf_counter()
+    v, f, _, _ = marching_cubes(np.asarray(data, dtype=np.float32), level=float(iso),
+                                spacing=tuple(float(s) for s in volume.spacing),
+                                allow_degenerate=False)
+    rep = {"iso": float(iso), "marching_cubes": {"vertices": int(len(v)), "faces": int(len(f))}}
+    if crop_front is not None:
+        centre = 0.5 * (v.min(0) + v.max(0))
+        keep = (v - centre) @ crop_front > 0
+        f = f[keep[f].all(axis=1)]
+        rep["cropped_to_front"] = {"faces": int(len(f))}
+        if len(f) == 0:
+            raise VolumeError(volume.source, f"no {name} surface in front of the middle")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        mesh = from_arrays(v, f, name=name, source=volume.source)
+    rep["cleanup"] = mesh.report.as_dict()["actions"]
+    if faces and mesh.n_faces > faces:
+        import open3d as o3d
+
+        o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+        om = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(mesh.vertices)),
+                                       o3d.utility.Vector3iVector(mesh.faces.astype(np.int32)))
+        om = om.simplify_quadric_decimation(target_number_of_triangles=int(faces))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            mesh = from_arrays(np.asarray(om.vertices), np.asarray(om.triangles), name=name,
+                               source=volume.source)
+        rep["decimation_cleanup"] = mesh.report.as_dict()["actions"]
+    from .topology import topology_summary
+
+    topo = topology_summary(mesh.vertices, mesh.faces)
+    rep.update({k: topo[k] for k in ("vertices", "faces", "components", "boundary_loops",
+                                     "non_manifold_edges", "area", "bbox_min", "bbox_max")})
+    rep["requested_faces"] = int(faces) if faces else None
+    rep["seconds"] = round(time.perf_counter() - t0, 3)
+    return mesh, rep
+
+
+def ct_to_meshes(volume, out, *, bone_iso: float = 1150.0, skin_iso: float = 500.0,
+                 faces: int | None = 20000, face_crop: str | None = None, front: str = "auto",
+                 **read_kwargs) -> dict:
+    """Write ``skull.ply`` (bone) and ``face.ply`` (skin) from a CT volume, plus
+    ``ct_report.json``; returns the report. ``volume`` is a path or a :class:`Volume`.
+
+    The skull is the bone iso-surface as it is: outer and inner tables of the vault, skull
+    base, and whatever bone the scan holds (vertebrae, hyoid) that connects to it."""
+    from .io import write_ply
+
+    if face_crop not in (None, "none", "front"):
+        raise ValueError(f"face_crop must be 'front' or None, got {face_crop!r}")
+    if front not in FRONTS:
+        raise ValueError(f"front must be one of {', '.join(FRONTS)}, got {front!r}")
+    if not skin_iso < bone_iso:
+        raise ValueError(f"the skin threshold ({skin_iso:g}) must lie below the bone "
+                         f"threshold ({bone_iso:g})")
+    if faces is not None and faces < 100:
+        raise ValueError(f"faces must be at least 100, got {faces}")
+    vol = volume if isinstance(volume, Volume) else read_volume(volume, **read_kwargs)
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise VolumeError(out, "the output exists and is not a folder")
+    report = {"volume": vol.source, "kind": vol.kind, "shape": list(vol.shape),
+              "spacing_mm": [float(s) for s in vol.spacing],
+              "value_range": [float(np.min(vol.data)), float(np.max(vol.data))]}
+    skull, report["skull"] = extract_surface(vol, bone_iso, faces=faces, name="skull")
+    crop = None
+    if face_crop == "front":
+        fr = find_front(vol, skin_iso) if front == "auto" else front
+        report["front"] = {"direction": fr, "found": front == "auto"}
+        crop = _direction(fr)
+    face, report["face"] = extract_surface(vol, skin_iso, faces=faces, crop_front=crop, name="face")
+    write_ply(out / "skull.ply", skull.vertices, skull.faces)
+    write_ply(out / "face.ply", face.vertices, face.faces)
+    report["files"] = ["skull.ply", "face.ply", "ct_report.json"]
+    write_text(out / "ct_report.json", json.dumps(report, indent=1) + "\n")
+    make_readable(*(out / f for f in report["files"]))
+    return report
