@@ -1,0 +1,21 @@
+"""Craniofacial cohort studies: sample cohorts (and, in other modules, the study runner).
+
+Names are imported lazily, so that importing the package stays cheap.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_LAZY = {
+    "make_cohort": "samples",
+    "write_samples": "samples",
+    "relationship_rho": "samples",
+    "rms_distances": "samples",
+}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

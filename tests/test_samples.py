@@ -1,0 +1,195 @@
+"""The sample cohort generator: determinism, the committed data_samples, topology, and the
+truths the generator promises (relationship strength, groups, expressions)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hwks_lab.errors import HwksError
+from hwks_lab.mesh import load_mesh, read_raw, topology_summary
+from hwks_lab.studies.samples import (make_cohort, relationship_rho, rms_distances,
+                                      write_samples)
+
+ROOT = Path(__file__).resolve().parents[1]
+COMMITTED = ROOT / "data_samples"
+
+
+def _files(folder: Path) -> dict:
+    return {p.relative_to(folder).as_posix(): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def default_samples(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("gen") / "data_samples"
+    write_samples(out)
+    return out
+
+
+def _rows(folder: Path) -> list[dict]:
+    with open(folder / "manifest.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_same_seed_same_bytes(default_samples, tmp_path):
+    again = tmp_path / "data_samples"
+    write_samples(again)
+    assert _files(again) == _files(default_samples)
+    other = tmp_path / "other" / "data_samples"
+    write_samples(other, seed=1)
+    a, b = _files(other), _files(default_samples)
+    assert a.keys() == b.keys()
+    assert a["skulls/S01.ply"] != b["skulls/S01.ply"]
+
+
+def test_committed_data_samples_is_what_the_generator_writes(default_samples):
+    if not (COMMITTED / "cohort.json").exists():
+        pytest.fail("data_samples/ is missing: run `hwks-lab samples --out data_samples`")
+    committed, fresh = _files(COMMITTED), _files(default_samples)
+    assert sorted(committed) == sorted(fresh)
+    changed = [k for k in fresh if committed[k] != fresh[k]]
+    assert not changed, f"data_samples differs from the generator's output in {changed}"
+    assert sum(len(b) for b in committed.values()) < 4_000_000
+
+
+def test_manifest_contract(default_samples):
+    rows = _rows(default_samples)
+    assert list(rows[0]) == ["subject", "group", "skull", "face", "expression"]
+    subjects = {r["subject"] for r in rows}
+    assert len(subjects) >= 8
+    assert {r["group"] for r in rows} == {"F", "M"}
+    expr = [r for r in rows if r["expression"] != "neutral"]
+    assert {r["expression"] for r in expr} == {"smile", "jaw_open"}
+    assert all(sum(1 for r in rows if r["subject"] == s and r["expression"] == "neutral") == 1
+               for s in subjects)
+    for r in rows:
+        assert (default_samples / r["skull"]).is_file() and (default_samples / r["face"]).is_file()
+    meta = json.loads((default_samples / "cohort.json").read_text())
+    assert meta["seed"] == 0 and meta["relationship"] == "strong" and meta["rho"] == 0.9
+    assert meta["command"] == ("hwks-lab samples --out data_samples --subjects 8 --seed 0 "
+                               "--relationship strong")
+    assert "hwks-lab samples --out data_samples" in (default_samples / "README.md").read_text()
+
+
+def test_meshes_load_unchanged_with_shared_topology(default_samples):
+    rows = _rows(default_samples)
+    tri = {}
+    for r in rows:
+        for col in ("skull", "face"):
+            path = default_samples / r[col]
+            mesh = load_mesh(path)
+            assert not mesh.report.changed, f"{path}: {mesh.report}"
+            v, f, _ = read_raw(path)
+            np.testing.assert_array_equal(mesh.faces, f)
+            np.testing.assert_array_equal(mesh.vertices, v)
+            assert 2000 <= mesh.n_vertices <= 4000
+            if col in tri:
+                np.testing.assert_array_equal(tri[col], f)   # one topology per modality
+            tri[col] = f
+    skull = topology_summary(*read_raw(default_samples / rows[0]["skull"])[:2])
+    face = topology_summary(*read_raw(default_samples / rows[0]["face"])[:2])
+    assert skull["components"] == 1 and skull["boundary_loops"] >= 4
+    assert skull["non_manifold_edges"] == 0 and skull["euler_characteristic"] == 2 - skull["boundary_loops"]
+    assert face["components"] == 1 and face["boundary_loops"] >= 1
+    assert face["non_manifold_edges"] == 0 and face["euler_characteristic"] == 2 - face["boundary_loops"]
+    # the face lies in front of the skull's centre and covers its front
+    assert face["bbox_min"][2] > 0 and face["bbox_max"][2] > skull["bbox_max"][2]
+
+
+def _distance_correlation(relationship, seed, n=40):
+    c = make_cohort(n, seed, relationship, expression_subjects=0)
+    iu = np.triu_indices(n, 1)
+    return float(np.corrcoef(rms_distances(c.skulls)[iu], rms_distances(c.faces)[iu])[0, 1])
+
+
+def test_relationship_strength_knob():
+    strong = [_distance_correlation("strong", s) for s in range(3)]
+    none = [_distance_correlation("none", s) for s in range(3)]
+    half = [_distance_correlation(0.5, s) for s in range(3)]
+    assert min(strong) > 0.5, strong
+    assert abs(np.mean(none)) < 0.15 and max(abs(x) for x in none) < 0.25, none
+    assert np.mean(none) < np.mean(half) < np.mean(strong), (none, half, strong)
+
+
+def test_face_coefficients_follow_rho():
+    c = make_cohort(400, 3, 0.6, expression_subjects=0)
+    r = [np.corrcoef(c.skull_coefficients[:, k], c.face_coefficients[:, k])[0, 1]
+         for k in range(c.skull_coefficients.shape[1])]
+    assert abs(np.mean(r) - 0.6) < 0.06
+    c0 = make_cohort(400, 3, "none", expression_subjects=0)
+    r0 = [np.corrcoef(c0.skull_coefficients[:, k], c0.face_coefficients[:, k])[0, 1]
+          for k in range(c0.skull_coefficients.shape[1])]
+    assert abs(np.mean(r0)) < 0.06
+
+
+def test_group_effect():
+    c = make_cohort(60, 4, "strong", expression_subjects=0)
+    g = np.array(c.groups)
+    assert (g == "M").sum() == (g == "F").sum() == 30
+    size = np.linalg.norm(c.skulls, axis=2).mean(axis=1)
+    face_size = np.linalg.norm(c.faces, axis=2).mean(axis=1)
+    assert size[g == "M"].mean() > size[g == "F"].mean() + 1.0      # mm
+    assert face_size[g == "M"].mean() > face_size[g == "F"].mean()
+
+
+def test_expressions_are_local_and_near_isometric():
+    c = make_cohort(8, 0, "strong")
+    neutral = c.faces[0]
+    e = np.unique(np.sort(np.concatenate([c.face_faces[:, [0, 1]], c.face_faces[:, [1, 2]],
+                                          c.face_faces[:, [2, 0]]]), axis=1), axis=0)
+    length = np.linalg.norm(neutral[e[:, 0]] - neutral[e[:, 1]], axis=1)
+    upper = neutral[:, 1] > 20.0        # forehead, above the eyes
+    for name in ("smile", "jaw_open"):
+        v = c.expressions[(0, name)]
+        moved = np.linalg.norm(v - neutral, axis=1)
+        assert moved.max() > 4.0, name                       # it is an expression
+        assert moved[upper].max() < 0.5, name                # around the mouth only
+        # near-isometric: most edges keep their length; the jaw stretches the cheeks some
+        strain = np.abs(np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1) / length - 1)
+        assert np.median(strain) < 0.01 and np.percentile(strain, 90) < 0.15, name
+        area = [np.linalg.norm(np.cross(x[c.face_faces[:, 1]] - x[c.face_faces[:, 0]],
+                                                    x[c.face_faces[:, 2]] - x[c.face_faces[:, 0]]),
+                                           axis=1).sum() for x in (neutral, v)]
+        assert abs(area[1] / area[0] - 1) < 0.1, name
+
+
+def test_refuses_foreign_folder_and_cleans_its_own(tmp_path):
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("keep me")
+    with pytest.raises(HwksError, match="not written by the sample generator"):
+        write_samples(foreign, subjects=3)
+    write_samples(foreign, subjects=3, force=True)
+    assert (foreign / "notes.txt").read_text() == "keep me"
+
+    out = tmp_path / "cohort"
+    write_samples(out, subjects=10, expression_subjects=1)
+    assert (out / "skulls" / "S10.ply").exists()
+    write_samples(out, subjects=8, expression_subjects=1)   # its own folder: rewritten
+    assert not (out / "skulls" / "S10.ply").exists()
+    assert len(_rows(out)) == 8 + 2
+
+
+def test_relationship_parsing():
+    assert relationship_rho("strong") == 0.9
+    assert relationship_rho("none") == 0.0
+    assert relationship_rho("0.3") == 0.3
+    for bad in ("weak", "1.5", -0.1):
+        with pytest.raises(ValueError):
+            relationship_rho(bad)
+
+
+def test_cli_samples(tmp_path, capsys):
+    from hwks_lab.cli import main
+
+    assert main(["samples", "--out", str(tmp_path / "c"), "--subjects", "4", "--seed", "2",
+                 "--relationship", "0.5"]) == 0
+    meta = json.loads((tmp_path / "c" / "cohort.json").read_text())
+    assert meta["rho"] == 0.5 and meta["subjects"] == 4 and meta["seed"] == 2
+    assert main(["samples", "--out", str(tmp_path / "d"), "--relationship", "lots"]) == 2
+    assert "relationship" in capsys.readouterr().err
