@@ -22,6 +22,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.linalg.blas import dgemm as _dgemm
 
 from ..errors import SpectrumError
 from .factor import factorize
@@ -39,17 +40,25 @@ def default_shift(W: sp.spmatrix, M: np.ndarray) -> float:
     return -1e-3 * 4.0 * np.pi / float(np.sum(M))
 
 
-def relative_residuals(W, M, evals, evecs) -> np.ndarray:
+def relative_residuals(W, M, evals, evecs, *, chunk: int = 64) -> np.ndarray:
     """``|W phi - lambda M phi| / (max(|lambda|, lambda_ref) |M phi|)`` per eigenpair.
 
     ``lambda_ref`` is the smallest eigenvalue above the zero tolerance, so that zero
     eigenvalues (one per component) are measured on the scale of the first non-zero one.
+    Computed ``chunk`` eigenvectors at a time, so that it needs no (n, k) temporaries.
     """
-    Mphi = M[:, None] * evecs
-    R = W @ evecs - Mphi * evals[None, :]
+    evals = np.asarray(evals, dtype=np.float64)
     pos = evals[evals > zero_tolerance(evals)]
-    ref = pos[0] if len(pos) else 1.0
-    return np.linalg.norm(R, axis=0) / (np.maximum(np.abs(evals), ref) * np.linalg.norm(Mphi, axis=0))
+    ref = pos.min() if len(pos) else 1.0
+    out = np.empty(len(evals))
+    for c in range(0, len(evals), chunk):
+        X = evecs[:, c:c + chunk]
+        Mphi = M[:, None] * X
+        R = W @ X
+        R -= Mphi * evals[None, c:c + chunk]
+        out[c:c + chunk] = np.linalg.norm(R, axis=0) / (
+            np.maximum(np.abs(evals[c:c + chunk]), ref) * np.linalg.norm(Mphi, axis=0))
+    return out
 
 
 def zero_tolerance(evals: np.ndarray) -> float:
@@ -57,21 +66,30 @@ def zero_tolerance(evals: np.ndarray) -> float:
     return 1e-8 * max(float(np.max(np.abs(evals))), 1e-300)
 
 
-def fix_signs(evecs: np.ndarray, M: np.ndarray) -> np.ndarray:
+def fix_signs(evecs: np.ndarray, M: np.ndarray, *, inplace: bool = False) -> np.ndarray:
     """Deterministic signs that do not depend on vertex order or rigid motion.
 
     Each eigenvector gets the sign that makes its third moment ``sum_i M_i phi_i^3`` positive;
     where that moment vanishes (symmetric eigenfunctions), the entry of largest magnitude is
-    made positive.
+    made positive. ``inplace=True`` flips the columns of ``evecs`` itself.
     """
-    third = (M[:, None] * evecs**3).sum(axis=0)
-    scale = (M[:, None] * np.abs(evecs) ** 3).sum(axis=0)
+    k = evecs.shape[1]
+    third = np.empty(k)
+    scale = np.empty(k)
+    for c in range(0, k, 64):  # no (n, k) temporaries
+        X = evecs[:, c:c + 64]
+        X2 = X * X
+        third[c:c + 64] = M @ (X2 * X)
+        scale[c:c + 64] = M @ (X2 * np.abs(X))
     s = np.sign(third)
     weak = np.abs(third) <= 1e-6 * scale
     if weak.any():
         idx = np.argmax(np.abs(evecs[:, weak]), axis=0)
         s[weak] = np.sign(evecs[idx, np.flatnonzero(weak)])
     s[s == 0] = 1.0
+    if inplace:
+        evecs *= s[None, :]
+        return evecs
     return evecs * s[None, :]
 
 
@@ -89,88 +107,193 @@ def solve_eigsh(W, M, k, sigma=None):
     return evals[order], evecs[:, order], {"solver": "eigsh", "sigma": sigma}
 
 
-def solve_lanczos(W, M, k, *, sigma=None, block=8, tol=1e-11, max_basis=None,
+def solve_lanczos(W, M, k, *, sigma=None, block=8, tol=None, max_basis=None,
                   factor="auto", seed=0, progress=None, target_residual=1e-9):
     """Block shift-invert Lanczos with full reorthogonalisation (see module docstring).
 
-    ``tol`` bounds each Ritz residual of the shift-invert operator relative to its Ritz
-    value; once all k pass, the eigenpairs are checked against ``W phi = lambda M phi``
-    (:func:`relative_residuals`) and the basis keeps growing until they are below
-    ``target_residual``. ``max_basis`` caps the basis (default ``max(4k, k + 40 block)``, at most n).
+    Stops when every one of the k eigenpairs has a relative residual
+    ``|W phi - lambda M phi| / (max(|lambda|, lambda_1) |M phi|)`` (:func:`relative_residuals`)
+    below ``target_residual``. During the iteration these residuals are estimated without
+    forming a Ritz vector (the Lanczos relation gives them from the next block: see
+    ``_estimated_residuals``); ``tol``, if given, is the bound those estimates must reach
+    before the exact check (default ``target_residual / 2``). ``max_basis`` caps the basis
+    (default ``max(4k, k + 40 block)``, at most n); the basis is stored in chunks allocated
+    as it grows, so memory follows the basis actually needed (about 3k vectors), not the cap.
+
+    Speed (PERF-NOTES): the time goes into the full reorthogonalisation, a pass of two
+    matrix products over the whole basis per block. They are called as BLAS ``dgemm`` on the
+    Fortran-ordered chunks with the transpose flag and an in-place update, which numpy's
+    ``V.T @ Y`` does not do (it was 1.5x slower here, 8 vs 13 GFlop/s on one core).
     """
     n = W.shape[0]
     sigma = default_shift(W, M) if sigma is None else sigma
     t0 = time.perf_counter()
-    solve, backend = factorize((W - sigma * sp.diags(M)).tocsc(), factor)
+    shifted = (W - sigma * sp.diags(M)).tocsc()
+    solve, backend = factorize(shifted, factor)
     t_factor = time.perf_counter() - t0
     d = np.sqrt(M)
-    b = block
+    b = int(block)
     m_max = max_basis or max(4 * k, k + 40 * b)
     m_max = min(m_max, n - b)
     m_max -= m_max % b
     if m_max <= k:
         raise SpectrumError(f"the mesh ({n} vertices) is too small for a Krylov basis of {k} + vectors; "
                             "use solver='dense'")
-    V = np.empty((n, m_max + b), order="F")
+    basis = _ChunkedBasis(n, b, m_max + b)
     T = np.zeros((m_max + b, m_max + b))
     rng = np.random.default_rng(seed)
     X = rng.standard_normal((n, b)) * d[:, None]  # smooth-ish start in the psi space
-    V[:, :b], _ = np.linalg.qr(X)
+    basis.set_block(0, sla.qr(X, mode="economic", check_finite=False)[0])
+    gate = 0.5 * target_residual if tol is None else tol
+    mean_mass = float(np.mean(M))
     j = 0
-    check_from = k + 2 * b
-    next_check = max(check_from, int(2.4 * k) // b * b)
+    next_check = max(k + 2 * b, int(2.2 * k) // b * b)  # it converges near 2.8k
+    history = []  # (basis size, largest estimated residual) at each check
     converged = False
-    n_solves = 0
+    n_solves = n_checks = 0
+    max_est = np.inf
     while True:
-        Vj = V[:, j:j + b]
+        Vj = basis.block(j)
         Y = np.asfortranarray(d[:, None] * solve(d[:, None] * Vj))  # (n, b) = Op Vj
         n_solves += 1
-        # local block Lanczos recurrence, then one full reorthogonalisation pass: the
-        # recurrence removes most of the projection at the cost of two blocks, so one
-        # BLAS-3 pass over the whole basis is enough (instead of two).
-        lo = max(0, j - b)
-        H = V[:, lo:j + b].T @ Y  # (<=2b, b)
-        Y -= V[:, lo:j + b] @ H
-        T[lo:j + b, j:j + b] += H
-        basis = V[:, :j + b]
-        H = basis.T @ Y  # (j+b, b)
-        Y -= basis @ H
-        T[:j + b, j:j + b] += H
-        Q, R = np.linalg.qr(Y)
-        V[:, j + b:j + 2 * b] = Q
+        # the block Lanczos recurrence (previous and current block), then one full
+        # reorthogonalisation pass over the whole basis: the recurrence removes most of the
+        # projection, so one BLAS-3 pass is enough (instead of two).
+        for lo in (j - b, j):
+            if lo >= 0:
+                T[lo:lo + b, j:j + b] += _project_out(basis.block(lo), Y)
+        for c0, Vc in basis.chunks(j + b):
+            T[c0:c0 + Vc.shape[1], j:j + b] += _project_out(Vc, Y)
+        Q, R = sla.qr(Y, mode="economic", overwrite_a=True, check_finite=False)
+        basis.set_block(j + b, Q)
         T[j + b:j + 2 * b, j:j + b] = R
         j += b
         if progress is not None:
             progress(j, m_max)
         if j >= next_check or j >= m_max:
-            Tj = T[:j, :j]
-            Ts = 0.5 * (Tj + Tj.T)
-            theta, S = sla.eigh(Ts, subset_by_index=[j - k, j - 1])  # the k largest
-            Rlast = T[j:j + b, j - b:j]
-            res = np.linalg.norm(Rlast @ S[j - b:j, :], axis=0)
-            bad = res > tol * theta
-            if not bad.any():
-                psi = V[:, :j] @ S  # (n, k)
-                phi = psi / d[:, None]
-                evals = sigma + 1.0 / theta
+            n_checks += 1
+            Ts = T[:j, :j]
+            Ts = 0.5 * (Ts + Ts.T)
+            # all eigenpairs, keeping the k largest: LAPACK's divide and conquer is faster
+            # here than its subset driver (0.12 s against 0.16 s at 880 x 880)
+            theta, S = sla.eigh(Ts, driver="evd", check_finite=False)
+            theta, S = theta[j - k:], S[:, j - k:]
+            evals = sigma + 1.0 / theta
+            est = _estimated_residuals(shifted, d, basis.block(j), T[j:j + b, j - b:j],
+                                       S[j - b:j, :], theta, evals, mean_mass)
+            max_est = float(est.max())
+            history.append((j, max_est))
+            if max_est <= gate:
+                phi = basis.combine(j, S)  # (n, k) Ritz vectors psi ...
+                phi /= d[:, None]  # ... -> phi = D^-1 psi, in place
                 true_res = relative_residuals(W, M, evals, phi)
                 if true_res.max() <= target_residual:
                     converged = True
                     break
-                tol = tol * max(0.01, target_residual / true_res.max())
-                bad = true_res > target_residual
+                del phi
+                gate *= max(0.01, target_residual / float(true_res.max()))
             if j >= m_max:
                 break
-            # grow by about the share that has not converged yet
-            next_check = j + max(4 * b, int(0.2 * k) // b * b)
+            next_check = j + _next_step(history, gate, b, k)
     if not converged:
         raise SpectrumError(
-            f"block Lanczos did not converge: {int(bad.sum())} of {k} eigenpairs above tolerance "
-            f"after a basis of {j} vectors; try solver='eigsh' or a larger max_basis")
+            f"block Lanczos did not converge: eigenpairs have estimated relative residuals up to "
+            f"{max_est:.2e} (target {target_residual:.0e}) after a basis of {j} vectors; try "
+            "solver='eigsh' or a larger max_basis")
     order = np.argsort(evals)
     info = {"solver": "lanczos", "sigma": sigma, "block": b, "basis": j, "solves": n_solves,
-            "factor": backend, "factor_seconds": t_factor}
+            "checks": n_checks, "factor": backend, "factor_seconds": t_factor,
+            "residuals": true_res[order]}
     return evals[order], phi[:, order], info
+
+
+def _project_out(V, Y):
+    """``H = V^T Y; Y -= V H`` in place (Y Fortran-ordered); returns H."""
+    H = _dgemm(1.0, V, Y, trans_a=1)
+    out = _dgemm(-1.0, V, H, 1.0, Y, overwrite_c=1)
+    if out is not Y:  # pragma: no cover - only if Y was not Fortran-contiguous
+        Y[...] = out
+    return H
+
+
+def _estimated_residuals(shifted, d, Q, R, S_last, theta, evals, mean_mass):
+    """Relative residuals of the Ritz pairs, from the Lanczos relation, without Ritz vectors.
+
+    ``Op V = V T + Q R E^T`` with ``Op = D (W - sigma M)^-1 D`` gives, for a Ritz pair
+    ``(theta, y = V s)``, ``W phi - lambda M phi = -(W - sigma M) D^-1 Q R s_last / theta``
+    (``phi = D^-1 y``, ``lambda = sigma + 1/theta``). Its norm comes from the b x b Gram
+    matrix of ``Z = (W - sigma M) D^-1 Q``; ``|M phi| = |D y|`` is taken as
+    ``sqrt(mean(M))`` (exact for a vector spread evenly), so this is an estimate: the exact
+    residuals are checked before the iteration stops.
+    """
+    Z = shifted @ (Q / d[:, None])  # (n, b)
+    G = Z.T @ Z  # (b, b)
+    C = R @ S_last  # (b, k)
+    norms = np.sqrt(np.maximum(np.einsum("ik,ij,jk->k", C, G, C), 0.0)) / np.abs(theta)
+    pos = evals[evals > zero_tolerance(evals)]
+    ref = pos.min() if len(pos) else 1.0
+    return norms / (np.maximum(np.abs(evals), ref) * np.sqrt(mean_mass))
+
+
+def _next_step(history, gate, b, k):
+    """How far to grow the basis before the next check.
+
+    The largest residual falls faster than geometrically with the basis size (about tenfold
+    per 24 vectors near the end, k = 300); extrapolating geometrically from the last two
+    checks overestimates the vectors still needed, so take three quarters of that, between
+    one block and a quarter of k. A check costs an eigendecomposition of the projected
+    matrix (about three blocks' worth of work at 20k vertices, a fraction of one at 200k).
+    """
+    first = max(2 * b, int(0.1 * k) // b * b)
+    if len(history) < 2:
+        return first
+    (j0, r0), (j1, r1) = history[-2], history[-1]
+    if not (0 < r1 < r0):
+        return first
+    slope = (np.log(r1) - np.log(r0)) / (j1 - j0)  # negative
+    need = (np.log(gate) - np.log(r1)) / slope
+    step = int(np.ceil(0.75 * need / b)) * b
+    return int(min(max(step, b), max(first, int(0.25 * k) // b * b)))
+
+
+class _ChunkedBasis:
+    """The Krylov basis as Fortran-ordered chunks of columns, allocated as the basis grows.
+
+    Preallocating the cap (4k vectors) would hold a third more memory than the basis that
+    converges (about 3k); growing one array would copy it. Chunks of ``chunk_blocks``
+    blocks keep both costs small, and a block never spans two chunks.
+    """
+
+    def __init__(self, n, b, cap, chunk_blocks=16):
+        self.n, self.b, self.cap = n, b, cap
+        self.width = b * chunk_blocks
+        self._chunks: list[np.ndarray] = []
+
+    def _locate(self, j):
+        c, off = divmod(j, self.width)
+        while len(self._chunks) <= c:
+            self._chunks.append(np.empty((self.n, self.width), order="F"))
+        return self._chunks[c], off
+
+    def block(self, j):
+        chunk, off = self._locate(j)
+        return chunk[:, off:off + self.b]
+
+    def set_block(self, j, Q):
+        chunk, off = self._locate(j)
+        chunk[:, off:off + self.b] = Q
+
+    def chunks(self, m):
+        """``(first column, (n, width) F-contiguous view)`` over the first ``m`` columns."""
+        for c0 in range(0, m, self.width):
+            yield c0, self._chunks[c0 // self.width][:, :min(self.width, m - c0)]
+
+    def combine(self, m, S):
+        """``V[:, :m] @ S`` as a new (n, S.shape[1]) Fortran array."""
+        out = np.zeros((self.n, S.shape[1]), order="F")
+        for c0, Vc in self.chunks(m):
+            out = _dgemm(1.0, Vc, S[c0:c0 + Vc.shape[1]], 1.0, out, overwrite_c=1)
+        return out
 
 
 def eigenpairs(W, M, k, *, solver="auto", sigma=None, threads=1, source=None, **solver_kwargs):
@@ -207,13 +330,20 @@ def eigenpairs(W, M, k, *, solver="auto", sigma=None, threads=1, source=None, **
         raise SpectrumError(f"{where}{exc}") from None
     except (RuntimeError, np.linalg.LinAlgError, spla.ArpackError) as exc:
         raise SpectrumError(f"{where}the {solver} eigensolve failed: {exc}") from exc
-    seconds = time.perf_counter() - t0
     if not (np.all(np.isfinite(evals)) and np.all(np.isfinite(evecs))):
         raise SpectrumError(f"{where}the {solver} eigensolve returned NaN or inf")
-    # M-normalise (Ritz vectors already are, up to rounding) and fix signs
+    # M-normalise (Ritz vectors already are, up to rounding) and fix signs, in place: the
+    # solvers return arrays of their own, and an (n, k) copy is 480 MB at 200k vertices
+    evecs = np.asarray(evecs, dtype=np.float64)
     norms = np.sqrt(np.einsum("i,ik,ik->k", M, evecs, evecs))
-    evecs = fix_signs(evecs / norms[None, :], M)
-    res = relative_residuals(W, M, evals, evecs)
+    evecs /= norms[None, :]
+    evecs = fix_signs(evecs, M, inplace=True)
+    # the relative residual does not change with the scale or sign of phi: reuse the
+    # solver's where it checked them (block Lanczos does, as its stopping test)
+    res = info.pop("residuals", None)
+    if res is None:
+        res = relative_residuals(W, M, evals, evecs)
+    seconds = time.perf_counter() - t0
     info = {**info, "seconds": seconds, "max_residual": float(res.max()), "threads": threads}
     if res.max() > 1e-8:
         warnings.warn(f"{where}eigenpairs have relative residuals up to {res.max():.2e}",

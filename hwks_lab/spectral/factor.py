@@ -45,6 +45,10 @@ def factorize(A: sp.spmatrix, backend: str = "auto") -> tuple[Callable[[np.ndarr
     have = available_backends()
     if backend == "auto":
         backend = have[0]
+        if backend == "superlu":
+            warnings.warn("no CHOLMOD found (neither scikit-sparse nor cholespy is installed): "
+                          "factorising with SciPy's SuperLU instead, which works but is slower; "
+                          "`pip install cholespy` for the fast path", RuntimeWarning, stacklevel=2)
     elif backend not in have:
         warnings.warn(f"factor backend {backend!r} is not installed; using {have[0]!r} instead",
                       RuntimeWarning, stacklevel=2)
