@@ -124,8 +124,9 @@ def read_manifest(path) -> Manifest:
     seen: dict[str, int] = {}
     for (line, r), s, e in zip(rows, subjects, expressions):
         if counts[s] > 1 and not e:
-            raise ManifestError(f"{path}, line {line}: subject {s} appears in {counts[s]} rows; "
-                                "each needs a distinct 'expression'")
+            lines = ", ".join(str(ln) for ln, rr in rows if rr["subject"] == s)
+            raise ManifestError(f"{path}, line {line}: subject {s} appears in {counts[s]} rows "
+                                f"(lines {lines}); each needs a distinct 'expression'")
         label = f"{s}/{e}" if counts[s] > 1 else s
         if label in seen:
             what = f"subject {s} with expression {e}" if counts[s] > 1 else f"subject {s}"
