@@ -138,6 +138,21 @@ def test_zero_eigenvalues_do_not_enter(torus_spec):
                                       descriptors.compute(torus_spec, name))
 
 
+def test_kernels_match_the_plain_product(torus_spec):
+    from hwks_lab.descriptors.kernels import nonzero_pairs, squared_matmul
+
+    evals, evecs = nonzero_pairs(torus_spec)
+    ref_evals, ref_evecs = torus_spec.nonzero()
+    np.testing.assert_array_equal(evecs, ref_evecs)
+    assert np.shares_memory(evecs, torus_spec.eigenvectors)  # a view, not a copy
+    odd = Spectrum(np.array([1.0, 0.0, 2.0]), np.eye(3), np.ones(3), 1e-8)  # not ascending
+    np.testing.assert_array_equal(nonzero_pairs(odd)[1], odd.nonzero()[1])
+    w = np.random.default_rng(1).random((evecs.shape[1], 7))
+    w[0, 0] = 1e-310  # subnormal: flushed to zero, far below rounding of the sum
+    np.testing.assert_allclose(squared_matmul(evecs, w, block_rows=97), evecs**2 @ w,
+                               rtol=1e-13)
+
+
 # -- analytic truths -----------------------------------------------------------------------
 
 @pytest.mark.parametrize("name,bound", [("hks", 0.02), ("wks", 0.06), ("hwks", 0.03)])

@@ -28,6 +28,11 @@ class Descriptor(Plugin):
     #: compares up to a sign per column
     sign_invariant: ClassVar[bool] = True
 
+    def __init__(self):
+        # a descriptor without parameters needs no constructor of its own (object's takes
+        # *args, **kwargs, which the explicit-parameter contract refuses)
+        pass
+
     def compute(self, spectrum) -> np.ndarray:  # pragma: no cover - abstract
         """Per-vertex values, shape (n, d), float64, finite."""
         raise NotImplementedError

@@ -7,6 +7,7 @@ from typing import ClassVar
 import numpy as np
 
 from .base import Descriptor
+from .kernels import nonzero_pairs
 
 
 def gps(evals, evecs) -> np.ndarray:
@@ -64,9 +65,9 @@ class GPS(Descriptor):
             raise ValueError(f"gps: n_eigen must be a positive integer or None, got {n_eigen!r}")
 
     def dim(self, spectrum) -> int:
-        k = len(spectrum.nonzero()[0])
+        k = len(nonzero_pairs(spectrum)[0])
         return k if self.n_eigen is None else min(k, int(self.n_eigen))
 
     def compute(self, spectrum) -> np.ndarray:
-        evals, evecs = spectrum.nonzero()
+        evals, evecs = nonzero_pairs(spectrum)
         return auto_gps(evals, evecs, self.n_eigen)

@@ -8,6 +8,7 @@ import numpy as np
 
 from .base import Descriptor
 from .grids import check_index, count_or_values, heat_times
+from .kernels import nonzero_pairs, squared_matmul
 
 
 def hks(evals, evecs, times, scaled: bool = False) -> np.ndarray:
@@ -33,10 +34,9 @@ def hks(evals, evecs, times, scaled: bool = False) -> np.ndarray:
     evals = np.asarray(evals, dtype=np.float64)
     t = np.asarray(times, dtype=np.float64).reshape(-1)
     coefs = np.exp(-np.outer(t, evals))  # (T, K)
-    out = np.square(evecs) @ coefs.T  # (n, T)
     if scaled:
-        out /= coefs.sum(axis=1)[None, :]
-    return out
+        coefs = coefs / coefs.sum(axis=1, keepdims=True)
+    return squared_matmul(evecs, coefs.T)  # (n, T)
 
 
 def auto_hks(evals, evecs, times=100, scaled: bool = False) -> np.ndarray:
@@ -76,7 +76,7 @@ class HKS(Descriptor):
 
     def resolve(self, spectrum) -> dict:
         """The times used on ``spectrum``."""
-        evals, _ = spectrum.nonzero()
+        evals, _ = nonzero_pairs(spectrum)
         _, explicit = count_or_values("hks", "times", self.times)
         t = heat_times(evals, self.times) if explicit is None else explicit
         if self.time_index is not None:
@@ -87,5 +87,5 @@ class HKS(Descriptor):
         return len(self.resolve(spectrum)["times"])
 
     def compute(self, spectrum) -> np.ndarray:
-        evals, evecs = spectrum.nonzero()
+        evals, evecs = nonzero_pairs(spectrum)
         return hks(evals, evecs, self.resolve(spectrum)["times"], scaled=self.scaled)

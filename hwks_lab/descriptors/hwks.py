@@ -8,6 +8,7 @@ import numpy as np
 
 from .base import Descriptor
 from .grids import GRIDS, check_index, energy_grid, shifted_filters
+from .kernels import nonzero_pairs, squared_matmul
 
 
 def _logsumexp(a: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -33,7 +34,7 @@ def log_wks_levels(evals, evecs, energies, sigma: float) -> np.ndarray:
     which cancels in the ratio ``sum phi^2 g / sum g``.
     """
     g, _ = shifted_filters(evals, energies, sigma)  # (N, K), max 1 per row
-    num = np.square(evecs) @ g.T  # (n, N)
+    num = squared_matmul(evecs, g.T)  # (n, N)
     with np.errstate(divide="ignore"):
         return np.log(num) - np.log(g.sum(axis=1))[None, :]
 
@@ -131,14 +132,14 @@ class HWKS(Descriptor):
 
     def resolve(self, spectrum) -> dict:
         """``e_H``, ``e_L``, ``sigma`` and ``log H_e`` on ``spectrum``."""
-        evals, _ = spectrum.nonzero()
+        evals, _ = nonzero_pairs(spectrum)
         e_h, e_l, sigma = hwks_levels(evals, self.H, self.L, self.energies, self.grid,
                                       self.variance)
         return {"e_high": e_h, "e_low": e_l, "sigma": sigma,
                 "log_H_e": log_hwks_factor(evals, e_h, e_l, sigma)}
 
     def compute(self, spectrum) -> np.ndarray:
-        evals, evecs = spectrum.nonzero()
+        evals, evecs = nonzero_pairs(spectrum)
         e_h, e_l, sigma = hwks_levels(evals, self.H, self.L, self.energies, self.grid,
                                       self.variance)
         return hwks(evals, evecs, e_h, e_l, sigma, log=self.log)[:, None]  # (n, 1)

@@ -8,6 +8,7 @@ import numpy as np
 
 from .base import Descriptor
 from .grids import GRIDS, check_index, count_or_values, energy_grid, shifted_filters
+from .kernels import nonzero_pairs, squared_matmul
 
 
 def wks(evals, evecs, energies, sigma: float, scaled: bool = True) -> np.ndarray:
@@ -34,12 +35,9 @@ def wks(evals, evecs, energies, sigma: float, scaled: bool = True) -> np.ndarray
     [[1.0, 9.0]]
     """
     g, shift = shifted_filters(evals, energies, sigma)  # (N, K), (N,)
-    out = np.square(evecs) @ g.T  # (n, N)
-    if scaled:
-        out /= g.sum(axis=1)[None, :]  # the shift cancels
-    else:
-        out *= np.exp(shift)[None, :]
-    return out
+    # the normalisation goes into the weights, so the output is written once
+    scale = 1.0 / g.sum(axis=1) if scaled else np.exp(shift)  # (N,), the shift cancels if scaled
+    return squared_matmul(evecs, g.T * scale[None, :])  # (n, N)
 
 
 def wks_energies(evals, energies=100, grid: str = "paper", variance: float | None = None,
@@ -114,7 +112,7 @@ class WKS(Descriptor):
 
     def resolve(self, spectrum) -> dict:
         """The energies and sigma used on ``spectrum``."""
-        evals, _ = spectrum.nonzero()
+        evals, _ = nonzero_pairs(spectrum)
         e, s = wks_energies(evals, self.energies, self.grid, self.variance, self.sigma)
         if self.energy_index is not None:
             e = e[self.energy_index - 1:self.energy_index]
@@ -124,6 +122,6 @@ class WKS(Descriptor):
         return len(self.resolve(spectrum)["energies"])
 
     def compute(self, spectrum) -> np.ndarray:
-        evals, evecs = spectrum.nonzero()
+        evals, evecs = nonzero_pairs(spectrum)
         r = self.resolve(spectrum)
         return wks(evals, evecs, r["energies"], r["sigma"], scaled=self.scaled)
