@@ -39,6 +39,9 @@ def test_get_with_presets_and_parameters():
     assert wks.energies == 100 and "energies=100" in repr(wks)
     assert descriptors.get(face) is face
     assert descriptors.get(face, L=31).L == 31 and face.L == 30
+    assert descriptors.get(face, preset="skull") == HWKS(H=60, L=10)
+    with pytest.raises(PluginError, match="no preset"):
+        descriptors.get(face, preset="horse")
 
 
 def test_unknown_name_lists_what_is_installed():

@@ -54,7 +54,8 @@ def get(name, preset: str | None = None, **params) -> Descriptor:
     """
     if isinstance(name, Descriptor):
         if preset is not None:
-            params = {**type(name).presets.get(preset, {}), **params}
+            preset_params = type(name).from_preset(preset).get_params()
+            params = {**{k: preset_params[k] for k in type(name).presets[preset]}, **params}
         return name.set_params(**params) if params else name
     cls = REGISTRY.get_class(name)
     try:
