@@ -11,6 +11,7 @@ thread settings are printed with the table.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import time
 
@@ -41,6 +42,20 @@ CASES = [
 ]
 
 
+def plain_product(spectrum, name):
+    """The unblocked reference: ``spectrum.nonzero()``, ``phi**2``, then one ``@``."""
+    from hwks_lab.descriptors.grids import energy_grid, heat_times, log_filters
+
+    evals, evecs = spectrum.nonzero()
+    if name == "wks":
+        e, sigma = energy_grid(evals, 100)
+        w = np.exp(log_filters(evals, e, sigma))
+        w /= w.sum(axis=1, keepdims=True)
+    else:
+        w = np.exp(-np.outer(heat_times(evals, 100), evals))
+    return np.square(evecs) @ w.T
+
+
 def best_of(fn, repeat: int) -> float:
     times = []
     for _ in range(repeat):
@@ -60,7 +75,8 @@ def main(argv=None) -> int:
     blas = [f"{i['internal_api']} {i.get('version', '')} ({i['num_threads']} threads)"
             for i in threadpool_info()]
     print(f"descriptors on {args.vertices} vertices x {args.k} eigenpairs, best of "
-          f"{args.repeat}; {platform.processor() or platform.machine()}; BLAS: {', '.join(blas)}")
+          f"{args.repeat}; {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"load average {os.getloadavg()[0]:.1f}; BLAS: {', '.join(blas)}")
     print(f"{'descriptor':52s} {'shape':>12s} {'1 thread s':>11s} {'default s':>10s}")
     for name, params in CASES:
         desc = get(name, **params)
@@ -69,6 +85,12 @@ def main(argv=None) -> int:
             t1 = best_of(lambda: desc.compute(spec), args.repeat)
         tn = best_of(lambda: desc.compute(spec), args.repeat)
         print(f"{repr(desc)[:52]:52s} {str(shape):>12s} {t1:11.3f} {tn:10.3f}")
+    for name in ("hks", "wks"):
+        with threadpool_limits(1):
+            t1 = best_of(lambda: plain_product(spec, name), args.repeat)
+        tn = best_of(lambda: plain_product(spec, name), args.repeat)
+        label = f"reference: plain nonzero(), phi**2 @ W ({name})"
+        print(f"{label:52s} {'':>12s} {t1:11.3f} {tn:10.3f}")
     return 0
 
 

@@ -349,6 +349,17 @@ def test_describe_csv_ply_and_json(torus_file, tmp_path, capsys):
         assert prop in header
 
 
+def test_param_values_are_python_literals():
+    from hwks_lab.cli.descriptor_verbs import parse_params
+
+    assert parse_params(["H=60", "grid=pyfm", "energies=[1.5, 2.0]", "variance=none",
+                         "log=True", "sigma=0.25"]) == {
+        "H": 60, "grid": "pyfm", "energies": [1.5, 2.0], "variance": None, "log": True,
+        "sigma": 0.25}
+    with pytest.raises(ValueError, match="NAME=VALUE"):
+        parse_params(["H60"])
+
+
 @pytest.mark.parametrize("argv,message", [
     (["--descriptor", "nope"], "installed: gps, hks, wks, hwks"),
     (["--param", "H=500"], "1..100"),
