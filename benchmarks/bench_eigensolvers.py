@@ -129,6 +129,8 @@ def summarise(runs: list[dict]) -> dict:
 
 
 def thread_settings() -> str:
+    import numpy  # noqa: F401 - load the BLAS that the workers use, so that it is listed
+    import scipy.linalg  # noqa: F401
     from threadpoolctl import threadpool_info
 
     pools = ", ".join(f"{p.get('internal_api')} {p.get('version')} ({p.get('threading_layer', '')}"

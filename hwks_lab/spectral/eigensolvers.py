@@ -2,15 +2,19 @@
 
 - ``"lanczos"`` (default for meshes above ``DENSE_MAX`` vertices): block shift-invert Lanczos
   with full reorthogonalisation. ``W - sigma M`` is factorised once (CHOLMOD through
-  cholespy or scikit-sparse, else SuperLU); the Krylov basis grows by blocks of ``block``
-  vectors with two passes of block classical Gram-Schmidt (BLAS-3), and Rayleigh-Ritz on the
-  projected matrix gives the eigenpairs; it stops on residuals. PERF-NOTES: blocked solves and
-  BLAS-3 orthogonalisation are where the speed comes from, not the factorisation.
+  cholespy or scikit-sparse, else SuperLU); the Krylov basis of ``Op = (W - sigma M)^-1 M``
+  grows by blocks of ``block`` vectors, M-orthonormal, reorthogonalised by block classical
+  Gram-Schmidt (BLAS-3), and Rayleigh-Ritz on the projected matrix gives the eigenpairs; it
+  stops on residuals. PERF-NOTES: blocked solves and BLAS-3 orthogonalisation are where the
+  speed comes from, not the factorisation.
 - ``"eigsh"``: SciPy's ARPACK in shift-invert mode with a SuperLU factor (the baseline).
 - ``"dense"``: LAPACK on the full matrices, for small meshes and tests.
 
-The generalized problem is turned into a standard symmetric one with ``D = M^{1/2}``:
-``A = D^-1 W D^-1``, ``psi = D phi``; shift-invert applies ``(A - sigma)^-1 = D (W - sigma M)^-1 D``.
+``Op`` is self-adjoint in the M inner product, so the Lanczos method works on ``phi``
+directly (as ARPACK's generalized shift-invert mode does). The symmetric form
+``D (W - sigma M)^-1 D`` with ``D = M^{1/2}`` would need ``phi = D^-1 psi`` at the end, and
+on real scans with slivers (vertex masses down to 1e-9 of the median, openforge skull a)
+``D^-1`` amplifies rounding until the residuals stall near 1e-7.
 """
 
 from __future__ import annotations
@@ -131,7 +135,7 @@ def solve_lanczos(W, M, k, *, sigma=None, block=8, tol=None, max_basis=None,
     shifted = (W - sigma * sp.diags(M)).tocsc()
     solve, backend = factorize(shifted, factor)
     t_factor = time.perf_counter() - t0
-    d = np.sqrt(M)
+    Mc = np.ascontiguousarray(M, dtype=np.float64)[:, None]  # (n, 1)
     b = int(block)
     m_max = max_basis or max(4 * k, k + 40 * b)
     m_max = min(m_max, n - b)
@@ -142,29 +146,31 @@ def solve_lanczos(W, M, k, *, sigma=None, block=8, tol=None, max_basis=None,
     basis = _ChunkedBasis(n, b, m_max + b)
     T = np.zeros((m_max + b, m_max + b))
     rng = np.random.default_rng(seed)
-    X = rng.standard_normal((n, b)) * d[:, None]  # smooth-ish start in the psi space
-    basis.set_block(0, sla.qr(X, mode="economic", check_finite=False)[0])
+    # start in the range of Op, as ARPACK does in its generalized shift-invert mode: a
+    # random start has arbitrary values at vertices of tiny mass (slivers of real scans),
+    # which W multiplies by its largest entries, and the Ritz vectors would keep them
+    X = np.asfortranarray(solve(Mc * rng.standard_normal((n, b))))
+    basis.set_block(0, _m_orthonormalize(X, Mc, basis, 0, rng)[0])
     gate = 0.5 * target_residual if tol is None else tol
     mean_mass = float(np.mean(M))
     j = 0
     next_check = max(k + 2 * b, int(2.2 * k) // b * b)  # it converges near 2.8k
     history = []  # (basis size, largest estimated residual) at each check
     converged = False
-    n_solves = n_checks = 0
-    max_est = np.inf
+    n_solves = n_checks = n_extra_passes = 0
+    max_est = max_true = prev_true = np.inf
+    last_exact = 0
     while True:
         Vj = basis.block(j)
-        Y = np.asfortranarray(d[:, None] * solve(d[:, None] * Vj))  # (n, b) = Op Vj
+        Y = np.asfortranarray(solve(Mc * Vj))  # (n, b) = Op Vj
         n_solves += 1
-        # the block Lanczos recurrence (previous and current block), then one full
-        # reorthogonalisation pass over the whole basis: the recurrence removes most of the
-        # projection, so one BLAS-3 pass is enough (instead of two).
+        # the block Lanczos recurrence (previous and current block), then full
+        # reorthogonalisation over the whole basis, in the M inner product
         for lo in (j - b, j):
             if lo >= 0:
-                T[lo:lo + b, j:j + b] += _project_out(basis.block(lo), Y)
-        for c0, Vc in basis.chunks(j + b):
-            T[c0:c0 + Vc.shape[1], j:j + b] += _project_out(Vc, Y)
-        Q, R = sla.qr(Y, mode="economic", overwrite_a=True, check_finite=False)
+                T[lo:lo + b, j:j + b] += _project_out(basis.block(lo), Y, Mc)
+        n_extra_passes += _reorthogonalize(basis, j + b, Y, Mc, T[:, j:j + b])
+        Q, R = _m_orthonormalize(Y, Mc, basis, j + b, rng)
         basis.set_block(j + b, Q)
         T[j + b:j + 2 * b, j:j + b] = R
         j += b
@@ -179,54 +185,126 @@ def solve_lanczos(W, M, k, *, sigma=None, block=8, tol=None, max_basis=None,
             theta, S = sla.eigh(Ts, driver="evd", check_finite=False)
             theta, S = theta[j - k:], S[:, j - k:]
             evals = sigma + 1.0 / theta
-            est = _estimated_residuals(shifted, d, basis.block(j), T[j:j + b, j - b:j],
+            est = _estimated_residuals(shifted, basis.block(j), T[j:j + b, j - b:j],
                                        S[j - b:j, :], theta, evals, mean_mass)
             max_est = float(est.max())
             history.append((j, max_est))
-            if max_est <= gate:
-                phi = basis.combine(j, S)  # (n, k) Ritz vectors psi ...
-                phi /= d[:, None]  # ... -> phi = D^-1 psi, in place
+            # the estimate has a rounding floor: when it stalls near the end, or the basis is
+            # full, check the exact residuals anyway
+            stalled = (len(history) >= 2 and max_est < 1e-4 and max_est > 0.5 * history[-2][1]
+                       and j - last_exact >= max(4 * b, k // 4))
+            if max_est <= gate or stalled or j >= m_max:
+                last_exact = j
+                phi = basis.combine(j, S)  # (n, k) Ritz vectors
+                # purify them (Ericsson-Ruhe): phi <- Op phi / theta, which the Lanczos
+                # relation gives for the cost of one (n, b) x (b, k) product; it removes
+                # what rounding leaves at vertices of tiny mass (slivers of real scans,
+                # where W multiplies it by its largest entries)
+                phi = _dgemm(1.0, basis.block(j), (T[j:j + b, j - b:j] @ S[j - b:j, :]) / theta,
+                             1.0, phi, overwrite_c=1)
                 true_res = relative_residuals(W, M, evals, phi)
-                if true_res.max() <= target_residual:
+                prev_true, max_true = max_true, float(true_res.max())
+                # below the target, or at the rounding floor of W phi - lambda M phi (about
+                # 2e-9 on openforge skull a, where W has entries of 4e5 at slivers; eigsh
+                # reaches 1.5e-9 there): no better than at the last check and within 10x
+                if max_true <= target_residual or (
+                        max_true <= 10 * target_residual and max_true > 0.5 * prev_true):
                     converged = True
                     break
                 del phi
-                gate *= max(0.01, target_residual / float(true_res.max()))
+                if max_est <= gate:
+                    gate *= max(0.01, target_residual / max_true)
             if j >= m_max:
                 break
             next_check = j + _next_step(history, gate, b, k)
     if not converged:
         raise SpectrumError(
-            f"block Lanczos did not converge: eigenpairs have estimated relative residuals up to "
-            f"{max_est:.2e} (target {target_residual:.0e}) after a basis of {j} vectors; try "
-            "solver='eigsh' or a larger max_basis")
+            f"block Lanczos did not converge: eigenpairs have relative residuals up to "
+            f"{min(max_est, max_true):.2e} (target {target_residual:.0e}) after a basis of {j} "
+            "vectors; try solver='eigsh' or a larger max_basis")
     order = np.argsort(evals)
     info = {"solver": "lanczos", "sigma": sigma, "block": b, "basis": j, "solves": n_solves,
-            "checks": n_checks, "factor": backend, "factor_seconds": t_factor,
-            "residuals": true_res[order]}
+            "checks": n_checks, "extra_passes": n_extra_passes, "factor": backend,
+            "factor_seconds": t_factor, "residuals": true_res[order]}
     return evals[order], phi[:, order], info
 
 
-def _project_out(V, Y):
-    """``H = V^T Y; Y -= V H`` in place (Y Fortran-ordered); returns H."""
-    H = _dgemm(1.0, V, Y, trans_a=1)
+def _project_out(V, Y, Mc):
+    """``H = V^T M Y; Y -= V H`` in place (Y Fortran-ordered); returns H."""
+    H = _dgemm(1.0, V, Mc * Y, trans_a=1)
     out = _dgemm(-1.0, V, H, 1.0, Y, overwrite_c=1)
     if out is not Y:  # pragma: no cover - only if Y was not Fortran-contiguous
         Y[...] = out
     return H
 
 
-def _estimated_residuals(shifted, d, Q, R, S_last, theta, evals, mean_mass):
+def _reorthogonalize(basis, m, Y, Mc, Tcol) -> int:
+    """Remove from ``Y`` its M-projection on the first ``m`` basis vectors (adding the
+    coefficients to ``Tcol``); returns how many extra passes it needed.
+
+    One pass is enough when it removed little (up to 6e-11 of what is left, on a bumpy
+    torus); where it removed more, a second pass keeps the basis orthogonal ("twice is
+    enough", Kahan-Parlett): a basis that loses orthogonality grows ghost copies of
+    converged eigenvalues.
+    """
+    extra = 0
+    for _ in range(3):
+        MY = Mc * Y
+        Hs = [(c0, Vc, _dgemm(1.0, Vc, MY, trans_a=1)) for c0, Vc in basis.chunks(m)]
+        del MY
+        h_max = 0.0
+        for c0, Vc, H in Hs:
+            out = _dgemm(-1.0, Vc, H, 1.0, Y, overwrite_c=1)
+            if out is not Y:  # pragma: no cover
+                Y[...] = out
+            Tcol[c0:c0 + Vc.shape[1]] += H
+            h_max = max(h_max, float(np.abs(H).max()))
+        if h_max <= 1e-9 * float(np.sqrt((Mc * Y * Y).sum(axis=0).min())):
+            break
+        extra += 1
+    return extra
+
+
+def _m_orthonormalize(Y, Mc, basis, m, rng):
+    """``Y = Q R`` with ``Q^T M Q = I`` (Cholesky QR, twice); returns ``(Q, R)``.
+
+    Where ``Y`` is (numerically) rank-deficient, as when the Krylov space has become
+    invariant, the missing directions are filled with random vectors M-orthogonal to the
+    first ``m`` basis vectors, and ``R = Q^T M Y``.
+    """
+    G = Y.T @ (Mc * Y)
+    try:
+        L = np.linalg.cholesky(G)
+        ok = np.diag(L).min() > 1e-7 * np.diag(L).max()
+    except np.linalg.LinAlgError:
+        ok = False
+    if not ok:
+        w, U = np.linalg.eigh(G)
+        keep = w > 1e-14 * max(w.max(), 1e-300)
+        Z = np.asfortranarray(rng.standard_normal(Y.shape))
+        Z[:, :int(keep.sum())] = Y @ U[:, keep]
+        _reorthogonalize(basis, m, Z, Mc, np.zeros((m, Y.shape[1])))
+        Q, _ = _m_orthonormalize(Z, Mc, basis, m, rng)
+        return Q, Q.T @ (Mc * Y)
+    Q = np.asfortranarray(sla.solve_triangular(L, Y.T, lower=True, check_finite=False).T)
+    R = L.T
+    G2 = Q.T @ (Mc * Q)
+    L2 = np.linalg.cholesky(G2)
+    Q = np.asfortranarray(sla.solve_triangular(L2, Q.T, lower=True, check_finite=False).T)
+    return Q, L2.T @ R
+
+
+def _estimated_residuals(shifted, Q, R, S_last, theta, evals, mean_mass):
     """Relative residuals of the Ritz pairs, from the Lanczos relation, without Ritz vectors.
 
-    ``Op V = V T + Q R E^T`` with ``Op = D (W - sigma M)^-1 D`` gives, for a Ritz pair
-    ``(theta, y = V s)``, ``W phi - lambda M phi = -(W - sigma M) D^-1 Q R s_last / theta``
-    (``phi = D^-1 y``, ``lambda = sigma + 1/theta``). Its norm comes from the b x b Gram
-    matrix of ``Z = (W - sigma M) D^-1 Q``; ``|M phi| = |D y|`` is taken as
-    ``sqrt(mean(M))`` (exact for a vector spread evenly), so this is an estimate: the exact
-    residuals are checked before the iteration stops.
+    ``Op V = V T + Q R E^T`` with ``Op = (W - sigma M)^-1 M`` gives, for a Ritz pair
+    ``(theta, phi = V s)``, ``W phi - lambda M phi = -(W - sigma M) Q R s_last / theta``
+    (``lambda = sigma + 1/theta``). Its norm comes from the b x b Gram matrix of
+    ``Z = (W - sigma M) Q``; ``|M phi|`` is taken as ``sqrt(mean(M))`` (exact for an
+    M-normalised vector spread evenly), so this is an estimate: the exact residuals are
+    checked before the iteration stops.
     """
-    Z = shifted @ (Q / d[:, None])  # (n, b)
+    Z = shifted @ Q  # (n, b)
     G = Z.T @ Z  # (b, b)
     C = R @ S_last  # (b, k)
     norms = np.sqrt(np.maximum(np.einsum("ik,ij,jk->k", C, G, C), 0.0)) / np.abs(theta)
@@ -315,11 +393,11 @@ def eigenpairs(W, M, k, *, solver="auto", sigma=None, threads=1, source=None, **
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if solver == "auto":
         solver = "dense" if n <= DENSE_MAX else "lanczos"
-    from threadpoolctl import threadpool_limits
+    from .._threads import blas_threads
 
     t0 = time.perf_counter()
     try:
-        with threadpool_limits(limits=threads) if threads else _nullcontext():
+        with blas_threads(threads):
             if solver == "dense":
                 evals, evecs, info = solve_dense(W, M, k)
             elif solver == "eigsh":
