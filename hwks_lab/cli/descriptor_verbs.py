@@ -103,8 +103,9 @@ def cmd_describe(args) -> int:
         return 0
     print(f"{args.mesh}: {n} vertices ({mesh.n_file_vertices} in the file), k={spec.k}")
     print(f"  {desc!r}")
-    print(f"  values: ({n}, {d}) min {report['min']:.6g} max {report['max']:.6g} "
-          f"mean {report['mean']:.6g} ({seconds:.3f} s)")
+    stats = " ".join(f"{k} {report[k]:.6g}" for k in ("min", "max", "mean")
+                     if report[k] is not None) or "no finite values"
+    print(f"  values: ({n}, {d}) {stats} ({seconds:.3f} s)")
     if out_path is not None:
         print(f"  written: {out_path}")
     return 0
