@@ -122,7 +122,8 @@ def monotonicity(curves) -> "pd.DataFrame":
     out = []
     for (modality, method), g in curves.groupby(["modality", "method"], sort=False):
         g = g.sort_values("step")
-        tau = kendalltau(g["step"], g["similarity"]).statistic
+        # tau of a strictly monotone curve is exactly -1 (scipy's may be off by one ulp)
+        tau = round(float(kendalltau(g["step"], g["similarity"]).statistic), 12)
         s = g["similarity"].to_numpy()
         turns = [int(st) for st, up in zip(g["step"].to_numpy()[1:], np.diff(s) > 0) if up]
         out.append({"modality": modality, "method": method, "kendall_tau": float(tau),

@@ -1,0 +1,57 @@
+"""``hwks-lab tune``: choose descriptor parameters from data (cross-validated by subject)."""
+
+from __future__ import annotations
+
+from . import print_json
+
+
+def register(sub) -> None:
+    p = sub.add_parser("tune", help="sweep a descriptor's parameters and choose them by "
+                                    "leave-subjects-out cross-validation")
+    p.add_argument("manifest", help="CSV with subject, skull and/or face, expression columns")
+    p.add_argument("--descriptor", default="hwks")
+    p.add_argument("--modality", choices=["skull", "face"], default="face")
+    p.add_argument("--criterion", default="top1",
+                   choices=["top1", "mean_rank", "separation_auc", "separation_d", "morph_tau"])
+    p.add_argument("--grid", help='JSON list of settings, e.g. \'[{"H": 80, "L": 30}, {"H": 60, "L": 10}]\'')
+    p.add_argument("--folds", type=int, help="number of subject folds (default: one per subject up to 10)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("-k", type=int, default=300)
+    p.add_argument("--correspondence", default="zoomout")
+    p.add_argument("--scheduler", default="serial")
+    p.add_argument("--no-cache", action="store_true")
+    p.add_argument("--out", required=True)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_tune)
+
+
+def cmd_tune(args) -> int:
+    import json
+
+    from ..studies.tune import tune, write_tune
+
+    grid = json.loads(args.grid) if args.grid else None
+    if grid is not None and not (isinstance(grid, list) and all(isinstance(g, dict) for g in grid)):
+        raise ValueError("--grid must be a JSON list of objects")
+    res = tune(args.manifest, args.descriptor, args.modality, grid=grid, criterion=args.criterion,
+               k=args.k, correspondence=args.correspondence, folds=args.folds, seed=args.seed,
+               scheduler=args.scheduler, cache=False if args.no_cache else "default")
+    files = write_tune(res, args.out)
+    c = res.choice
+    if args.json:
+        print_json({**{k: v for k, v in c.items() if k != "fold_details"}, "files": files})
+        return 0
+    print(f"{c['descriptor']} on {c['rows']} {c['modality']} rows of {c['subjects']} subjects, "
+          f"{c['settings']} settings, criterion {c['criterion']}")
+    print(f"  chosen (all subjects): {c['chosen']}  in-sample {c['chosen_in_sample_score']:.4f}")
+    print(f"  cross-validated score of the choice ({c['folds']} subject folds): "
+          f"{c['cross_validated_score']:.4f}")
+    if "paper_defaults" in c:
+        print(f"  paper defaults {c['paper_defaults']}: in-sample "
+              f"{c['paper_defaults_in_sample_score']:.4f}, held-out "
+              f"{c['paper_defaults_cross_validated_score']:.4f}")
+    s = c["seconds"]
+    print(f"  seconds: prepare (spectra + maps, once) {s['prepare']:.1f}, sweep {s['sweep']:.1f} "
+          f"({s['per_setting']:.3f} per setting)")
+    print("  written: " + ", ".join(files.values()))
+    return 0

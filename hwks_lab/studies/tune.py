@@ -1,0 +1,369 @@
+"""Choosing descriptor parameters from data: sweeps and a cross-validated choice (issue 9).
+
+The paper picks HWKS's energy levels "after many experiments" (faces H=80, L=30; skulls
+H=60, L=10). Here the same step is a tool:
+
+1. a grid of parameter settings (for HWKS, (H, L); for any plugin, its declared
+   ``tunable`` parameters);
+2. for each setting, the similarity matrix of the cohort, computed from spectra and point
+   maps that are prepared **once** (``engine.prepare_modality``): a setting costs only its
+   descriptor fields and the field distances;
+3. criteria on each matrix (:data:`CRITERIA`): identity retrieval across expressions (top-1
+   accuracy and mean rank of the first same-subject row), separation of same-subject from
+   different-subject similarities (ROC AUC and d'), and, where the manifest holds morph
+   sequences (columns ``sequence`` and ``step``), the monotonicity of the morph curves;
+4. a choice cross-validated by subject: leave-subjects-out folds; in each fold the setting is
+   chosen on the training subjects' rows alone and scored on the held-out subjects' rows
+   (queried against the whole gallery). No subject is ever scored with a choice made on it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: criterion -> (True if larger is better)
+CRITERIA = {
+    "top1": True,            # identity retrieval, top-1 accuracy
+    "mean_rank": False,      # rank (1 = best) of the first row of the same subject
+    "separation_auc": True,  # P(same-subject similarity > different-subject similarity)
+    "separation_d": True,    # (mean_same - mean_diff) / pooled std
+    "morph_tau": False,      # mean Kendall tau of similarity vs morph step (-1 = monotone)
+}
+
+#: the paper's HWKS defaults, scored beside the choice
+PAPER_DEFAULTS = {"face": {"H": 80, "L": 30}, "skull": {"H": 60, "L": 10}}
+
+
+# ---------------------------------------------------------------------------------------
+# criteria on a similarity matrix (pure functions)
+# ---------------------------------------------------------------------------------------
+def retrieval(S: np.ndarray, subjects, queries=None) -> dict:
+    """Top-1 accuracy and mean rank of identity retrieval.
+
+    Each query row is compared with every *other* row (the gallery); a query counts when its
+    subject has at least one other row. ``queries`` restricts which rows are queries.
+    """
+    S = np.asarray(S, dtype=float)
+    subjects = np.asarray(subjects)
+    n = len(subjects)
+    rows = range(n) if queries is None else queries
+    hits, ranks = [], []
+    for i in rows:
+        others = np.array([j for j in range(n) if j != i])
+        same = subjects[others] == subjects[i]
+        if not same.any():
+            continue
+        order = np.argsort(-S[i, others], kind="stable")
+        first = int(np.flatnonzero(same[order])[0])
+        hits.append(first == 0)
+        ranks.append(first + 1)
+    if not hits:
+        return {"top1": np.nan, "mean_rank": np.nan, "queries": 0}
+    return {"top1": float(np.mean(hits)), "mean_rank": float(np.mean(ranks)), "queries": len(hits)}
+
+
+def separation(S: np.ndarray, subjects, rows=None) -> dict:
+    """ROC AUC and d' of same-subject vs different-subject similarities (pairs touching ``rows``)."""
+    S = np.asarray(S, dtype=float)
+    subjects = np.asarray(subjects)
+    n = len(subjects)
+    keep = np.zeros(n, bool)
+    keep[list(range(n)) if rows is None else list(rows)] = True
+    iu, ju = np.triu_indices(n, 1)
+    sel = keep[iu] | keep[ju]
+    vals = S[iu[sel], ju[sel]]
+    same = subjects[iu[sel]] == subjects[ju[sel]]
+    if same.sum() == 0 or (~same).sum() == 0:
+        return {"separation_auc": np.nan, "separation_d": np.nan}
+    a, b = vals[same], vals[~same]
+    # Mann-Whitney U / (n_a n_b), ties counted half
+    greater = (a[:, None] > b[None, :]).sum() + 0.5 * (a[:, None] == b[None, :]).sum()
+    auc = float(greater / (len(a) * len(b)))
+    pooled = np.sqrt(0.5 * (a.var() + b.var()))
+    d = float((a.mean() - b.mean()) / pooled) if pooled > 0 else np.inf
+    return {"separation_auc": auc, "separation_d": d}
+
+
+def morph_monotonicity(S: np.ndarray, sequence, step, rows=None) -> dict:
+    """Mean Kendall tau of similarity-to-step-0 against step over the morph sequences."""
+    from scipy.stats import kendalltau
+
+    S = np.asarray(S, dtype=float)
+    sequence = np.asarray(sequence)
+    step = np.asarray(step)
+    taus = []
+    for seq in np.unique(sequence[~_isnan(sequence)]):
+        idx = np.flatnonzero(sequence == seq)
+        if rows is not None and not set(idx) & set(rows):
+            continue
+        order = idx[np.argsort(step[idx])]
+        if len(order) < 3:
+            continue
+        sims = S[order[0], order]
+        taus.append(kendalltau(step[order], sims).statistic)
+    return {"morph_tau": float(np.mean(taus)) if taus else np.nan}
+
+
+def _isnan(a):
+    try:
+        return np.isnan(a.astype(float))
+    except (TypeError, ValueError):
+        return np.array([x is None or x == "" for x in a])
+
+
+def score(S, subjects, rows=None, sequence=None, step=None) -> dict:
+    """Every criterion that applies, on the queries ``rows`` (all rows by default)."""
+    out = {}
+    out.update({k: v for k, v in retrieval(S, subjects, rows).items() if k != "queries"})
+    out.update(separation(S, subjects, rows))
+    if sequence is not None and step is not None:
+        out.update(morph_monotonicity(S, sequence, step, rows))
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# grids
+# ---------------------------------------------------------------------------------------
+def default_grid(descriptor_cls, n_energies: int = 100) -> list[dict]:
+    """The settings a sweep visits for a plugin class.
+
+    HWKS: every (H, L) with H and L in 5, 10, ..., 95 and H != L (342 settings).
+    Other plugins: each ``tunable`` parameter over ``descriptor_cls.tune_values[name]`` when
+    the plugin declares it.
+    """
+    if getattr(descriptor_cls, "name", "") == "hwks":
+        levels = list(range(5, n_energies, 5))
+        return [{"H": h, "L": l} for h in levels for l in levels if h != l]
+    values = getattr(descriptor_cls, "tune_values", {})
+    names = [n for n in getattr(descriptor_cls, "tunable", {}) if n in values]
+    if not names:
+        raise ValueError(f"descriptor {descriptor_cls.name!r} declares no tunable parameter values "
+                         "(class attribute tune_values); pass grid= explicitly")
+    return [dict(zip(names, combo)) for combo in itertools.product(*(values[n] for n in names))]
+
+
+# ---------------------------------------------------------------------------------------
+# sweep and cross-validated choice
+# ---------------------------------------------------------------------------------------
+@dataclass
+class TuneResult:
+    sweep: "object"              # tidy DataFrame: one row per setting and criterion
+    choice: dict                 # chosen params, scores, paper defaults, folds, subjects
+    matrices: dict = field(default_factory=dict, repr=False)  # setting key -> matrix
+
+
+def setting_key(params: dict) -> str:
+    return json.dumps(params, sort_keys=True)
+
+
+def sweep_matrices(matrix_for, base_plugin, grid, progress=True) -> dict:
+    """{setting key: similarity matrix (ndarray)} for every setting of ``grid``."""
+    from tqdm.auto import tqdm
+
+    out = {}
+    for params in tqdm(grid, desc="settings", disable=not progress):
+        out[setting_key(params)] = np.asarray(matrix_for(base_plugin.set_params(**params)))
+    return out
+
+
+def cross_validate(matrices: dict, subjects, criterion: str = "top1", folds: int | None = None,
+                   seed: int = 0, sequence=None, step=None) -> dict:
+    """Leave-subjects-out choice of the setting; returns the folds and the held-out score.
+
+    ``folds`` defaults to one fold per subject (leave-one-subject-out) up to 10 subjects,
+    else 5. Each fold: choose on the training subjects' rows, score on the held-out rows.
+    The held-out score is the mean over held-out queries (top-1 / mean rank: per query;
+    the separation criteria: over the pairs touching held-out rows).
+    """
+    if criterion not in CRITERIA:
+        raise ValueError(f"criterion must be one of {sorted(CRITERIA)}, got {criterion!r}")
+    larger = CRITERIA[criterion]
+    subjects = np.asarray(subjects)
+    uniq = np.unique(subjects)
+    if len(uniq) < 2:
+        raise ValueError("cross-validation by subject needs at least two subjects")
+    n_folds = folds or (len(uniq) if len(uniq) <= 10 else 5)
+    n_folds = min(n_folds, len(uniq))
+    rng = np.random.default_rng(seed)
+    shuffled = rng.permutation(uniq)
+    assignment = {s: i % n_folds for i, s in enumerate(shuffled)}
+    keys = list(matrices)
+    records = []
+    for f in range(n_folds):
+        test_subj = sorted(s for s, i in assignment.items() if i == f)
+        test_rows = np.flatnonzero(np.isin(subjects, test_subj))
+        train_rows = np.flatnonzero(~np.isin(subjects, test_subj))
+        train_scores = []
+        for key in keys:
+            S = matrices[key]
+            # the choice sees only training rows: the submatrix of training rows
+            sub = S[np.ix_(train_rows, train_rows)]
+            sc = score(sub, subjects[train_rows],
+                       sequence=None if sequence is None else np.asarray(sequence)[train_rows],
+                       step=None if step is None else np.asarray(step)[train_rows])[criterion]
+            train_scores.append(sc)
+        train_scores = np.asarray(train_scores, dtype=float)
+        if np.all(np.isnan(train_scores)):
+            raise ValueError(f"criterion {criterion!r} is undefined on the training rows of fold {f} "
+                             "(does each training subject have several rows?)")
+        best = int(np.nanargmax(train_scores) if larger else np.nanargmin(train_scores))
+        S = matrices[keys[best]]
+        test_score = score(S, subjects, rows=test_rows, sequence=sequence, step=step)[criterion]
+        records.append({"fold": f, "test_subjects": test_subj,
+                        "train_subjects": sorted(set(subjects[train_rows].tolist())),
+                        "chosen": json.loads(keys[best]), "train_score": float(train_scores[best]),
+                        "test_score": float(test_score)})
+    return {"criterion": criterion, "folds": records, "n_folds": n_folds,
+            "n_subjects": int(len(uniq)),
+            "cv_score": float(np.nanmean([r["test_score"] for r in records]))}
+
+
+def cv_score_of(matrices_one, subjects, criterion, folds_info, sequence=None, step=None) -> float:
+    """Held-out score of one fixed setting on the same folds (for the paper defaults)."""
+    subjects = np.asarray(subjects)
+    vals = []
+    for r in folds_info["folds"]:
+        rows = np.flatnonzero(np.isin(subjects, r["test_subjects"]))
+        vals.append(score(matrices_one, subjects, rows=rows, sequence=sequence, step=step)[criterion])
+    return float(np.nanmean(vals))
+
+
+def tidy_sweep(matrices: dict, subjects, sequence=None, step=None):
+    """One row per setting and criterion, scored on all rows (the in-sample view)."""
+    import pandas as pd
+
+    rows = []
+    for key, S in matrices.items():
+        params = json.loads(key)
+        for crit, val in score(S, subjects, sequence=sequence, step=step).items():
+            rows.append({**params, "setting": key, "criterion": crit, "value": val})
+    return pd.DataFrame(rows)
+
+
+# ---------------------------------------------------------------------------------------
+# the whole job: prepare once, sweep, choose, write
+# ---------------------------------------------------------------------------------------
+def _morph_columns(manifest_path, n_rows):
+    """Optional ``sequence`` and ``step`` columns of the manifest (morph sequences)."""
+    import pandas as pd
+
+    table = pd.read_csv(manifest_path, dtype=str, keep_default_na=False)
+    table = table[(table != "").any(axis=1)]
+    if {"sequence", "step"} <= set(table.columns) and len(table) == n_rows:
+        seq = table["sequence"].to_numpy()
+        step = pd.to_numeric(table["step"], errors="coerce").to_numpy()
+        if (seq != "").any():
+            return seq, step
+    return None, None
+
+
+def tune(manifest, descriptor: str = "hwks", modality: str = "face", grid=None,
+         criterion: str = "top1", k: int = 300, correspondence="zoomout", folds=None, seed=0,
+         scheduler="serial", cache="default", progress=True, weighted=False,
+         prepared=None, **mesh_options) -> TuneResult:
+    """Sweep a descriptor's parameters on a cohort and choose them by cross-validation.
+
+    Returns a :class:`TuneResult` with the tidy ``sweep`` table (one row per setting and
+    criterion, scored on all rows), and ``choice``: the parameters chosen on all subjects, the
+    cross-validated score of the choice procedure (leave-subjects-out), the paper defaults
+    scored on the same folds, the number of folds and subjects, and the timings that show
+    what the sweep reused.
+    """
+    import time
+
+    from .. import descriptors
+    from .engine import prepare_modality, similarity_matrix
+    from .manifest import read_manifest
+
+    t0 = time.perf_counter()
+    if prepared is None:
+        manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
+        prepared = prepare_modality(manifest, modality, k=k, correspondence=correspondence,
+                                    scheduler=scheduler, cache=cache, progress=progress,
+                                    **mesh_options)
+        manifest_path = manifest.path
+    else:
+        manifest_path = getattr(manifest, "path", manifest)
+    t_prepare = time.perf_counter() - t0
+    subjects = np.asarray(prepared.subjects)
+    sequence, step = (_morph_columns(manifest_path, len(subjects)) if manifest_path is not None
+                      else (None, None))
+    cls = descriptors.get_class(descriptor)
+    preset = modality if modality in getattr(cls, "presets", {}) else None
+    base = descriptors.get(descriptor, preset=preset)
+    grid = list(grid) if grid is not None else default_grid(cls)
+    defaults = PAPER_DEFAULTS.get(modality, {}) if cls.name == "hwks" else {}
+    if defaults and setting_key(defaults) not in {setting_key(g) for g in grid}:
+        grid.append(dict(defaults))
+    t1 = time.perf_counter()
+    matrices = sweep_matrices(lambda p: similarity_matrix(prepared, p, weighted=weighted).to_numpy(),
+                              base, grid, progress=progress)
+    t_sweep = time.perf_counter() - t1
+    table = tidy_sweep(matrices, subjects, sequence, step)
+    cv = cross_validate(matrices, subjects, criterion, folds=folds, seed=seed,
+                        sequence=sequence, step=step)
+    larger = CRITERIA[criterion]
+    full = table[table["criterion"] == criterion].set_index("setting")["value"]
+    best_key = full.idxmax() if larger else full.idxmin()
+    choice = {
+        "descriptor": cls.name, "modality": modality, "criterion": criterion,
+        "larger_is_better": larger,
+        "chosen": json.loads(best_key), "chosen_in_sample_score": float(full[best_key]),
+        "cross_validated_score": cv["cv_score"], "folds": cv["n_folds"],
+        "subjects": cv["n_subjects"], "rows": int(len(subjects)), "fold_details": cv["folds"],
+        "settings": len(grid), "k": int(prepared.spectra[0].k),
+        "seconds": {"prepare": t_prepare, "sweep": t_sweep,
+                    "per_setting": t_sweep / max(1, len(grid))},
+        "prepare_info": prepared.info,
+    }
+    if defaults:
+        key = setting_key(defaults)
+        choice["paper_defaults"] = defaults
+        choice["paper_defaults_in_sample_score"] = float(full[key])
+        choice["paper_defaults_cross_validated_score"] = cv_score_of(
+            matrices[key], subjects, criterion, cv, sequence, step)
+    return TuneResult(table, choice, matrices)
+
+
+def plot_hl_heatmap(table, criterion: str, path, title=None):
+    """Heatmap of a criterion over (H, L) (HWKS sweeps)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+
+    sub = table[table["criterion"] == criterion]
+    grid = sub.pivot_table(index="H", columns="L", values="value")
+    fig, ax = plt.subplots(figsize=(7.5, 6))
+    sns.heatmap(grid.sort_index(ascending=False), ax=ax, cmap="viridis",
+                cbar_kws={"label": criterion})
+    ax.set_title(title or f"{criterion} over the HWKS energy levels (H, L)")
+    fig.tight_layout()
+    from .._atomic import atomic_path
+
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_tune(result: TuneResult, out) -> dict:
+    """``sweep.csv``, ``choice.json`` and (for two-parameter sweeps) ``sweep_heatmap.png``."""
+    from pathlib import Path
+
+    from .._atomic import write_text
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / "sweep.csv", result.sweep.to_csv(index=False))
+    write_text(out / "choice.json", json.dumps(result.choice, indent=2, default=str) + "\n")
+    files = {"sweep": str(out / "sweep.csv"), "choice": str(out / "choice.json")}
+    if {"H", "L"} <= set(result.sweep.columns):
+        plot_hl_heatmap(result.sweep, result.choice["criterion"], out / "sweep_heatmap.png")
+        files["heatmap"] = str(out / "sweep_heatmap.png")
+    return files
