@@ -32,8 +32,11 @@ def register(sub) -> None:
     p.add_argument("volume", help=".nrrd / .nhdr / .mhd file, a raw file (with --shape), "
                                   "or a folder with a DICOM series")
     p.add_argument("--out", required=True, help="output folder: skull.ply, face.ply, ct_report.json")
-    p.add_argument("--bone-iso", type=float, default=1150.0, help="bone threshold (default 1150)")
-    p.add_argument("--skin-iso", type=float, default=500.0, help="skin threshold (default 500)")
+    p.add_argument("--bone-iso", type=float, default=1150.0,
+                   help="bone threshold (default 1150, for the scale of headsq; in Hounsfield "
+                        "units, as DICOM series give them, try 300)")
+    p.add_argument("--skin-iso", type=float, default=500.0,
+                   help="skin threshold (default 500; in Hounsfield units try -300)")
     p.add_argument("--faces", type=int, default=20000,
                    help="decimate each surface to about this many faces (default 20000; 0: keep all)")
     p.add_argument("--face-crop", choices=["front", "none"], default="none",

@@ -72,10 +72,22 @@ class Volume:
 
 def make_readable(*paths) -> None:
     """Give files written through temporary files (mode 0600) the usual mode (0666 - umask)."""
-    mask = os.umask(0)
-    os.umask(mask)
+    mask = _umask()
     for p in paths:
         os.chmod(p, 0o666 & ~mask)
+
+
+def _umask() -> int:
+    try:  # Linux: read it without changing it (os.umask() sets it, for every thread)
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 # ---------------------------------------------------------------------------------------

@@ -293,17 +293,19 @@ def _expression(name, verts, phi, theta, rows, jm):
         return v
     if name == "jaw_open":
         # rotate about the jaw joints' axis (along x through ``pivot``) what lies below the
-        # plane through that axis and the mouth; the transition is abrupt at the mouth slit
-        # and widens towards the cheeks, where it passes close to the axis (small strain)
+        # plane through that axis and the mouth; the transition is abrupt at the middle of
+        # the mouth and widens towards the corners and the cheeks, where it passes close to
+        # the axis (small strain)
         pivot = np.array([0.0, -15.0, -5.0])
         p = v - pivot
         psi = np.arctan2(p[:, 1], p[:, 2])
         lips = (rows == jm) | (rows == jm + 1)
         psi_m = psi[lips & (ap < _MOUTH_HALF_WIDTH)].mean()
-        half = 0.008 + 0.45 * _smoothstep((ap - _MOUTH_HALF_WIDTH + 0.02) / 0.30)
+        # band half-width: below the lip gap at the mouth's middle (the lips part there),
+        # wide at the corners (they stay closed) and on the cheeks
+        hw = _MOUTH_HALF_WIDTH
+        half = 0.008 + 0.45 * _smoothstep((ap - 0.35 * hw) / (0.3 + 0.65 * hw))
         w = _smoothstep(0.5 + (psi_m - psi) / (2 * half))
-        w = np.where(rows <= jm, np.maximum(w, (ap < _MOUTH_HALF_WIDTH) * 1.0), w)
-        w = np.where((rows == jm + 1) & (ap < _MOUTH_HALF_WIDTH), 0.0, w)
         angle = np.deg2rad(8.0) * w
         c, s = np.cos(angle), np.sin(angle)
         y2 = c * p[:, 1] - s * p[:, 2]
