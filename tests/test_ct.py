@@ -119,6 +119,20 @@ def test_phantom_surfaces(tmp_path, phantom):
     assert report["skull"]["faces"] == skull.n_faces
 
 
+def test_cli_ct(tmp_path, phantom, capsys):
+    import nrrd
+
+    from hwks_lab.cli import main
+
+    nrrd.write(str(tmp_path / "v.nrrd"), phantom, {"spacings": list(SPACING)}, index_order="F")
+    assert main(["ct", str(tmp_path / "v.nrrd"), "--out", str(tmp_path / "out"), "--skin-iso",
+                 "300", "--faces", "1000", "--face-crop", "front", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["front"]["direction"] == "-y" and abs(rep["face"]["faces"] - 1000) <= 50
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["ct_report.json", "face.ply",
+                                                                    "skull.ply"]
+
+
 def test_headsq(tmp_path):
     from scipy.spatial import ConvexHull
 
@@ -159,6 +173,13 @@ def test_bad_input(tmp_path, phantom, capsys):
     (tmp_path / "bad.nrrd").write_text("this is not nrrd\n")
     with pytest.raises(VolumeError, match="NRRD"):
         read_volume(tmp_path / "bad.nrrd")
+    two = tmp_path / "two_series"
+    _write_dicom_series(two, phantom[:, :, :3], SPACING)
+    _write_dicom_series(tmp_path / "other", phantom[:, :, 3:6], SPACING)
+    for f in (tmp_path / "other").glob("IM*"):
+        f.rename(two / f"B{f.name}")
+    with pytest.raises(VolumeError, match="2 DICOM series"):
+        read_volume(two)
     (tmp_path / "empty").mkdir()
     with pytest.raises(VolumeError, match="without DICOM"):
         read_volume(tmp_path / "empty")

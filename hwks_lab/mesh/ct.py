@@ -267,6 +267,11 @@ def _read_dicom_series(folder: Path) -> Volume:
             slices.append(ds)
     if not slices:
         raise VolumeError(folder, "a folder without DICOM image files (not a volume)")
+    series = sorted({str(getattr(s, "SeriesInstanceUID", "")) for s in slices})
+    if len(series) > 1:
+        raise VolumeError(folder, f"{len(series)} DICOM series in one folder "
+                                  f"({', '.join(series[:3])}{', ...' if len(series) > 3 else ''}): "
+                                  "give a folder that holds one series")
     if len(slices) < 2:
         raise VolumeError(folder, "a single DICOM slice is not a volume")
     shapes = {(int(s.Rows), int(s.Columns)) for s in slices}
