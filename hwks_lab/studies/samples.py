@@ -492,6 +492,10 @@ def _metadata(cohort: Cohort, command: str, files: list[str]) -> dict:
     }
 
 
+def _effects(effects: dict) -> str:
+    return ", ".join(f"{k} {v:+g}" for k, v in effects.items())
+
+
 def _readme(meta: dict) -> str:
     st, ft = meta["skull_topology"], meta["face_topology"]
     n_expr = meta["expression_subjects"]
@@ -514,6 +518,9 @@ people. Regenerate it, byte for byte, from the folder above this one with:
   the skull's outer envelope, plus individual variation.
 - All skulls share one topology, and so do all faces: vertex i is the same point in every
   subject (ground-truth correspondence).
+- Groups: M skulls are larger, with a more sloping forehead and a stronger jaw (shifts of
+  the skull coefficients, in standard deviations: {_effects(meta['group_effect_sd'])}); the
+  faces inherit the group effect only through rho.
 - Expressions {', '.join(meta['expressions'])} for the first {n_expr} subjects, as extra rows
   of `manifest.csv` (column `expression`; the other rows say `neutral`).
 - Units: mm; axes x = side, y = up, z = front.
