@@ -56,13 +56,25 @@ def plain_product(spectrum, name):
     return np.square(evecs) @ w.T
 
 
-def best_of(fn, repeat: int) -> float:
+def best_of(fn, repeat: int, clock=time.perf_counter) -> float:
     times = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return min(times)
+
+
+def timings(fn, repeat: int) -> tuple[float, float, float]:
+    """(wall s on 1 BLAS thread, CPU s on 1 thread, wall s on the default threads).
+
+    On a shared machine the wall time includes waiting for a core; the process's CPU time
+    on one thread is what the work itself costs.
+    """
+    with threadpool_limits(1):
+        wall1 = best_of(fn, repeat)
+        cpu1 = best_of(fn, repeat, time.process_time)
+    return wall1, cpu1, best_of(fn, repeat)
 
 
 def main(argv=None) -> int:
@@ -77,20 +89,15 @@ def main(argv=None) -> int:
     print(f"descriptors on {args.vertices} vertices x {args.k} eigenpairs, best of "
           f"{args.repeat}; {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.1f}; BLAS: {', '.join(blas)}")
-    print(f"{'descriptor':52s} {'shape':>12s} {'1 thread s':>11s} {'default s':>10s}")
-    for name, params in CASES:
-        desc = get(name, **params)
-        shape = desc.compute(spec).shape  # warm-up, and the shape
-        with threadpool_limits(1):
-            t1 = best_of(lambda: desc.compute(spec), args.repeat)
-        tn = best_of(lambda: desc.compute(spec), args.repeat)
-        print(f"{repr(desc)[:52]:52s} {str(shape):>12s} {t1:11.3f} {tn:10.3f}")
-    for name in ("hks", "wks"):
-        with threadpool_limits(1):
-            t1 = best_of(lambda: plain_product(spec, name), args.repeat)
-        tn = best_of(lambda: plain_product(spec, name), args.repeat)
-        label = f"reference: plain nonzero(), phi**2 @ W ({name})"
-        print(f"{label:52s} {'':>12s} {t1:11.3f} {tn:10.3f}")
+    print(f"{'descriptor':52s} {'shape':>13s} {'1 thread s':>10s} {'1 thr CPU s':>11s} "
+          f"{'default s':>9s}")
+    rows = [(repr(get(n, **p))[:52], get(n, **p).compute) for n, p in CASES]
+    rows += [(f"reference: plain nonzero(), phi**2 @ W ({n})",
+              lambda s, n=n: plain_product(s, n)) for n in ("hks", "wks")]
+    for label, fn in rows:
+        shape = fn(spec).shape  # warm-up, and the shape
+        wall1, cpu1, walln = timings(lambda: fn(spec), args.repeat)
+        print(f"{label:52s} {str(shape):>13s} {wall1:10.3f} {cpu1:11.3f} {walln:9.3f}")
     return 0
 
 
