@@ -121,7 +121,8 @@ def render_mesh(mesh, values, ax=None, *, view="auto", cmap: str = "viridis",
         ax.set_title(title, fontsize=9)
     if colorbar:
         sm = ScalarMappable(norm=norm, cmap=cm)
-        ax.figure.colorbar(sm, ax=ax, shrink=0.7, pad=0.02)
+        # "%.3g" ticks: no separate offset/exponent label to collide with the title
+        ax.figure.colorbar(sm, ax=ax, shrink=0.7, pad=0.02, format="%.3g")
     return ax
 
 
