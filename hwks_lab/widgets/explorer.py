@@ -1,8 +1,8 @@
 """DescriptorExplorer: pick a descriptor plugin, tune its parameters, watch the mesh recolour.
 
 The plugin's constructor parameters become controls (sliders for 1-based grid indices such
-as HWKS's ``H`` and ``L`` or HKS's ``time_index``, boxes for counts and numbers, check boxes
-for flags); every change rebuilds the plugin with ``set_params`` and recomputes it from the
+as HWKS's ``H`` and ``L`` or HKS's ``time_index`` and for other tunable integers, boxes for
+counts and numbers, check boxes for flags); every change rebuilds the plugin with ``set_params`` and recomputes it from the
 spectrum computed once (and cached on disk), so only the descriptor's matrix products run.
 Beside the mesh, a plot of the spectral filters shows which eigenvalues the parameters weigh.
 """
@@ -134,11 +134,16 @@ class DescriptorExplorer(W.HBox):
         params = plugin.get_params()
         tunable = getattr(type(plugin), "tunable", {}) or {}
         count = _grid_count(params)
+        if not any(n in params for n in COUNT_NAMES):
+            # no grid: integer parameters index eigenpairs (a band of them, say)
+            count = len(self.spectrum.nonzero()[0])
         cu = self.continuous_update
         controls = {}
         for name, value in params.items():
             tip = tunable.get(name, name)
-            if _is_index(name):
+            slider = _is_index(name) or (name in tunable and name not in COUNT_NAMES
+                                         and _is_int(value))
+            if slider:
                 # an unset index (HKS over all its times) is set: the explorer shows one field
                 v = int(value) if _is_int(value) else (count + 1) // 2
                 c = W.IntSlider(value=min(max(v, 1), count), min=1, max=count, description=name,
@@ -220,7 +225,10 @@ class DescriptorExplorer(W.HBox):
     def _plot_filters(self) -> None:
         try:
             evals, curves = spectral_filters(self.plugin, self.spectrum)
-            fig = filter_figure(evals, curves, title=f"spectral filters of {self.plugin.name}")
+            lam = np.geomspace(evals.min(), evals.max(), 400)  # smooth lines between the points
+            _, dense = spectral_filters(self.plugin, self.spectrum, at=lam)
+            fig = filter_figure(evals, curves, dense=(lam, dense),
+                                title=f"spectral filters of {self.plugin.name}")
             self.filter_plot.value = figure_png(fig)
         except Exception as exc:  # the plot is an aid; the colours stay
             self.status.value += f"<br><span style='color:#a60'>no filter plot: {exc}</span>"

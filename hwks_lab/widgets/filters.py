@@ -25,16 +25,20 @@ def _pick(values, n=MAX_CURVES):
     return sorted(set(np.linspace(0, values.size - 1, n).round().astype(int).tolist()))
 
 
-def spectral_filters(descriptor, spectrum) -> tuple[np.ndarray, dict]:
+def spectral_filters(descriptor, spectrum, at=None) -> tuple[np.ndarray, dict]:
     """``(evals (K,), {label: weights (K,)})`` for the non-zero eigenvalues of ``spectrum``.
 
-    Weights are scaled to a largest value of 1 per curve (only their shape matters here).
+    Heat and band-pass weights are shown as they are (at most 1); a plugin's own filters and
+    the probe are scaled to a largest value of 1 per curve (only their shape matters there).
+    ``at`` (an array of eigenvalues) evaluates the filters there instead, for smooth curves;
+    the probe (rule 3) exists only at the spectrum's own eigenvalues and ignores it.
     """
     evals, _ = spectrum.nonzero()
     evals = np.asarray(evals, dtype=np.float64)
     own = getattr(descriptor, "spectral_filters", None)
     if callable(own):
         return evals, {k: _unit(v) for k, v in own(spectrum).items()}
+    lam = evals if at is None else np.asarray(at, dtype=np.float64)
     resolved = {}
     if callable(getattr(descriptor, "resolve", None)):
         try:
@@ -45,10 +49,10 @@ def spectral_filters(descriptor, spectrum) -> tuple[np.ndarray, dict]:
     if "times" in resolved:
         t = np.asarray(resolved["times"], dtype=np.float64).reshape(-1)
         for i in _pick(t):
-            curves[f"t = {t[i]:.3g}"] = np.exp(-evals * t[i])
+            curves[f"t = {t[i]:.3g}"] = np.exp(-lam * t[i])
     sigma = resolved.get("sigma")
     if sigma is not None:
-        log_ev = np.log(evals)
+        log_ev = np.log(lam)
         named = {k: v for k, v in resolved.items()
                  if k != "energies" and (k.startswith("e_") or k.startswith("energy"))
                  and np.ndim(v) == 0}
@@ -59,9 +63,9 @@ def spectral_filters(descriptor, spectrum) -> tuple[np.ndarray, dict]:
             es = np.asarray(resolved["energies"], dtype=np.float64).reshape(-1)
             for i in _pick(es):
                 curves[f"e = {es[i]:.3g}"] = np.exp(-(es[i] - log_ev) ** 2 / (2 * sigma**2))
-    if not curves:
-        curves = _probe(descriptor, spectrum, evals)
-    return evals, {k: _unit(v) for k, v in curves.items()}
+    if not curves and at is None:
+        return evals, {k: _unit(v) for k, v in _probe(descriptor, spectrum, evals).items()}
+    return evals, curves  # heat and band-pass filters peak at 1 (or below) as they are
 
 
 def _probe(descriptor, spectrum, evals) -> dict:
@@ -83,14 +87,23 @@ def _unit(w):
     return w / m if m > 0 else w
 
 
-def filter_figure(evals, curves: dict, title: str = "", size=(4.6, 2.6)):
-    """A matplotlib Figure (no pyplot state) of the filters over the eigenvalues."""
+def filter_figure(evals, curves: dict, title: str = "", size=(4.6, 2.6), dense=None):
+    """A matplotlib Figure (no pyplot state) of the filters over the eigenvalues.
+
+    Points: the weight of each eigenpair of the spectrum; lines: ``dense = (lam, curves)``,
+    the same filters on a fine grid (where known), else lines through the points.
+    """
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=size, dpi=90, layout="constrained")
     ax = fig.add_subplot()
+    lam, smooth = dense if dense is not None else (None, {})
     for label, w in curves.items():
-        ax.plot(evals, w, marker=".", ms=3, lw=1.2, label=label)
+        if label in smooth:
+            line, = ax.plot(lam, smooth[label], lw=1.2, label=label)
+            ax.plot(evals, w, ".", ms=4, color=line.get_color())
+        else:
+            ax.plot(evals, w, marker=".", ms=3, lw=1.2, label=label)
     ax.set_xscale("log")
     ax.set_xlabel("eigenvalue $\\lambda_k$ (log scale)")
     ax.set_ylabel("weight (max 1)")

@@ -3,9 +3,11 @@
 The geometry is one indexed ``BufferGeometry`` (float32 positions and normals, uint32 faces)
 whose colours are an 8-bit normalized ``BufferAttribute``: a recolour sends 3 bytes per vertex
 (300 kB for 100k vertices) and the browser swaps the array in place (``setArray``), without
-rebuilding the mesh. Lights are children of the scene, never of the camera (a light attached
-to the camera breaks pythreejs 2.4 with "t.on is not a function"): an ambient light and three
-fixed directional lights from around the mesh, so that every side of it is lit while it turns.
+rebuilding the mesh. Lights: an ambient and a hemisphere light, children of the scene. A light
+attached to the camera breaks pythreejs 2.4 with "t.on is not a function", and so does any
+``DirectionalLight`` or ``PointLight`` here (their shadow objects fail to sync: one
+"Error setting state" per light in JupyterLab 4.6), so neither is used; the hemisphere light
+shades by the normal's height and lights every side of the mesh while it turns.
 
 Measured in JupyterLab 4.6, headless Chromium with software WebGL, 2 shared cores (see
 ``tests/test_browser.py`` and ``notebooks/README.md`` for the numbers and how to reproduce).
@@ -96,9 +98,8 @@ class MeshViewer(W.VBox):
         self.mesh_object = p3.Mesh(self.geometry, self.material, name=name or "mesh")
         self.camera = p3.PerspectiveCamera(fov=35, aspect=width / height, position=[0, 0, 3],
                                            up=[0, 1, 0])
-        self.lights = [p3.AmbientLight(color="white", intensity=0.45)]
-        self.lights += [p3.DirectionalLight(color="white", intensity=i, position=list(p))
-                        for i, p in ((0.55, (1, 1, 2)), (0.35, (-1, -0.5, -2)), (0.2, (0, -2, 0.5)))]
+        self.lights = [p3.AmbientLight(color="white", intensity=0.4),
+                       p3.HemisphereLight(skyColor="white", groundColor="#606060", intensity=0.7)]
         self.scene = p3.Scene(children=[self.mesh_object, self.camera, *self.lights],
                               background=background)
         self.controls = p3.OrbitControls(controlling=self.camera)
@@ -110,6 +111,7 @@ class MeshViewer(W.VBox):
         self.fit_button.on_click(lambda _: self.fit_view())
         super().__init__([self.renderer, W.HBox([self.colorbar, self.fit_button])])
         self.add_class("hwks-mesh-viewer")
+        self._vertices = pos
         self._bounds = (pos.min(axis=0).astype(float), pos.max(axis=0).astype(float))
         self.fit_view()
         if values is not None:
@@ -154,11 +156,11 @@ class MeshViewer(W.VBox):
         """Frame the whole mesh, looking at its centre from ``direction``."""
         lo, hi = self._bounds
         center = 0.5 * (lo + hi)
-        radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-9)
+        radius = max(float(np.linalg.norm(self._vertices - center, axis=1).max()), 1e-9)
         d = np.asarray(direction, dtype=float)
         d /= np.linalg.norm(d)
         fov = math.radians(self.camera.fov)
-        dist = 1.1 * radius / math.sin(fov / 2)
+        dist = 1.05 * radius / math.sin(fov / 2)  # the bounding sphere just fits
         self.camera.near = dist / 100
         self.camera.far = dist * 100
         self.camera.position = tuple(float(x) for x in center + d * dist)

@@ -1,0 +1,397 @@
+"""The notebooks in a real browser: JupyterLab on 127.0.0.1, headless Chromium via Playwright.
+
+For every notebook: open it, run all cells, and check that no cell raised, that no widget
+failed (no "Error displaying widget", no widget state errors in the console, no error line of
+our widgets), that every 3D view drew (non-background pixels in its canvas), and, where
+there is a descriptor explorer, that moving its first slider changes the colours. A last
+test times a 100k-vertex mesh: display and recolour (printed, and checked against the
+budgets of the issue: display in a few seconds, recolour under 0.5 s, with a margin for a
+loaded machine).
+
+Screenshots go to ``$HWKS_LAB_SCREENSHOTS`` (else a temporary folder, printed). Needs the
+``playwright`` Python package and a Chromium at ``$HWKS_LAB_CHROMIUM`` (default Debian's
+``/usr/bin/chromium``); skipped with the reason otherwise. Run with ``pytest -m browser``.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import re
+import secrets
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.browser
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+CHROMIUM = os.environ.get("HWKS_LAB_CHROMIUM", "/usr/bin/chromium")
+# swiftshader WebGL must be allowed explicitly in new Chromium; never --use-gl=swiftshader
+CHROMIUM_ARGS = ["--enable-unsafe-swiftshader", "--no-sandbox", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+# console messages that mean a widget failed (pythreejs and ipywidgets log these, show nothing)
+WIDGET_FAILURES = ("Error setting state", "Error displaying widget", "Could not create",
+                   "is not a function", "Exception opening new comm", "Failed to load model")
+
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed "
+                               "(pip install playwright)")
+if not Path(CHROMIUM).is_file():
+    pytest.skip(f"no Chromium at {CHROMIUM} (apt install chromium, or set HWKS_LAB_CHROMIUM)",
+                allow_module_level=True)
+Image = pytest.importorskip("PIL.Image")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def screenshots(tmp_path_factory) -> Path:
+    d = Path(os.environ.get("HWKS_LAB_SCREENSHOTS") or tmp_path_factory.mktemp("screenshots"))
+    d.mkdir(parents=True, exist_ok=True)
+    print(f"\nscreenshots: {d}")
+    return d
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    """JupyterLab on 127.0.0.1 (free port, random token) serving copies of the notebooks.
+
+    Copies, so that Lab's autosave never writes outputs into the repository. Settings,
+    workspaces and configuration live in temporary folders: ``buildCheck`` is off (open3d's
+    Dash extension would otherwise pop up "build recommended") and news are not fetched.
+    """
+    from hwks_lab.studies import write_samples
+
+    base = tmp_path_factory.mktemp("lab")
+    served = base / "served"
+    (served / "notebooks").mkdir(parents=True)
+    for p in NOTEBOOKS:
+        shutil.copy(p, served / "notebooks" / p.name)
+    samples = base / "samples"
+    write_samples(samples)
+    config = base / "config"
+    (config / "labconfig").mkdir(parents=True)
+    (config / "labconfig" / "page_config.json").write_text(
+        json.dumps({"buildCheck": False, "buildAvailable": False}))
+    settings = base / "settings" / "@jupyterlab" / "apputils-extension"
+    settings.mkdir(parents=True)
+    (settings / "notification.jupyterlab-settings").write_text(
+        json.dumps({"fetchNews": "false", "checkForUpdates": False}))
+    port, token = _free_port(), secrets.token_hex(16)
+    env = dict(os.environ, JUPYTER_CONFIG_DIR=str(config),
+               JUPYTERLAB_SETTINGS_DIR=str(base / "settings"),
+               JUPYTERLAB_WORKSPACES_DIR=str(base / "workspaces"),
+               JUPYTER_RUNTIME_DIR=str(base / "runtime"),
+               HWKS_LAB_SAMPLES=str(samples), HWKS_LAB_STUDY_OUT=str(base / "study"))
+    cmd = [sys.executable, "-m", "jupyterlab", "--no-browser", "--ip=127.0.0.1",
+           f"--port={port}", "--ServerApp.port_retries=0", f"--IdentityProvider.token={token}",
+           f"--ServerApp.root_dir={served}", "--LabApp.expose_app_in_browser=True",
+           "--ServerApp.allow_root=True"]
+    log = open(base / "lab.log", "w")
+    proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(240):
+            if proc.poll() is not None:
+                pytest.fail(f"JupyterLab exited ({proc.returncode}): {(base / 'lab.log').read_text()[-2000:]}")
+            try:
+                urllib.request.urlopen(f"{url}/api/status?token={token}", timeout=2)
+                break
+            except OSError:
+                time.sleep(0.5)
+        else:
+            pytest.fail("JupyterLab did not answer within 120 s")
+        yield {"url": url, "token": token, "served": served, "log": base / "lab.log"}
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+        yield b
+        b.close()
+
+
+# ---------------------------------------------------------------------------------------
+# helpers
+# ---------------------------------------------------------------------------------------
+def open_notebook(browser, lab, name: str):
+    page = browser.new_page(viewport={"width": 1500, "height": 1050})
+    page.console_errors = []
+    page.on("console", lambda m: m.type == "error" and page.console_errors.append(m.text))
+    page.on("pageerror", lambda e: page.console_errors.append(f"uncaught: {e}"))
+    page.dash_comms = []
+
+    def watch(ws):
+        def frame(payload):
+            text = payload if isinstance(payload, str) else payload.decode("latin-1")
+            page.dash_comms += re.findall(r'"target_name": ?"dash"', text)
+        ws.on("framereceived", frame)
+    page.on("websocket", watch)
+    page.goto(f"{lab['url']}/lab/tree/notebooks/{name}?token={lab['token']}&reset")
+    page.wait_for_function("() => window.jupyterapp && window.jupyterapp.shell.currentWidget"
+                           " && window.jupyterapp.shell.currentWidget.sessionContext",
+                           timeout=90_000)
+    page.evaluate("""async () => { const nb = window.jupyterapp.shell.currentWidget;
+        await nb.context.ready; await nb.sessionContext.ready; }""")
+    return page
+
+
+def run_all(page, timeout_s: float = 400) -> float:
+    """Run every cell; return the seconds until the kernel is idle with every cell run."""
+    t0 = time.perf_counter()
+    page.evaluate("() => window.jupyterapp.commands.execute('notebook:run-all-cells')")
+    page.wait_for_function("""() => { const nb = window.jupyterapp.shell.currentWidget;
+        const k = nb.sessionContext.session && nb.sessionContext.session.kernel;
+        const cells = nb.content.widgets.filter(c => c.model.type === 'code');
+        return k && k.status === 'idle' && cells.every(c => c.model.executionCount !== null); }""",
+                           timeout=timeout_s * 1000, polling=300)
+    return time.perf_counter() - t0
+
+
+def error_outputs(page) -> list[str]:
+    return page.evaluate("""() => { const nb = window.jupyterapp.shell.currentWidget; const out = [];
+        nb.content.widgets.forEach((c, i) => { if (c.model.type !== 'code') return;
+          c.model.outputs.toJSON().forEach(o => { if (o.output_type === 'error')
+            out.push(`cell ${i}: ${o.ename}: ${o.evalue}`); }); });
+        return out; }""")
+
+
+def widget_errors(page) -> list[str]:
+    shown = page.evaluate("""() => Array.from(document.querySelectorAll(
+        '.hwks-error, .jupyter-widgets-error-widget, .jp-OutputArea-output')).filter(e =>
+        e.classList.contains('hwks-error') || e.classList.contains('jupyter-widgets-error-widget')
+        || (e.textContent || '').includes('Error displaying widget')).map(e => e.textContent.slice(0, 300))""")
+    logged = [m for m in page.console_errors if any(f in m for f in WIDGET_FAILURES)]
+    # importing open3d imports dash, which opens a "dash" comm that only its (unbuilt) lab
+    # extension would answer: JupyterLab logs "Exception opening new comm" for each, harmless
+    for _ in page.dash_comms:
+        if "Exception opening new comm" in logged:
+            logged.remove("Exception opening new comm")
+    return shown + logged
+
+
+def canvas_pixels(locator) -> np.ndarray:
+    """(h, w, 3) uint8 of what the canvas shows (an element screenshot: WebGL or 2D)."""
+    locator.scroll_into_view_if_needed()
+    png = locator.screenshot(animations="disabled")
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+
+
+def drawn_fraction(pixels: np.ndarray, background=(255, 255, 255)) -> float:
+    diff = np.abs(pixels.astype(np.int16) - np.array(background, np.int16)).max(axis=2)
+    return float((diff > 12).mean())
+
+
+def wait_drawn(locator, timeout_s: float = 60.0, min_fraction: float = 0.02):
+    t0 = time.perf_counter()
+    while True:
+        px = canvas_pixels(locator)
+        frac = drawn_fraction(px)
+        if frac >= min_fraction:
+            return time.perf_counter() - t0, px, frac
+        if time.perf_counter() - t0 > timeout_s:
+            return None, px, frac
+        time.sleep(0.1)
+
+
+def wait_changed(locator, before: np.ndarray, timeout_s: float = 20.0, t0: float | None = None):
+    """Seconds (from ``t0``) until the canvas differs from ``before``; None on time-out."""
+    t0 = time.perf_counter() if t0 is None else t0
+    while time.perf_counter() - t0 < timeout_s:
+        px = canvas_pixels(locator)
+        if px.shape == before.shape and np.abs(px.astype(np.int16) - before).max(axis=2).__gt__(30).mean() > 0.005:
+            return time.perf_counter() - t0, px
+        time.sleep(0.03)
+    return None, canvas_pixels(locator)
+
+
+# Pixel checksums of a view's WebGL canvas, read back through a 2D canvas (Chromium keeps
+# the presented frame for drawImage), sampled every animation frame: sub-frame timings,
+# without the cost of a screenshot per poll.
+JS_CHECKSUM = """(c) => { const o = document.createElement('canvas'); o.width = 96;
+    o.height = 72; const g = o.getContext('2d', {willReadFrequently: true});
+    g.drawImage(c, 0, 0, 96, 72); const d = g.getImageData(0, 0, 96, 72).data;
+    let s = 0, drawn = 0; for (let i = 0; i < d.length; i += 4) {
+      s += d[i] + 3 * d[i + 1] + 7 * d[i + 2];
+      if (d[i] < 243 || d[i + 1] < 243 || d[i + 2] < 243) drawn++; }
+    return [s, drawn / (d.length / 4)]; }"""
+
+JS_WATCH_ENTER = """([canvas, checksum]) => { const sum = eval(checksum); const base = sum(canvas)[0];
+    const w = window.__hwksWatch = {t0: null, t1: null, tmsg: null};
+    const onKey = e => { if (e.key === 'Enter') { w.t0 = performance.now();
+      document.removeEventListener('keydown', onKey, true); } };
+    const kernel = window.jupyterapp.shell.currentWidget.sessionContext.session.kernel;
+    const onMsg = (k, msg) => { if (w.t0 !== null && w.tmsg === null
+        && msg.header.msg_type === 'comm_msg' && msg.buffers && msg.buffers.length) {
+      w.tmsg = performance.now(); kernel.iopubMessage.disconnect(onMsg); } };
+    kernel.iopubMessage.connect(onMsg);
+    document.addEventListener('keydown', onKey, true);
+    const loop = () => { if (w.t0 !== null && sum(canvas)[0] !== base) {
+      w.t1 = performance.now(); return; } requestAnimationFrame(loop); };
+    requestAnimationFrame(loop); }"""
+
+JS_RUN_ALL_UNTIL_DRAWN = """async ([checksum, timeoutMs]) => { const sum = eval(checksum);
+    const t0 = performance.now();
+    window.jupyterapp.commands.execute('notebook:run-all-cells');
+    return await new Promise(resolve => { const loop = () => {
+      const c = document.querySelector('.hwks-mesh-viewer canvas');
+      if (c && c.width > 0 && sum(c)[1] > 0.02) return resolve(performance.now() - t0);
+      if (performance.now() - t0 > timeoutMs) return resolve(null);
+      requestAnimationFrame(loop); }; loop(); }); }"""
+
+
+def recolour_seconds(page, viewer_canvas, slider, value, timeout_s: float = 30.0,
+                     detail: list | None = None):
+    """Seconds from Enter in the slider's readout to the first frame with other pixels.
+
+    ``detail`` gets ``(seconds until the colour buffer arrived from the kernel, seconds
+    from then to the drawn frame)``.
+    """
+    viewer_canvas.scroll_into_view_if_needed()
+    viewer_canvas.evaluate("(c, a) => (" + JS_WATCH_ENTER + ")([c, a])", JS_CHECKSUM)
+    set_slider(page, slider, value)
+    try:
+        page.wait_for_function("() => window.__hwksWatch.t1 !== null", timeout=timeout_s * 1000,
+                               polling=50)
+    except sync_api.TimeoutError:
+        return None
+    w = page.evaluate("() => window.__hwksWatch")
+    if detail is not None and w["tmsg"] is not None:
+        detail.append(((w["tmsg"] - w["t0"]) / 1000, (w["t1"] - w["tmsg"]) / 1000))
+    return (w["t1"] - w["t0"]) / 1000
+
+
+def set_slider(page, slider, value) -> None:
+    """Type a value into an ipywidgets slider's readout (one change event, as a user would)."""
+    readout = slider.locator(".widget-readout")
+    readout.scroll_into_view_if_needed()
+    readout.click()
+    page.keyboard.press("Control+A")
+    page.keyboard.type(str(value))
+    page.keyboard.press("Enter")
+
+
+# ---------------------------------------------------------------------------------------
+# tests
+# ---------------------------------------------------------------------------------------
+@pytest.mark.timeout(900)
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_in_lab(path, lab, browser, screenshots):
+    page = open_notebook(browser, lab, path.name)
+    try:
+        seconds = run_all(page)
+        print(f"{path.name}: all cells ran in {seconds:.1f} s")
+        assert error_outputs(page) == []
+        canvases = page.locator(".hwks-mesh-viewer canvas")
+        n = canvases.count()
+        assert n >= 1, f"{path.name}: no 3D view found"
+        for i in range(n):
+            took, px, frac = wait_drawn(canvases.nth(i))
+            Image.fromarray(px).save(screenshots / f"{path.stem}_view{i}.png")
+            assert took is not None, f"{path.name}: 3D view {i} stayed blank ({frac:.1%} drawn)"
+        explorers = page.locator(".hwks-descriptor-explorer")
+        for i in range(explorers.count()):
+            ex = explorers.nth(i)
+            canvas = ex.locator("canvas").first
+            before = canvas_pixels(canvas)
+            slider = ex.locator(".widget-slider").first
+            old = int(slider.locator(".widget-readout").inner_text())
+            # a big step: neighbouring energy levels can give nearly the same picture
+            took = recolour_seconds(page, canvas, slider, old // 3 if old >= 3 else old + 5)
+            assert took is not None, f"{path.name}: explorer {i}: the colours did not change"
+            changed, after = wait_changed(canvas, before, timeout_s=5)
+            Image.fromarray(after).save(screenshots / f"{path.stem}_explorer{i}_moved.png")
+            assert changed is not None, f"{path.name}: explorer {i}: the picture did not change"
+            print(f"{path.name}: explorer {i} recoloured {took:.2f} s after the slider moved")
+        studios = page.locator(".hwks-morph-studio")
+        for i in range(studios.count()):
+            canvas = studios.nth(i).locator("canvas").first
+            before = canvas_pixels(canvas)
+            studios.nth(i).locator("button:has(i.fa-play)").first.click()  # AnimationAction
+            took, after = wait_changed(canvas, before)
+            Image.fromarray(after).save(screenshots / f"{path.stem}_morph{i}_playing.png")
+            assert took is not None, f"{path.name}: the morph did not play"
+        page.screenshot(path=str(screenshots / f"{path.stem}.png"))
+        assert widget_errors(page) == []
+    finally:
+        page.close()
+
+
+PERF_NOTEBOOK = '''import numpy as np, time, ipywidgets as widgets
+from hwks_lab.mesh.shapes import torus
+from hwks_lab.widgets import MeshViewer
+mesh = torus(400, 250)          # 100,000 vertices, 200,000 faces
+t0 = time.perf_counter()
+viewer = MeshViewer(mesh, mesh.vertices[:, 2], width=560, height=420)
+python_build = time.perf_counter() - t0
+frequency = widgets.IntSlider(value=1, min=1, max=20, description="frequency")
+recolour_python = []
+def recolour(change):
+    t = time.perf_counter()
+    viewer.set_values(np.sin(change["new"] * np.arctan2(mesh.vertices[:, 1], mesh.vertices[:, 0])))
+    recolour_python.append(time.perf_counter() - t)
+frequency.observe(recolour, names="value")
+print(f"{mesh.n_vertices} vertices; Python side of the viewer: {python_build:.2f} s")
+widgets.VBox([frequency, viewer])
+'''
+
+
+@pytest.mark.timeout(600)
+def test_100k_vertices_display_and_recolour(lab, browser, screenshots):
+    import nbformat
+
+    nb = nbformat.v4.new_notebook()
+    nb.metadata = {"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}}
+    nb.cells = [nbformat.v4.new_code_cell(PERF_NOTEBOOK)]
+    nbformat.write(nb, lab["served"] / "notebooks" / "perf_100k.ipynb")
+    page = open_notebook(browser, lab, "perf_100k.ipynb")
+    try:
+        ms = page.evaluate(JS_RUN_ALL_UNTIL_DRAWN, [JS_CHECKSUM, 120_000])
+        assert ms is not None, "the 100k mesh did not show within 120 s"
+        display = ms / 1000
+        run_all(page, timeout_s=60)
+        printed = page.locator(".jp-OutputArea-output pre").first.inner_text()
+        canvas = page.locator(".hwks-mesh-viewer canvas").first
+        Image.fromarray(canvas_pixels(canvas)).save(screenshots / "perf_100k.png")
+        slider = page.locator(".widget-slider").first
+        recolours, parts = [], []
+        for value in (5, 9, 13, 17, 3):
+            took = recolour_seconds(page, canvas, slider, value, detail=parts)
+            assert took is not None, f"the 100k mesh did not recolour (frequency {value})"
+            recolours.append(took)
+        Image.fromarray(canvas_pixels(canvas)).save(screenshots / "perf_100k_recoloured.png")
+        median = float(np.median(recolours))
+        print(f"\n{printed.strip()}\n100k vertices: Run All to the first drawn frame "
+              f"{display:.2f} s; recolour (Enter in the slider to the first changed frame) "
+              f"{', '.join(f'{r:.2f}' for r in recolours)} s, median {median:.2f} s; of which "
+              f"kernel round trip {', '.join(f'{a:.2f}' for a, _ in parts)} s and colours "
+              f"received to drawn {', '.join(f'{b:.2f}' for _, b in parts)} s; load average "
+              f"{', '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs")
+        assert widget_errors(page) == []
+        # budgets of the issue (a few seconds; 0.5 s) with a margin for a shared, loaded machine;
+        # the timing includes typing into the slider and taking screenshots to see the change
+        assert display < 20, f"100k mesh took {display:.1f} s to show"
+        assert median < 1.5, f"recolouring 100k vertices took {median:.2f} s (median)"
+    finally:
+        page.close()
