@@ -71,7 +71,8 @@ def cmd_spectrum(args) -> int:
         "eigenvalues": spec.eigenvalues.tolist(), "seconds": info.get("seconds"),
         "from_cache": info.get("from_cache", False), "solver": info.get("solver"),
         "max_residual": info.get("max_residual"), "zero_eigenvalues": spec.n_zero,
-        "laplacian": info.get("laplacian"), "scale": mesh.scale,
+        "laplacian": info.get("laplacian"), "mass_type": info.get("mass_type"), "scale": mesh.scale,
+        "cleanup_actions": mesh.report.actions if mesh.report is not None else [],
     }
     if args.json:
         print_json(out)
@@ -79,6 +80,7 @@ def cmd_spectrum(args) -> int:
         ev = spec.eigenvalues
         src = "read from cache" if out["from_cache"] else f"{info.get('solver')} solver"
         print(f"{args.mesh}: {mesh.n_vertices} vertices, k={spec.k}, {out['seconds']:.2f} s ({src})")
+        print(f"  clean-up: {mesh.report if mesh.report is not None else 'off'}")
         print(f"  zero eigenvalues: {spec.n_zero}; max relative residual {out['max_residual']:.2e}")
         print("  first eigenvalues: " + " ".join(f"{x:.6g}" for x in ev[:10]))
         print(f"  largest: {ev[-1]:.6g}")

@@ -1,0 +1,137 @@
+"""The content-addressed spectrum cache: hits cost a file read, corruption is recomputed,
+writes are atomic."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from hwks_lab import cache as cache_module
+from hwks_lab.cache import ArrayCache, make_key, resolve
+from hwks_lab.mesh.shapes import icosphere, torus
+from hwks_lab.spectral import compute_spectrum
+
+
+@pytest.fixture
+def store(tmp_path):
+    return ArrayCache(tmp_path / "cache")
+
+
+def entries(store):
+    return sorted(p for p in store.root.rglob("*") if p.is_file())
+
+
+def test_second_call_reads_the_file(store, monkeypatch):
+    mesh = torus(40, 20, bumps=0.4)
+    first = compute_spectrum(mesh, 12, cache=store)
+    assert first.info["from_cache"] is False
+    assert len(entries(store)) == 1
+
+    # a hit must not build a Laplacian or call a solver
+    import hwks_lab.spectral as spectral
+
+    def boom(*a, **k):
+        raise AssertionError("recomputed instead of reading the cache")
+
+    monkeypatch.setattr(spectral, "laplacian", boom)
+    monkeypatch.setattr(spectral, "eigenpairs", boom)
+    second = compute_spectrum(mesh, 12, cache=store)
+    assert second.info["from_cache"] is True
+    assert second.info["read_seconds"] < 5
+    for name in ("eigenvalues", "eigenvectors", "mass"):
+        assert np.array_equal(getattr(second, name), getattr(first, name))
+        assert not getattr(second, name).flags.writeable
+    assert second.zero_tol == first.zero_tol
+    assert store.hits == 1
+
+
+def test_same_content_other_object_hits(store):
+    a = icosphere(2)
+    compute_spectrum(a, 8, cache=store)
+    b = icosphere(2)  # equal arrays, a new Mesh
+    assert compute_spectrum(b, 8, cache=store).info["from_cache"] is True
+
+
+def test_key_depends_on_geometry_and_parameters(store):
+    mesh = icosphere(2)
+    compute_spectrum(mesh, 8, cache=store)
+    moved = mesh.with_vertices(mesh.vertices * 1.01)
+    assert compute_spectrum(moved, 8, cache=store).info["from_cache"] is False
+    assert compute_spectrum(mesh, 9, cache=store).info["from_cache"] is False
+    assert compute_spectrum(mesh, 8, mass="voronoi", cache=store).info["from_cache"] is False
+    assert len(entries(store)) == 4
+    assert make_key("a", np.arange(3)) != make_key("a", np.arange(3.0))
+
+
+@pytest.mark.parametrize("damage", ["garbage", "truncated", "flipped byte"])
+def test_corrupted_entry_warns_and_is_recomputed(store, damage):
+    mesh = icosphere(2)
+    good = compute_spectrum(mesh, 8, cache=store)
+    (path,) = entries(store)
+    data = path.read_bytes()
+    if damage == "garbage":
+        path.write_bytes(b"not an npz file at all")
+    elif damage == "truncated":
+        path.write_bytes(data[: len(data) // 2])
+    else:  # inside the eigenvector array: the zip stays readable, the checksum does not match
+        i = len(data) // 2
+        path.write_bytes(data[:i] + bytes([data[i] ^ 0xFF]) + data[i + 1:])
+    with pytest.warns(RuntimeWarning, match="corrupted"):
+        again = compute_spectrum(mesh, 8, cache=store)
+    assert again.info["from_cache"] is False
+    assert np.allclose(again.eigenvalues, good.eigenvalues)
+    # the entry was written again, whole
+    assert compute_spectrum(mesh, 8, cache=store).info["from_cache"] is True
+
+
+def test_writes_are_atomic(store, monkeypatch):
+    """A write that fails half-way leaves neither a partial entry nor a temporary file."""
+    arrays = {"x": np.arange(1000.0)}
+    p = store.put("ns", "ab" * 32, arrays, {"n": 1})
+    assert store.get("ns", "ab" * 32)[1] == {"n": 1}
+
+    def fail(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", fail)
+    with pytest.raises(OSError, match="disk full"):
+        store.put("ns", "cd" * 32, arrays)
+    with pytest.raises(OSError, match="disk full"):
+        store.put("ns", "ab" * 32, {"x": np.zeros(5)})  # over an existing entry
+    monkeypatch.undo()
+    assert not store.path("ns", "cd" * 32).exists()
+    assert np.array_equal(store.get("ns", "ab" * 32)[0]["x"], arrays["x"])  # old one intact
+    assert entries(store) == [p]  # no temporary files left behind
+
+
+def test_writes_go_through_a_temporary_file_and_a_rename(store, monkeypatch):
+    seen = []
+    real_replace = os.replace
+
+    def spy(src, dst):
+        seen.append((os.path.basename(src), os.path.basename(dst)))
+        assert os.path.dirname(os.path.abspath(src)) == os.path.dirname(os.path.abspath(dst))
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", spy)
+    store.put("ns", "ef" * 32, {"x": np.ones(3)})
+    assert len(seen) == 1 and seen[0][1] == "ef" * 32 + ".npz" and ".part" in seen[0][0]
+
+
+def test_resolve_and_default_root(tmp_path, monkeypatch):
+    assert resolve(False) is None and resolve(None) is None
+    monkeypatch.setenv("HWKS_LAB_CACHE", str(tmp_path / "env"))
+    assert resolve("default").root == tmp_path / "env"
+    assert resolve(True).root == tmp_path / "env"
+    assert resolve(tmp_path / "x").root == tmp_path / "x"
+    monkeypatch.delenv("HWKS_LAB_CACHE")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_module.default_root() == tmp_path / "xdg" / "hwks_lab"
+
+
+def test_no_cache_writes_nothing(tmp_path, monkeypatch):
+    monkeypatch.setenv("HWKS_LAB_CACHE", str(tmp_path / "c"))
+    compute_spectrum(icosphere(2), 8, cache=False)
+    assert not (tmp_path / "c").exists()
