@@ -68,8 +68,17 @@ def _sniff(path: Path, magic: bytes, fmt: str) -> None:
         raise MeshError(path, f"not a {fmt} file (it does not start with {magic.decode()!r})")
 
 
+def _open3d():
+    try:
+        import open3d as o3d
+    except ImportError as exc:  # e.g. libusb-1.0.so.0 missing on a bare Debian
+        raise MeshError(None, f"open3d could not be imported ({exc}); on Debian/Ubuntu run "
+                              "./bootstrap or apt-get install libusb-1.0-0 libgl1 libgomp1") from None
+    return o3d
+
+
 def _read_open3d(path: Path):
-    import open3d as o3d
+    o3d = _open3d()
 
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     mesh = o3d.io.read_triangle_mesh(str(path), enable_post_processing=False, print_progress=False)
@@ -85,12 +94,10 @@ def _read_open3d(path: Path):
 
 def weld(vertices: np.ndarray, faces: np.ndarray):
     """Merge vertices with exactly equal coordinates, keeping first-appearance order."""
-    uniq, first, inverse = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    order = np.argsort(first, kind="stable")  # unique rows in order of first appearance
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    return vertices[first[order]], rank[inverse][faces]
+    from .cleanup import merge_equal_vertices
+
+    merged, old_to_new = merge_equal_vertices(vertices)
+    return merged, old_to_new[faces]
 
 
 def _fan(polys: list[list[int]]) -> np.ndarray:
@@ -183,27 +190,27 @@ def write_ply(path, vertices, faces, colors=None, values=None, value_name: str =
 
 
 def write_obj(path, vertices, faces) -> Path:
-    """Write an OBJ atomically (vertex order kept, 1-based indices)."""
+    """Write an OBJ atomically (vertex order kept, 1-based indices, coordinates exact)."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64) + 1
-    lines = ["# written by hwks_lab"]
-    lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in v]
-    lines += [f"f {a} {b} {c}" for a, b, c in f]
+    # one %-format over the whole array: 3x faster than a format per line
+    text = ("# written by hwks_lab\n" + ("v %.17g %.17g %.17g\n" * len(v)) % tuple(v.ravel())
+            + ("f %d %d %d\n" * len(f)) % tuple(f.ravel()))
     path = Path(path)
     with atomic_path(path) as tmp:
-        tmp.write_text("\n".join(lines) + "\n")
+        tmp.write_text(text)
     return path
 
 
 def write_off(path, vertices, faces) -> Path:
+    """Write an OFF atomically (vertex order kept, 0-based indices)."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    lines = ["OFF", f"{len(v)} {len(f)} 0"]
-    lines += [f"{x:.9g} {y:.9g} {z:.9g}" for x, y, z in v]
-    lines += [f"3 {a} {b} {c}" for a, b, c in f]
+    text = (f"OFF\n{len(v)} {len(f)} 0\n" + ("%.17g %.17g %.17g\n" * len(v)) % tuple(v.ravel())
+            + ("3 %d %d %d\n" * len(f)) % tuple(f.ravel()))
     path = Path(path)
     with atomic_path(path) as tmp:
-        tmp.write_text("\n".join(lines) + "\n")
+        tmp.write_text(text)
     return path
 
 
