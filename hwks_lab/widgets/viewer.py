@@ -7,7 +7,7 @@ rebuilding the mesh. Lights: an ambient and a hemisphere light, children of the 
 attached to the camera breaks pythreejs 2.4 with "t.on is not a function", and so does any
 ``DirectionalLight`` or ``PointLight`` here (their shadow objects fail to sync: one
 "Error setting state" per light in JupyterLab 4.6), so neither is used; the hemisphere light
-shades by the normal's height and lights every side of the mesh while it turns.
+shades by how far a normal turns from the first view and lights every side of the mesh.
 
 Measured in JupyterLab 4.6, headless Chromium with software WebGL, 2 shared cores (see
 ``tests/test_browser.py`` and ``notebooks/README.md`` for the numbers and how to reproduce).
@@ -99,7 +99,9 @@ class MeshViewer(W.VBox):
         self.camera = p3.PerspectiveCamera(fov=35, aspect=width / height, position=[0, 0, 3],
                                            up=[0, 1, 0])
         self.lights = [p3.AmbientLight(color="white", intensity=0.4),
-                       p3.HemisphereLight(skyColor="white", groundColor="#606060", intensity=0.7)]
+                       # its "up" points at the first view, from above: lit where it faces you
+                       p3.HemisphereLight(color="white", groundColor="#505050", intensity=0.75,
+                                          position=[0.3, 0.6, 1.0])]
         self.scene = p3.Scene(children=[self.mesh_object, self.camera, *self.lights],
                               background=background)
         self.controls = p3.OrbitControls(controlling=self.camera)
