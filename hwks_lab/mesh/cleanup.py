@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import MeshError
-from .topology import edges_with_counts, face_components
+from .topology import edges_with_counts, face_components, unique_rows
 
 
 @dataclass
@@ -88,6 +88,18 @@ def validate(vertices: np.ndarray, faces: np.ndarray, source=None) -> None:
         )
 
 
+def merge_equal_vertices(vertices: np.ndarray):
+    """Merge vertices with exactly equal coordinates, in order of first appearance.
+
+    Returns ``(merged (n', 3), old_to_new (n,))``: vertex ``i`` becomes ``old_to_new[i]``.
+    """
+    first, inverse, _ = unique_rows(vertices)
+    order = np.argsort(first, kind="stable")  # unique rows in order of first appearance
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return np.asarray(vertices)[first[order]], rank[inverse]
+
+
 def clean(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -112,16 +124,12 @@ def clean(
     file_to_cur = np.arange(len(v), dtype=np.int64)
 
     # 2. duplicate vertices
-    uniq, first, inverse = np.unique(v, axis=0, return_index=True, return_inverse=True)
-    if len(uniq) < len(v):
-        inverse = inverse.reshape(-1)
-        order = np.argsort(first, kind="stable")
-        rank = np.empty_like(order)
-        rank[order] = np.arange(len(order))
-        report.add("merged_duplicate_vertices", len(v) - len(uniq))
-        f = rank[inverse][f]
-        file_to_cur = rank[inverse][file_to_cur]
-        v = v[first[order]]
+    v_merged, old_to_new = merge_equal_vertices(v)
+    if len(v_merged) < len(v):
+        report.add("merged_duplicate_vertices", len(v) - len(v_merged))
+        f = old_to_new[f]
+        file_to_cur = old_to_new[file_to_cur]
+        v = v_merged
 
     # 3. degenerate, zero-area and duplicate faces
     repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
@@ -135,7 +143,7 @@ def clean(
         f = f[~tiny]
     if len(f):
         key = np.sort(f, axis=1)
-        _, first_face = np.unique(key, axis=0, return_index=True)
+        first_face = unique_rows(key)[0]
         if len(first_face) < len(f):
             report.add("removed_duplicate_faces", len(f) - len(first_face))
             f = f[np.sort(first_face)]
