@@ -91,9 +91,9 @@ def resolve_correspondence(correspondence, **params):
 def one_blas_thread():
     # a dot product's rounding depends on how BLAS splits it over threads: one thread
     # everywhere makes a task's result the same in every process
-    from threadpoolctl import threadpool_limits
+    from .._threads import blas_threads
 
-    with threadpool_limits(limits=1, user_api="blas"):
+    with blas_threads(1):
         yield
 
 
@@ -247,7 +247,9 @@ class Runner:
 
         sched = "sync" if self.kind == "serial" else "threads"
         kwargs = {} if self.workers is None or sched == "sync" else {"num_workers": self.workers}
-        with _Tick():
+        # the BLAS limit is process-wide: set it once here, so that one thread leaving its
+        # task cannot lift it while another thread's task is still computing
+        with one_blas_thread(), _Tick():
             values = dask.compute(*[delayeds[n] for n in names], scheduler=sched, **kwargs)
         return dict(zip(names, values))
 
@@ -499,12 +501,13 @@ def similarity_matrix(prepared: Prepared, descriptor_plugin, weighted: bool = Fa
                 fields[id(md)] = _field(plugin, md.spectrum, md.mesh)
     n = len(prepared.labels)
     S = np.eye(n)
-    for (i, j), pm in prepared.maps.items():
-        mi, mj = prepared._data[i], prepared._data[j]
-        if mi is mj:
-            continue  # the same mesh: distance 0, similarity exactly 1
-        d = pair_distance(fields[id(mi)], fields[id(mj)], pm, mi, mj, weighted)[0]
-        S[i, j] = S[j, i] = d_cosine(d)
+    with one_blas_thread():  # once around the loop: entering it costs milliseconds
+        for (i, j), pm in prepared.maps.items():
+            mi, mj = prepared._data[i], prepared._data[j]
+            if mi is mj:
+                continue  # the same mesh: distance 0, similarity exactly 1
+            d = pair_distance(fields[id(mi)], fields[id(mj)], pm, mi, mj, weighted)[0]
+            S[i, j] = S[j, i] = d_cosine(d)
     return pd.DataFrame(S, index=pd.Index(prepared.labels, name=prepared.modality),
                         columns=list(prepared.labels))
 
