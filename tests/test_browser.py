@@ -5,8 +5,8 @@ failed (no "Error displaying widget", no widget state errors in the console, no 
 our widgets), that every 3D view drew (non-background pixels in its canvas), and, where
 there is a descriptor explorer, that moving its first slider changes the colours. A last
 test times a 100k-vertex mesh: display and recolour (printed, and checked against the
-budgets of the issue: display in a few seconds, recolour under 0.5 s, with a margin for a
-loaded machine).
+budgets of the issue, display in a few seconds and recolour under 0.5 s, with a margin of
+about 3x for a loaded machine: 15 s and 1 s).
 
 Screenshots go to ``$HWKS_LAB_SCREENSHOTS`` (else a temporary folder, printed). Needs the
 ``playwright`` Python package and a Chromium at ``$HWKS_LAB_CHROMIUM`` (default Debian's
@@ -333,6 +333,12 @@ def test_notebook_in_lab(path, lab, browser, screenshots):
             Image.fromarray(after).save(screenshots / f"{path.stem}_morph{i}_playing.png")
             assert took is not None, f"{path.name}: the morph did not play"
         page.screenshot(path=str(screenshots / f"{path.stem}.png"))
+        for cls in ("hwks-descriptor-explorer", "hwks-correspondence-view", "hwks-morph-studio",
+                    "hwks-cohort-dashboard"):
+            found = page.locator(f".{cls}")
+            for i in range(found.count()):
+                found.nth(i).scroll_into_view_if_needed()
+                found.nth(i).screenshot(path=str(screenshots / f"{path.stem}_{cls[5:]}{i}.png"))
         assert widget_errors(page) == []
     finally:
         page.close()
@@ -391,7 +397,7 @@ def test_100k_vertices_display_and_recolour(lab, browser, screenshots):
         assert widget_errors(page) == []
         # budgets of the issue (a few seconds; 0.5 s) with a margin for a shared, loaded machine;
         # the timing includes typing into the slider and taking screenshots to see the change
-        assert display < 20, f"100k mesh took {display:.1f} s to show"
-        assert median < 1.5, f"recolouring 100k vertices took {median:.2f} s (median)"
+        assert display < 15, f"100k mesh took {display:.1f} s to show"
+        assert median < 1.0, f"recolouring 100k vertices took {median:.2f} s (median)"
     finally:
         page.close()

@@ -282,6 +282,11 @@ def test_dashboard_ranks_by_face_similarity(tmp_path):
     assert "mantel" in dash.relationship.value and "significant" in dash.relationship.value
     dash.reference.value = "C"
     assert list(dash.ranking_frame().index) == ["A", "B", "D"]
+    from hwks_lab.widgets.dashboard import ranking_table
+    labels = ["S1/neutral", "S1/smile", "S2"]
+    m = pd.DataFrame(np.eye(3) + 0.5, index=labels, columns=labels)
+    assert list(ranking_table(m, m, "S1/neutral").index) == ["S2"]  # not its own expression
+    assert len(ranking_table(m, m, "S1/neutral", same_subject=True)) == 2
     assert ">B<" in dash.ranking.value or "B</th>" in dash.ranking.value
 
 

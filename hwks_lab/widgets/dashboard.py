@@ -42,11 +42,20 @@ def load_study(folder) -> dict:
     return out
 
 
-def ranking_table(skull, face, reference: str):
-    """The other subjects ranked by face similarity to ``reference``, skull similarity beside."""
+def _subject(label: str) -> str:
+    return str(label).split("/", 1)[0]  # "S01/smile" -> "S01" (manifest labels)
+
+
+def ranking_table(skull, face, reference: str, same_subject: bool = False):
+    """The other subjects ranked by face similarity to ``reference``, skull similarity beside.
+
+    Rows of the reference's own subject (its other expressions, which share its skull) are
+    left out unless ``same_subject``.
+    """
     import pandas as pd
 
-    others = [s for s in face.columns if s != reference]
+    others = [s for s in face.columns if s != reference
+              and (same_subject or _subject(s) != _subject(reference))]
     t = pd.DataFrame({"face_similarity": face.loc[reference, others].astype(float),
                       "skull_similarity": skull.loc[reference, others].astype(float)})
     t["face_rank"] = t["face_similarity"].rank(ascending=False, method="min").astype(int)
@@ -122,15 +131,16 @@ class CohortDashboard(W.VBox):
         self.reference.observe(lambda _: self._show_ranking(), names="value")
         self.status = W.HTML()
         self.heatmaps = W.Image(format="png", layout=W.Layout(width="100%"))
-        self.ranking = W.HTML()
-        self.relationship = W.HTML()
+        self.ranking = W.HTML(layout=W.Layout(overflow="auto"))
+        self.relationship = W.HTML(layout=W.Layout(margin="0 0 0 24px"))
         self.data = None
         self._initial_reference = reference
         super().__init__([
             W.HBox([self.study_path, self.load_button]),
             W.HBox([self.manifest_path, self.run_button]),
             self.status, self.heatmaps,
-            W.HBox([W.VBox([self.reference, self.ranking]), self.relationship]),
+            W.HBox([W.VBox([self.reference, self.ranking], layout=W.Layout(min_width="560px")),
+                    self.relationship]),
         ])
         self.add_class("hwks-cohort-dashboard")
         if run and manifest is not None:

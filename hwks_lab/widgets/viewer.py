@@ -24,6 +24,11 @@ import pythreejs as p3
 from .colors import colorbar_html, scalar_to_rgb, value_range
 
 
+#: above this many vertices the view is not antialiased: multisampling costs the software
+#: rasteriser of a headless browser several times the frame time, and triangles are small
+ANTIALIAS_MAX_VERTICES = 50_000
+
+
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(n, 3) float32 unit vertex normals, area-weighted from the faces."""
     v = np.asarray(vertices, dtype=np.float64)
@@ -106,7 +111,8 @@ class MeshViewer(W.VBox):
                               background=background)
         self.controls = p3.OrbitControls(controlling=self.camera)
         self.renderer = p3.Renderer(camera=self.camera, scene=self.scene, controls=[self.controls],
-                                    width=width, height=height, antialias=True)
+                                    width=width, height=height,
+                                    antialias=self.n_vertices <= ANTIALIAS_MAX_VERTICES)
         self.colorbar = W.HTML(layout=W.Layout(width=f"{width}px"))
         self.fit_button = W.Button(description="fit view", tooltip="frame the whole mesh",
                                    layout=W.Layout(width="90px"))
