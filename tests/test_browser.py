@@ -96,6 +96,9 @@ def lab(tmp_path_factory):
                JUPYTERLAB_WORKSPACES_DIR=str(base / "workspaces"),
                JUPYTER_RUNTIME_DIR=str(base / "runtime"),
                HWKS_LAB_SAMPLES=str(samples), HWKS_LAB_STUDY_OUT=str(base / "study"))
+    real = Path(os.environ.get("HWKS_LAB_REAL_DATA") or ROOT.parent / "shared" / "data")
+    if real.is_dir():  # the copies cannot find it relative to themselves
+        env["HWKS_LAB_REAL_DATA"] = str(real.resolve())
     cmd = [sys.executable, "-m", "jupyterlab", "--no-browser", "--ip=127.0.0.1",
            f"--port={port}", "--ServerApp.port_retries=0", f"--IdentityProvider.token={token}",
            f"--ServerApp.root_dir={served}", "--LabApp.expose_app_in_browser=True",
