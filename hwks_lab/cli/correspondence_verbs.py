@@ -1,0 +1,139 @@
+"""``hwks-lab correspond``: vertex-to-vertex maps between two meshes."""
+
+from __future__ import annotations
+
+import argparse
+
+from . import add_mesh_options, add_spectrum_options, mesh_from_args, print_json, spectrum_from_args
+
+
+def _param(text: str):
+    """``NAME=VALUE`` -> (name, value), the value read as JSON when it parses (else a string)."""
+    import json
+
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    name, value = text.split("=", 1)
+    try:
+        return name, json.loads(value)
+    except ValueError:
+        return name, value
+
+
+def register(sub) -> None:
+    p = sub.add_parser("correspond", help="point-to-point maps between two meshes (both ways)")
+    p.add_argument("mesh_a", nargs="?", help="mesh A (PLY, OBJ, STL or OFF)")
+    p.add_argument("mesh_b", nargs="?", help="mesh B")
+    p.add_argument("--method", default="zoomout",
+                   help="correspondence plugin (default zoomout; see --list)")
+    p.add_argument("--param", "-p", action="append", type=_param, default=[], metavar="NAME=VALUE",
+                   help="a parameter of the method, e.g. -p k_final=60 -p init=descriptors")
+    p.add_argument("--out", help="MAP.npy: for each vertex of A (file order) its vertex of B "
+                                 "(file order), -1 where clean-up removed it; MAP.npz: both "
+                                 "directions, the functional maps and the info")
+    p.add_argument("--transfer", metavar="OUT.ply",
+                   help="write B coloured by the transferred coordinates of A")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--list", action="store_true", help="list the installed methods and exit")
+    add_spectrum_options(p, k_default=0)
+    add_mesh_options(p)
+    p.set_defaults(func=cmd_correspond)
+
+
+def file_order_map(mesh_a, mesh_b, p2p_ab):
+    """(n_file_a,) int64: for each file vertex of A, the file vertex of B it maps to, or -1."""
+    import numpy as np
+
+    out = np.full(mesh_a.n_file_vertices, -1, dtype=np.int64)
+    keep = mesh_a.file_to_mesh >= 0
+    out[keep] = mesh_b.mesh_to_file[np.asarray(p2p_ab)[mesh_a.file_to_mesh[keep]]]
+    return out
+
+
+def transfer_colours(mesh_a, mesh_b, p2p_ba):
+    """(n_b, 3) uint8: B's vertices coloured by the (bounding-box normalised) position of
+    their match on A, so that a correct map shows A's colour gradient on B."""
+    import numpy as np
+
+    v = mesh_a.vertices
+    rgb = (v - v.min(axis=0)) / np.maximum(np.ptp(v, axis=0), 1e-300)
+    return np.round(255 * rgb[np.asarray(p2p_ba)]).astype(np.uint8)
+
+
+def cmd_correspond(args) -> int:
+    import time
+
+    import numpy as np
+
+    from .. import correspondence as corr
+
+    if args.list:
+        rows = [{"name": n, "summary": c.summary, "params": c().get_params()}
+                for n, c in corr.classes().items()]
+        if args.json:
+            print_json(rows)
+        else:
+            for r in rows:
+                print(f"{r['name']:12s} {r['summary']}\n{'':12s} {r['params']}")
+        return 0
+    if not (args.mesh_a and args.mesh_b):
+        raise ValueError("correspond needs two meshes, A and B")
+    t0 = time.perf_counter()
+    plugin = corr.get(args.method, **dict(args.param))
+    mesh_a = mesh_from_args(args.mesh_a, args)
+    mesh_b = mesh_from_args(args.mesh_b, args)
+    spectra = None
+    if plugin.needs_spectra:
+        if not args.k:
+            args.k = plugin.required_k() if hasattr(plugin, "required_k") else 100
+        spectra = (spectrum_from_args(mesh_a, args), spectrum_from_args(mesh_b, args))
+    pm = plugin.match(mesh_a, spectra[0] if spectra else None, mesh_b,
+                      spectra[1] if spectra else None)
+    seconds = time.perf_counter() - t0
+    map_ab = file_order_map(mesh_a, mesh_b, pm.p2p_ab)
+    map_ba = file_order_map(mesh_b, mesh_a, pm.p2p_ba)
+    if args.out:
+        from .._atomic import atomic_path
+
+        if args.out.endswith(".npy"):
+            with atomic_path(args.out, suffix=".npy") as tmp:
+                with open(tmp, "wb") as fh:
+                    np.save(fh, map_ab)
+        else:
+            import json
+
+            arrays = {"p2p_ab": map_ab, "p2p_ba": map_ba}
+            if pm.fmap_ab is not None:
+                arrays.update(fmap_ab=pm.fmap_ab, fmap_ba=pm.fmap_ba)
+            info = json.dumps({**pm.info, "seconds": seconds}, default=str)
+            with atomic_path(args.out, suffix=".npz") as tmp:
+                with open(tmp, "wb") as fh:
+                    np.savez(fh, info=np.array(info), **arrays)
+    if args.transfer:
+        from ..mesh import write_ply
+
+        write_ply(args.transfer, mesh_b.vertices, mesh_b.faces,
+                  colors=transfer_colours(mesh_a, mesh_b, pm.p2p_ba))
+    params = pm.info.get("params", plugin.get_params())
+    out = {"method": plugin.name, "seconds": seconds, "match_seconds": pm.info.get("seconds"),
+           "params": params, "mesh_a": str(args.mesh_a), "mesh_b": str(args.mesh_b),
+           "vertices_a": mesh_a.n_vertices, "vertices_b": mesh_b.n_vertices,
+           "k": getattr(args, "k", None) if plugin.needs_spectra else None,
+           "info": {k: v for k, v in pm.info.items() if k not in ("params", "method")}}
+    if args.out:
+        out["out"] = args.out
+    if args.transfer:
+        out["transfer"] = args.transfer
+    if args.json:
+        print_json(out)
+    else:
+        print(f"{plugin.name}: {mesh_a.name} ({mesh_a.n_vertices} vertices) <-> {mesh_b.name} "
+              f"({mesh_b.n_vertices}) in {seconds:.2f} s")
+        for key in ("init", "alignment", "orientation_score", "flip_detected"):
+            if key in pm.info:
+                print(f"  {key}: {pm.info[key]}")
+        if args.out:
+            print(f"  wrote {args.out}")
+        if args.transfer:
+            print(f"  wrote {args.transfer}")
+    return 0

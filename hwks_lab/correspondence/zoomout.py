@@ -1,0 +1,271 @@
+"""ZoomOut (Melzi et al. 2019): refine a small functional map by spectral upsampling.
+
+Start from a ``k_init x k_init`` map ``C`` (paper: 4), then alternate until ``k_final``:
+point map from nearest neighbours of the spectral embeddings (KD-tree, :mod:`.fmaps`), and
+the functional map of size ``k + step`` of that point map (``Phi^T M``).
+
+Initial maps (``init``):
+
+- ``"nearest"``: nearest points in 3D (the paper's data share one coordinate frame);
+- ``"aligned"``: the same after a rigid alignment of A onto B (PCA candidates + ICP,
+  :func:`.nearest.rigid_align`), for meshes in different frames;
+- ``"descriptors"``: descriptor preservation with Laplacian commutativity (Ovsjanikov et al.
+  2012) on a WKS, for meshes with no usable 3D relation;
+- ``"auto"`` (default): ``"aligned"``. The alignment tries the identity among its
+  candidates, so pre-aligned pairs keep their frame (``info["alignment"]`` says which
+  candidate won and by how many degrees it turned A).
+
+A descriptor start is intrinsic and cannot tell a face from its mirror image: at
+``k_init = 4`` it often locks into a left-right flip (ZoomOut's author advises ``k >= 20`` for
+descriptor starts, SGA19_zoomOut issue 7). So a descriptor start fits at ``k_init = 20``
+unless told otherwise, and every map is checked by
+:func:`.evaluation.orientation_score`: a score below :data:`FLIP_THRESHOLD` is a flip
+(measured: the ICT identity pair 0 -> 1 flips from a k = 20 descriptor start, score -0.6). With
+``flip_check="fallback"`` (default) a flipped descriptor result is replaced by the
+``"aligned"`` one and ``info["flip_detected"]`` says so; ``"warn"`` only warns.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+
+from .base import Correspondence, PointMap
+from .fmaps import (TREE_MAX_DIM, fit_descriptors, fmap_to_p2p, local_nearest, nearest,
+                    p2p_to_fmap)
+
+#: Default final size. ZoomOut's experiments end near 100 (SPEC section 4); on the face
+#: meshes the error stops falling between 80 and 100 (benchmarks/README.md) while the cost
+#: per step grows with k.
+K_FINAL = 100
+#: Orientation scores below this count as a flip. Correct maps on the face meshes score
+#: 0.95-1.0, left-right flips -0.7 to -0.5, maps with part of the face mirrored in between.
+FLIP_THRESHOLD = 0.5
+INITS = ("auto", "nearest", "aligned", "descriptors")
+
+
+def farthest_point_sampling(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    """(n,) indices of ``n`` points spread out by greedy farthest-point sampling (Euclidean).
+
+    Euclidean rather than geodesic distance: O(n * len(points)) vector operations, a fraction
+    of a second for 5000 samples of 100k points, and on a surface the two agree locally.
+    """
+    if n >= len(points):
+        return np.arange(len(points))
+    rng = np.random.default_rng(seed)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    chosen = np.empty(n, dtype=np.int64)
+    chosen[0] = rng.integers(len(points))
+    diff = points - points[chosen[0]]
+    dist = np.einsum("ij,ij->i", diff, diff)                   # squared distances
+    for i in range(1, n):
+        chosen[i] = int(np.argmax(dist))
+        np.subtract(points, points[chosen[i]], out=diff)
+        np.minimum(dist, np.einsum("ij,ij->i", diff, diff), out=dist)
+    return chosen
+
+
+def zoomout_refine(fmap_ab: np.ndarray, evecs_a: np.ndarray, evecs_b: np.ndarray,
+                   mass_b: np.ndarray | None, k_final: int, step: int = 1,
+                   n_jobs: int = 1, neighbours_a: np.ndarray | None = None) -> np.ndarray:
+    """ZoomOut iterations on arrays: ``fmap_ab`` (k, k) -> (k_final, k_final).
+
+    Parameters
+    ----------
+    fmap_ab : (k_b, k_a) array, the initial functional map A -> B
+    evecs_a : (n_a, >= k_final) array (rows may be a subsample of A's vertices)
+    evecs_b : (n_b, >= k_final) array (rows may be a subsample of B's vertices)
+    mass_b : (n_b,) array, or None when ``evecs_b`` is a subsample (least squares then)
+    k_final : int
+    step : int
+        Increase of k per iteration; the last step stops at ``k_final``.
+    """
+    fmap = fmap_ab
+    k = fmap.shape[0]
+    gram_b = None if mass_b is not None else evecs_b[:, :k_final].T @ evecs_b[:, :k_final]
+    p2p_ba = None
+    while k < k_final:
+        if neighbours_a is None or p2p_ba is None or k <= TREE_MAX_DIM:
+            p2p_ba = fmap_to_p2p(fmap, evecs_a, evecs_b, n_jobs=n_jobs)      # (n_b,)
+        else:
+            p2p_ba = local_nearest(evecs_a[:, :k] @ fmap.T, evecs_b[:, :k], p2p_ba,
+                                   neighbours_a)
+        k = min(k + step, k_final)
+        fmap = p2p_to_fmap(p2p_ba, evecs_a[:, :k], evecs_b[:, :k], mass_b, gram_b)
+    return fmap
+
+
+class ZoomOut(Correspondence):
+    """ZoomOut refinement from a 3D or a descriptor start; both directions.
+
+    Parameters
+    ----------
+    k_init : int or None
+        Size of the initial map. None: 4 (the paper) for 3D starts, 20 for descriptor starts.
+    k_final : int
+        Final size (default :data:`K_FINAL` = 100, see there for the reason).
+    step : int
+        Increase of k per iteration (1 as in the paper).
+    init : {"auto", "nearest", "aligned", "descriptors"}
+        Initial map (module docstring).
+    n_samples : int or None
+        Farthest-point subsample of each mesh for the iterations (for large meshes); the
+        final map is computed on all vertices. None: every vertex.
+    descriptor : str
+        Signature for ``init="descriptors"`` (``hwks_lab.descriptors`` name, else local WKS).
+    alpha : float
+        Weight of Laplacian commutativity in the descriptor fit.
+    flip_check : {"fallback", "warn", "off"}
+        What to do when a descriptor start ends in an orientation-reversing map.
+    search : {"local", "exact"}
+        Nearest neighbours in the spectral embedding above dimension 16: ``"exact"``
+        searches all of A (blocked products); ``"local"`` (default) descends from the last
+        iteration's match over the ``n_neighbours`` nearest vertices in 3D
+        (:func:`.fmaps.local_nearest`). The final maps are always exact. Measured on the
+        face pairs: the same error to 4 digits, 2-3x less time.
+    n_neighbours : int
+        Neighbourhood of the local search.
+    n_jobs : int
+        KD-tree workers and BLAS threads (1 by default: with more threads than free cores
+        the products were ten times slower on a shared machine; -1 leaves BLAS alone).
+    seed : int
+        Seed of the subsampling and the alignment's point samples.
+    """
+
+    name = "zoomout"
+    summary = "ZoomOut spectral upsampling (Melzi 2019) from a 3D or descriptor start"
+    needs_spectra = True
+
+    def __init__(self, k_init: int | None = None, k_final: int = K_FINAL, step: int = 1,
+                 init: str = "auto", n_samples: int | None = None, descriptor: str = "wks",
+                 alpha: float = 1.0, flip_check: str = "fallback", search: str = "local",
+                 n_neighbours: int = 8, n_jobs: int = 1, seed: int = 0):
+        self.search = search
+        self.n_neighbours = n_neighbours
+        self.k_init = k_init
+        self.k_final = k_final
+        self.step = step
+        self.init = init
+        self.n_samples = n_samples
+        self.descriptor = descriptor
+        self.alpha = alpha
+        self.flip_check = flip_check
+        self.n_jobs = n_jobs
+        self.seed = seed
+
+    def required_k(self) -> int:
+        """Eigenpairs each spectrum must hold."""
+        return int(max(self.k_final, self._k_init(self.init)))
+
+    def _k_init(self, init: str) -> int:
+        if self.k_init is not None:
+            return int(self.k_init)
+        return 20 if init == "descriptors" else 4
+
+    def _check(self, spectrum_a, spectrum_b) -> None:
+        from ..errors import PluginError
+
+        if self.init not in INITS:
+            raise PluginError(f"zoomout: init must be one of {INITS}, got {self.init!r}")
+        if self.flip_check not in ("fallback", "warn", "off"):
+            raise PluginError(f"zoomout: flip_check must be fallback, warn or off, "
+                              f"got {self.flip_check!r}")
+        if spectrum_a is None or spectrum_b is None:
+            raise PluginError("zoomout needs the spectra of both meshes")
+        need = self.required_k()
+        if min(spectrum_a.k, spectrum_b.k) < need:
+            raise PluginError(f"zoomout with k_final={self.k_final} needs {need} eigenpairs; "
+                              f"the spectra have {spectrum_a.k} and {spectrum_b.k}")
+        if self.search not in ("local", "exact"):
+            raise PluginError(f"zoomout: search must be local or exact, got {self.search!r}")
+        if self.step < 1:
+            raise PluginError(f"zoomout: step must be >= 1, got {self.step}")
+
+    # -- initial maps ------------------------------------------------------------------
+    def _initial_fmap(self, init, mesh_a, spectrum_a, mesh_b, spectrum_b, info) -> np.ndarray:
+        k0 = self._k_init(init)
+        phi_a = spectrum_a.eigenvectors[:, :k0]
+        phi_b = spectrum_b.eigenvectors[:, :k0]
+        if init == "descriptors":
+            from ._signatures import signature
+
+            desc_a, source = signature(spectrum_a, self.descriptor)
+            desc_b, _ = signature(spectrum_b, self.descriptor)
+            info["descriptor"] = source
+            return fit_descriptors(desc_a, desc_b, spectrum_a.eigenvalues[:k0],
+                                   spectrum_b.eigenvalues[:k0], phi_a, phi_b,
+                                   spectrum_a.mass, spectrum_b.mass, alpha=self.alpha)
+        va = mesh_a.vertices
+        if init in ("aligned", "auto"):
+            from .nearest import alignment_info, rigid_align
+
+            al = rigid_align(va, mesh_b.vertices, area_a=mesh_a.area, area_b=mesh_b.area,
+                             seed=self.seed)
+            va = al["transform"](va)
+            info["alignment"] = alignment_info(al)
+        p2p_ba = nearest(va, mesh_b.vertices, self.n_jobs)[1]
+        return p2p_to_fmap(p2p_ba, phi_a, phi_b, spectrum_b.mass)
+
+    def _run(self, init, mesh_a, spectrum_a, mesh_b, spectrum_b) -> tuple[PointMap, dict]:
+        info: dict = {"init": init if init != "auto" else "auto: aligned nearest point",
+                      "k_init": self._k_init(init)}
+        t0 = time.perf_counter()
+        fmap0 = self._initial_fmap(init, mesh_a, spectrum_a, mesh_b, spectrum_b, info)
+        info["init_seconds"] = time.perf_counter() - t0
+        phi_a = spectrum_a.eigenvectors[:, :self.k_final]
+        phi_b = spectrum_b.eigenvectors[:, :self.k_final]
+        if self.n_samples is not None and self.n_samples < max(len(phi_a), len(phi_b)):
+            sub_a = farthest_point_sampling(mesh_a.vertices, self.n_samples, self.seed)
+            sub_b = farthest_point_sampling(mesh_b.vertices, self.n_samples, self.seed + 1)
+            fmap_ab = zoomout_refine(fmap0, phi_a[sub_a], phi_b[sub_b], None, self.k_final,
+                                     self.step, self.n_jobs)
+            info["n_samples"] = int(self.n_samples)
+        else:
+            neighbours_a = None
+            if self.search == "local":
+                from scipy.spatial import cKDTree
+
+                neighbours_a = cKDTree(mesh_a.vertices).query(mesh_a.vertices,
+                                                              k=self.n_neighbours)[1]
+            fmap_ab = zoomout_refine(fmap0, phi_a, phi_b, spectrum_b.mass, self.k_final,
+                                     self.step, self.n_jobs, neighbours_a)
+        # the final maps on all vertices; the reverse one from the adjoint, which for the
+        # near-orthogonal maps ZoomOut converges to is the inverse
+        p2p_ba = fmap_to_p2p(fmap_ab, phi_a, phi_b, n_jobs=self.n_jobs)
+        fmap_ba = fmap_ab.T.copy()
+        p2p_ab = fmap_to_p2p(fmap_ba, phi_b, phi_a, n_jobs=self.n_jobs)
+        return PointMap(p2p_ab, p2p_ba, fmap_ab, fmap_ba, info), info
+
+    def match(self, mesh_a, spectrum_a, mesh_b, spectrum_b) -> PointMap:
+        from threadpoolctl import threadpool_limits
+
+        self._check(spectrum_a, spectrum_b)
+        with threadpool_limits(None if self.n_jobs == -1 else max(1, self.n_jobs)):
+            return self._match(mesh_a, spectrum_a, mesh_b, spectrum_b)
+
+    def _match(self, mesh_a, spectrum_a, mesh_b, spectrum_b) -> PointMap:
+        from .evaluation import orientation_score
+
+        t0 = time.perf_counter()
+        init = self.init
+        result, info = self._run(init, mesh_a, spectrum_a, mesh_b, spectrum_b)
+        score = orientation_score(mesh_a, mesh_b, result.p2p_ab)
+        info["orientation_score"] = score
+        info["flip_detected"] = bool(score < FLIP_THRESHOLD)
+        if score < FLIP_THRESHOLD and self.flip_check != "off":
+            message = (f"zoomout ({info['init']}): the map {mesh_a.name} -> {mesh_b.name} "
+                       f"reverses orientation (score {score:.2f}): a symmetric flip")
+            if self.flip_check == "fallback" and init == "descriptors":
+                flipped = dict(info)
+                result, info = self._run("aligned", mesh_a, spectrum_a, mesh_b, spectrum_b)
+                info["orientation_score"] = orientation_score(mesh_a, mesh_b, result.p2p_ab)
+                info["flip_detected"] = True
+                info["fallback_from"] = flipped
+                message += "; replaced by the map from the rigidly aligned start"
+            warnings.warn(message, RuntimeWarning, stacklevel=2)
+        info.update({"method": self.name, "params": self.get_params(),
+                     "k_final": int(self.k_final), "seconds": time.perf_counter() - t0})
+        result.info = info
+        return result
