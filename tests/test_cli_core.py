@@ -76,6 +76,7 @@ def test_spectrum_json_and_npz(tmp_path):
         assert np.abs(phi.T @ (m[:, None] * phi) - np.eye(24)).max() < 1e-8
     again = json.loads(hwks_lab("spectrum", path, "-k", 24, "--json", "--cache", tmp_path / "cache").stdout)
     assert again["from_cache"] is True and again["eigenvalues"] == rep["eigenvalues"]
+    assert again["compute_seconds"] == rep["compute_seconds"]  # the stored computation's time
 
 
 def test_spectrum_human_output_has_time_and_cleanup(messy_obj, tmp_path):

@@ -55,8 +55,12 @@ def cmd_info(args) -> int:
 def cmd_spectrum(args) -> int:
     import numpy as np
 
+    import time
+
     mesh = mesh_from_args(args.mesh, args)
+    t0 = time.perf_counter()
     spec = spectrum_from_args(mesh, args)
+    seconds = time.perf_counter() - t0  # this call: a cache hit costs a file read
     if args.out:
         from .._atomic import atomic_path
 
@@ -68,7 +72,8 @@ def cmd_spectrum(args) -> int:
     info = spec.info
     out = {
         "mesh": str(args.mesh), "vertices": mesh.n_vertices, "k": spec.k,
-        "eigenvalues": spec.eigenvalues.tolist(), "seconds": info.get("seconds"),
+        "eigenvalues": spec.eigenvalues.tolist(), "seconds": seconds,
+        "compute_seconds": info.get("seconds"),
         "from_cache": info.get("from_cache", False), "solver": info.get("solver"),
         "max_residual": info.get("max_residual"), "zero_eigenvalues": spec.n_zero,
         "laplacian": info.get("laplacian"), "mass_type": info.get("mass_type"), "scale": mesh.scale,

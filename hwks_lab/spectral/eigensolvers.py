@@ -117,7 +117,9 @@ def solve_lanczos(W, M, k, *, sigma=None, block=8, tol=None, max_basis=None,
 
     Stops when every one of the k eigenpairs has a relative residual
     ``|W phi - lambda M phi| / (max(|lambda|, lambda_1) |M phi|)`` (:func:`relative_residuals`)
-    below ``target_residual``. During the iteration these residuals are estimated without
+    below ``target_residual``, or, on badly conditioned meshes, when the residuals have
+    reached their rounding floor (within 10x of the target and no longer improving); the
+    residuals come back in ``info["residuals"]``. During the iteration they are estimated without
     forming a Ritz vector (the Lanczos relation gives them from the next block: see
     ``_estimated_residuals``); ``tol``, if given, is the bound those estimates must reach
     before the exact check (default ``target_residual / 2``). ``max_basis`` caps the basis
