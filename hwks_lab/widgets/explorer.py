@@ -196,7 +196,9 @@ class DescriptorExplorer(W.HBox):
         """Recompute the descriptor with the controls' parameters and recolour."""
         t0 = time.perf_counter()
         try:
-            cls = type(self.registry.get(self.plugin_menu.value))
+            name = self.plugin_menu.value
+            get_class = getattr(self.registry, "get_class", None)
+            cls = get_class(name) if callable(get_class) else type(self.registry.get(name))
             self.plugin = cls(**self.params())
             field = np.asarray(self.plugin.compute(self.spectrum), dtype=np.float64)
             self._field = field.reshape(field.shape[0], -1)  # (n, d)

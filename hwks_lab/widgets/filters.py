@@ -33,8 +33,9 @@ def spectral_filters(descriptor, spectrum, at=None) -> tuple[np.ndarray, dict]:
     ``at`` (an array of eigenvalues) evaluates the filters there instead, for smooth curves;
     the probe (rule 3) exists only at the spectrum's own eigenvalues and ignores it.
     """
-    evals, _ = spectrum.nonzero()
-    evals = np.asarray(evals, dtype=np.float64)
+    # not spectrum.nonzero(): that copies the (n, K) eigenvectors, 0.8 s at 100k x 300
+    evals = np.asarray(spectrum.eigenvalues, dtype=np.float64)
+    evals = evals[evals > spectrum.zero_tol]
     own = getattr(descriptor, "spectral_filters", None)
     if callable(own):
         return evals, {k: _unit(v) for k, v in own(spectrum).items()}
