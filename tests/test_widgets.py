@@ -296,3 +296,52 @@ def test_dashboard_reports_a_missing_study(tmp_path):
     dash = CohortDashboard(tmp_path / "nowhere")
     dash.load()
     assert "hwks-error" in dash.status.value and "not found" in dash.status.value
+
+
+def test_dashboard_runs_the_study_then_shows_it(tmp_path, monkeypatch):
+    import pandas as pd
+
+    from hwks_lab.studies import runner
+    from hwks_lab.widgets import CohortDashboard
+
+    calls = []
+
+    def fake_run_study(manifest, out, **kwargs):
+        calls.append((manifest, out, kwargs))
+        names = ["P", "Q"]
+        for what in ("skull", "face"):
+            pd.DataFrame([[1, .5], [.5, 1]], index=names, columns=names).to_csv(
+                out / f"{what}_similarity.csv")
+
+    monkeypatch.setattr(runner, "run_study", fake_run_study)
+    dash = CohortDashboard(tmp_path, "cohort/manifest.csv", run=True, run_kwargs={"k": 50})
+    assert calls == [("cohort/manifest.csv", tmp_path, {"k": 50})]
+    assert dash.reference.options == ("P", "Q") and "2 subjects" in dash.status.value
+    assert "no relationship.json" in dash.relationship.value
+
+
+def test_explorer_picks_up_a_plugin_registered_later(bumpy, bumpy_spectrum):
+    from hwks_lab.descriptors.base import Descriptor
+    from hwks_lab.widgets import DescriptorExplorer
+
+    class Height(Descriptor):
+        name = "height_test"
+        scalar = True
+        tunable = {"power": "exponent"}
+
+        def __init__(self, power: int = 1):
+            self.power = power
+
+        def compute(self, spectrum):
+            return (np.arange(spectrum.n_vertices, dtype=float) ** self.power)[:, None]
+
+    ex = DescriptorExplorer(bumpy, bumpy_spectrum, descriptor="hks")
+    descriptors.register(Height)
+    try:
+        ex.refresh_plugins()
+        ex.plugin_menu.value = "height_test"
+        assert isinstance(ex.controls["power"].value, int)
+        ex.controls["power"].value = 2
+        np.testing.assert_allclose(ex.values, np.arange(bumpy.n_vertices) ** 2.0)
+    finally:
+        descriptors.unregister("height_test")

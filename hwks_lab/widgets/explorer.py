@@ -111,6 +111,14 @@ class DescriptorExplorer(W.HBox):
         self.column.observe(lambda _: self._show_column(), names="value")
         self.select(descriptor, preset)
 
+    def refresh_plugins(self) -> None:
+        """Re-read the registry (plugins registered after the explorer was built)."""
+        self._updating = True
+        try:
+            self.plugin_menu.options = list(self.registry.available())
+        finally:
+            self._updating = False
+
     # -- building controls ---------------------------------------------------------------
     def select(self, name: str, preset: str | None = None) -> None:
         """Show plugin ``name`` (with ``preset``): rebuild the controls and recolour."""
