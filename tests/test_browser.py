@@ -2,8 +2,9 @@
 
 For every notebook: open it, run all cells, and check that no cell raised, that no widget
 failed (no "Error displaying widget", no widget state errors in the console, no error line of
-our widgets), that every 3D view drew (non-background pixels in its canvas), and, where
-there is a descriptor explorer, that moving its first slider changes the colours. A last
+our widgets), that every 3D view drew (non-background pixels in its canvas), that moving
+each descriptor explorer's first slider changes the colours, that each morph plays, and (in
+the first notebook) that dragging orbits the view and "fit view" brings it back. A last
 test times a 100k-vertex mesh: display and recolour (printed, and checked against the
 budgets of the issue, display in a few seconds and recolour under 0.5 s, with a margin of
 about 3x for a loaded machine: 15 s and 1 s).
@@ -295,6 +296,29 @@ def set_slider(page, slider, value) -> None:
     page.keyboard.press("Enter")
 
 
+def orbit_and_fit(page, viewer, screenshots) -> None:
+    """Dragging turns the mesh (orbit controls); "fit view" brings the first view back."""
+    canvas = viewer.locator("canvas").first
+    first = canvas_pixels(canvas)
+    box = canvas.bounding_box()
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(cx, cy)
+    page.mouse.down()
+    page.mouse.move(cx + 120, cy + 40, steps=10)
+    page.mouse.up()
+    took, turned = wait_changed(canvas, first, timeout_s=10)
+    Image.fromarray(turned).save(screenshots / "orbit_turned.png")
+    assert took is not None, "dragging did not turn the view (orbit controls)"
+    viewer.locator("button", has_text="fit view").click()
+    time.sleep(1.5)
+    back = canvas_pixels(canvas)
+    Image.fromarray(back).save(screenshots / "orbit_fit_again.png")
+
+    def dist(a, b):
+        return float(np.abs(a.astype(np.int16) - b).mean())
+    assert dist(back, first) < 0.5 * dist(turned, first), "fit view did not restore the view"
+
+
 # ---------------------------------------------------------------------------------------
 # tests
 # ---------------------------------------------------------------------------------------
@@ -313,6 +337,8 @@ def test_notebook_in_lab(path, lab, browser, screenshots):
             took, px, frac = wait_drawn(canvases.nth(i))
             Image.fromarray(px).save(screenshots / f"{path.stem}_view{i}.png")
             assert took is not None, f"{path.name}: 3D view {i} stayed blank ({frac:.1%} drawn)"
+        if path.stem.startswith("01"):
+            orbit_and_fit(page, page.locator(".hwks-mesh-viewer").first, screenshots)
         explorers = page.locator(".hwks-descriptor-explorer")
         for i in range(explorers.count()):
             ex = explorers.nth(i)
