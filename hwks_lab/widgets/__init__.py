@@ -13,8 +13,8 @@ here) and its own orbit, morph and colour code, for no gain measured here.
 
 Browser timings for a 100k-vertex, 200k-face mesh (JupyterLab 4.6, headless Chromium with
 software WebGL, 2 shared cores, ``tests/test_browser.py``): Run All to the first drawn frame
-3.7-4.0 s; recolour from a slider to the new frame, median 0.32 s (kernel round trip 0.04-0.10
-s, the rest the browser's frame). Details in ``notebooks/README.md``.
+2.7-4.0 s; recolour from a slider to the new frame, median 0.20-0.33 s (kernel round trip
+0.03-0.10 s, the rest the browser's frame). Details in ``notebooks/README.md``.
 """
 
 from __future__ import annotations
