@@ -188,6 +188,23 @@ def test_out_folder_with_foreign_files_is_refused(cohort, tmp_path):
     assert res.cache["face"]["pairs_computed"] == 0
 
 
+def test_resume_reads_the_cache_and_no_resume_recomputes(tmp_path):
+    manifest = make_cohort(tmp_path, n=3, modalities=("face",))
+    cache = ArrayCache(tmp_path / "c")
+    first = study(manifest, cache=cache).cache["face"]
+    again = study(manifest, cache=cache).cache["face"]
+    fresh = study(manifest, cache=cache, resume=False).cache["face"]
+    assert (first["pairs_computed"], first["spectra_computed"]) == (3, 3)
+    assert (again["pairs_from_cache"], again["pairs_computed"], again["meshes_read"]) == (3, 0, 0)
+    assert (fresh["pairs_computed"], fresh["spectra_computed"]) == (3, 3)
+
+
+def test_unknown_scheduler_is_refused(tmp_path):
+    with pytest.raises(HwksError, match="unknown scheduler 'gpu'"):
+        study(make_cohort(tmp_path, n=2, modalities=("face",)), cache=ArrayCache(tmp_path / "c"),
+              scheduler="gpu")
+
+
 def test_faces_only_study_has_no_relationship(tmp_path):
     res = study(make_cohort(tmp_path, n=3, modalities=("face",)), tmp_path / "out",
                 cache=ArrayCache(tmp_path / "c"))
