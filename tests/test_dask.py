@@ -121,7 +121,9 @@ def _install_slow_plugin(site):
 
 def _entries(cache_root, namespace="pairs"):
     folder = cache_root / namespace
-    return {p.name: p.stat().st_mtime_ns for p in folder.rglob("*.npz")} if folder.exists() else {}
+    # finished entries only: a write the kill interrupted leaves a hidden ".KEY.*.part.npz"
+    return ({p.name: p.stat().st_mtime_ns for p in folder.rglob("*.npz")
+             if not p.name.startswith(".")} if folder.exists() else {})
 
 
 def test_killed_study_resumes_without_recomputing(tmp_path):
