@@ -55,7 +55,7 @@ def decimated(mesh_b: Mesh, truth_ab: np.ndarray, n_faces: int) -> tuple[Mesh, n
     import open3d as o3d
     from scipy.spatial import cKDTree
 
-    tm = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh_b.vertices),
+    tm = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(mesh_b.vertices)),
                                    o3d.utility.Vector3iVector(mesh_b.faces.astype(np.int32)))
     small = tm.simplify_quadric_decimation(int(n_faces))
     new = from_arrays(np.asarray(small.vertices), np.asarray(small.triangles),

@@ -21,8 +21,9 @@ descriptor starts, SGA19_zoomOut issue 7). So a descriptor start fits at ``k_ini
 unless told otherwise, and every map is checked by
 :func:`.evaluation.orientation_score`: a score below :data:`FLIP_THRESHOLD` is a flip
 (measured: the ICT identity pair 0 -> 1 flips from a k = 20 descriptor start, score -0.6). With
-``flip_check="fallback"`` (default) a flipped descriptor result is replaced by the
-``"aligned"`` one and ``info["flip_detected"]`` says so; ``"warn"`` only warns.
+``flip_check="fallback"`` (default) a flipped result of a descriptor or plain nearest-point
+start (the latter flips on a 90 degree rotation) is replaced by the ``"aligned"`` one and
+``info["flip_detected"]`` says so; ``"warn"`` only warns.
 """
 
 from __future__ import annotations
@@ -118,7 +119,7 @@ class ZoomOut(Correspondence):
     alpha : float
         Weight of Laplacian commutativity in the descriptor fit.
     flip_check : {"fallback", "warn", "off"}
-        What to do when a descriptor start ends in an orientation-reversing map.
+        What to do when a descriptor or nearest-point start ends in an orientation-reversing map.
     search : {"local", "exact"}
         Nearest neighbours in the spectral embedding above dimension 16: ``"exact"``
         searches all of A (blocked products); ``"local"`` (default) descends from the last
@@ -257,14 +258,14 @@ class ZoomOut(Correspondence):
         if score < FLIP_THRESHOLD and self.flip_check != "off":
             message = (f"zoomout ({info['init']}): the map {mesh_a.name} -> {mesh_b.name} "
                        f"reverses orientation (score {score:.2f}): a symmetric flip")
-            if self.flip_check == "fallback" and init == "descriptors":
+            if self.flip_check == "fallback" and init in ("descriptors", "nearest"):
                 flipped = dict(info)
                 result, info = self._run("aligned", mesh_a, spectrum_a, mesh_b, spectrum_b)
                 info["orientation_score"] = orientation_score(mesh_a, mesh_b, result.p2p_ab)
                 info["flip_detected"] = True
                 info["fallback_from"] = flipped
                 message += "; replaced by the map from the rigidly aligned start"
-            warnings.warn(message, RuntimeWarning, stacklevel=2)
+            warnings.warn(message, RuntimeWarning, stacklevel=4)
         info.update({"method": self.name, "params": self.get_params(),
                      "k_final": int(self.k_final), "seconds": time.perf_counter() - t0})
         result.info = info
