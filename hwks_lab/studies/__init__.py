@@ -12,6 +12,17 @@ _LAZY = {
     "write_samples": "samples",
     "relationship_rho": "samples",
     "rms_distances": "samples",
+    # the study runner
+    "run_study": "runner",
+    "StudyResult": "runner",
+    "read_manifest": "manifest",
+    "Manifest": "manifest",
+    "ManifestError": "manifest",
+    "prepare_modality": "engine",
+    "similarity_matrix": "engine",
+    "Prepared": "engine",
+    "mantel": "stats",
+    "relationship": "stats",
 }
 
 
