@@ -54,8 +54,9 @@ class Spectrum:
         These are what descriptors use (SPEC section 3: several components give several
         zeros, and none of them enter).
         """
-        keep = self.eigenvalues > self.zero_tol
-        return self.eigenvalues[keep], self.eigenvectors[:, keep]
+        # eigenvalues are ascending, so the non-zero ones are a slice: views, no copies
+        first = int(np.searchsorted(self.eigenvalues, self.zero_tol, side="right"))
+        return self.eigenvalues[first:], self.eigenvectors[:, first:]
 
     def truncate(self, k: int) -> "Spectrum":
         """The first ``k`` eigenpairs (a view, no copy)."""
