@@ -27,7 +27,7 @@ import numpy as np
 
 from .._atomic import write_text
 from ..errors import HwksError
-from .engine import (MeshOptions, open_scheduler, plan_modality, resolve_cache,
+from .engine import (MeshOptions, _bar, open_scheduler, plan_modality, resolve_cache,
                      resolve_correspondence)
 
 DEFAULT_PRESETS = {"skull": "skull", "face": "face"}
@@ -109,8 +109,8 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int = 300,
         Mantel permutations (at least 999 for the report's p-value to mean much).
     seed : int
         Seed of the permutations and of the bootstrap.
-    progress : bool
-        tqdm progress bar over all tasks.
+    progress : bool or tqdm-like
+        One progress bar over all tasks of both modalities.
     cache : "default", path or ArrayCache
         The shared cache (spectra, point maps, pair results); workers of a remote cluster
         must see the same folder.
@@ -143,15 +143,15 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int = 300,
         plugin = _descriptor_for(descriptor, m, presets)
         plans[m] = plan_modality(manifest, m, plugin, options, corr, store, weighted)
     delayeds = {name: d for plan in plans.values() for name, d in plan.delayeds.items()}
-    bar = _progress_bar(len(delayeds), progress)
+    bar = _bar(len(delayeds), "study: spectra and pairs", progress)
     t0 = time.perf_counter()
     results = {}
     if delayeds:
         with open_scheduler(scheduler, workers) as runner:
-            if bar is not None:
+            if hasattr(bar, "set_postfix_str"):
                 bar.set_postfix_str(runner.describe(), refresh=False)
             results = runner.run(delayeds, None if bar is None else (lambda n, v: bar.update(1)))
-    if bar is not None:
+    if bar is not None and progress is True:
         bar.close()
     t_tasks = time.perf_counter() - t0
     matrices, cache_use = {}, {}
@@ -193,14 +193,6 @@ def _descriptor_for(descriptor, modality, presets):
     if isinstance(descriptor, str):
         return _descriptor(descriptor, presets.get(modality))
     return _descriptor(descriptor)
-
-
-def _progress_bar(total, progress):
-    if not progress or total == 0:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc="study: spectra and pairs", unit="task")
 
 
 def _assemble(manifest, plan, results):
