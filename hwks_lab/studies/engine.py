@@ -6,10 +6,11 @@ Two layers:
   the two-way point maps of every pair; :func:`similarity_matrix` then only computes the
   descriptor fields (once per mesh) and the field distances. A parameter sweep (``tune``)
   prepares once and calls :func:`similarity_matrix` per setting.
-- :func:`study_tasks` / :func:`collect_study` is what ``run_study`` uses: each pair task computes
-  (or reads) the point map and the distance in the worker, writes the pair result into the
-  shared cache and returns three floats, so that only numbers travel back and an interrupted
-  study resumes from the cache.
+- :func:`plan_modality` is what ``run_study`` uses: it looks every pair result up in the
+  shared cache and makes tasks for the missing pairs only (and for the meshes they need);
+  each pair task computes (or reads) the point map and the distance in the worker, writes
+  the pair result into the cache and returns three floats, so that only numbers travel back
+  and an interrupted study resumes from the cache.
 
 Schedulers (:func:`open_scheduler`): ``"serial"`` (in this process, in order), ``"threads"``
 (Dask's threaded scheduler), ``"processes"`` (a ``dask.distributed.LocalCluster`` of single-
@@ -27,7 +28,6 @@ from __future__ import annotations
 import contextlib
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
