@@ -27,8 +27,9 @@ from conftest import requires_real
 
 K = 40  # ZoomOut size in the real-data tests (k 30 only ties nearest point: 0.0139 vs 0.0148)
 
-# error bounds: the values measured at k_final 40 (benchmarks/README.md) with a margin
-BOUND_EXPRESSION = 0.013      # measured 0.0107 (goast neutral -> smile, k 40)
+# error bounds: the values measured with these settings (k_final 40), with a margin; the
+# benchmark (benchmarks/README.md, k_final 100) measures 0.0088 on both pairs
+BOUND_EXPRESSION = 0.013      # measured 0.0107 (goast neutral -> smile); nearest point 0.0148
 BOUND_ROTATED = 0.013         # measured 0.0106 (the same, B turned 90 degrees and permuted)
 
 

@@ -124,10 +124,11 @@ class ZoomOut(Correspondence):
         Nearest neighbours in the spectral embedding above dimension 16: ``"exact"``
         searches all of A (blocked products); ``"local"`` (default) descends from the last
         iteration's match over the ``n_neighbours`` nearest vertices in 3D
-        (:func:`.fmaps.local_nearest`). The final maps are always exact. Measured on the
-        face pairs: the same error to 4 digits, 2-3x less time.
+        (:func:`.fmaps.local_nearest`). The final maps are always exact. Measured on GOAST
+        neutral -> surprise at k 100: exact 0.0280 (B -> A) in 60 s, local with 16
+        neighbours 0.0279 in 6.3 s, with 8 neighbours 0.0283 in 5.5 s.
     n_neighbours : int
-        Neighbourhood of the local search.
+        Neighbourhood of the local search (16: see above).
     n_jobs : int
         KD-tree workers and BLAS threads (1 by default: with more threads than free cores
         the products were ten times slower on a shared machine; -1 leaves BLAS alone).
@@ -142,7 +143,7 @@ class ZoomOut(Correspondence):
     def __init__(self, k_init: int | None = None, k_final: int = K_FINAL, step: int = 1,
                  init: str = "auto", n_samples: int | None = None, descriptor: str = "wks",
                  alpha: float = 1.0, flip_check: str = "fallback", search: str = "local",
-                 n_neighbours: int = 8, n_jobs: int = 1, seed: int = 0):
+                 n_neighbours: int = 16, n_jobs: int = 1, seed: int = 0):
         self.search = search
         self.n_neighbours = n_neighbours
         self.k_init = k_init
