@@ -189,6 +189,13 @@ def test_plugin_conformance(name, small_pair):
         assert mean_geodesic_error(b, pm.p2p_ab, truth, n_samples=None) < 0.05
 
 
+def test_subsampled_iterations_still_map_every_vertex(small_pair):
+    a, b, truth, sa, sb = small_pair
+    pm = corr.get("zoomout", k_final=30, n_samples=300).match(a, sa, b, sb)
+    assert pm.info["n_samples"] == 300 and pm.p2p_ab.shape == (a.n_vertices,)
+    assert mean_geodesic_error(b, pm.p2p_ab, truth, n_samples=None) < 0.05
+
+
 # -- real data: accuracy against ground truth ---------------------------------------------------
 
 @pytest.fixture(scope="session")

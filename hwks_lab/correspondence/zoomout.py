@@ -113,7 +113,10 @@ class ZoomOut(Correspondence):
         Initial map (module docstring).
     n_samples : int or None
         Farthest-point subsample of each mesh for the iterations (for large meshes); the
-        final map is computed on all vertices. None: every vertex.
+        final map is computed on all vertices. None (default): every vertex; with the local
+        search the iterations cost O(n) each, and on the 7k-vertex GOAST pair a 2000-point
+        subsample saved little time (2.7 s against 3.5 s, one run) for a larger error
+        (0.0100 against 0.0088); it pays on meshes of 100k vertices and more.
     descriptor : str
         Signature for ``init="descriptors"`` (``hwks_lab.descriptors`` name, else local WKS).
     alpha : float
@@ -218,21 +221,20 @@ class ZoomOut(Correspondence):
         info["init_seconds"] = time.perf_counter() - t0
         phi_a = spectrum_a.eigenvectors[:, :self.k_final]
         phi_b = spectrum_b.eigenvectors[:, :self.k_final]
+        sub_a, sub_b, mass_b = slice(None), slice(None), spectrum_b.mass
         if self.n_samples is not None and self.n_samples < max(len(phi_a), len(phi_b)):
             sub_a = farthest_point_sampling(mesh_a.vertices, self.n_samples, self.seed)
             sub_b = farthest_point_sampling(mesh_b.vertices, self.n_samples, self.seed + 1)
-            fmap_ab = zoomout_refine(fmap0, phi_a[sub_a], phi_b[sub_b], None, self.k_final,
-                                     self.step, self.n_jobs)
+            mass_b = None  # the subsample's rows are not M-orthonormal: least squares
             info["n_samples"] = int(self.n_samples)
-        else:
-            neighbours_a = None
-            if self.search == "local":
-                from scipy.spatial import cKDTree
+        neighbours_a = None
+        if self.search == "local":
+            from scipy.spatial import cKDTree
 
-                neighbours_a = cKDTree(mesh_a.vertices).query(mesh_a.vertices,
-                                                              k=self.n_neighbours)[1]
-            fmap_ab = zoomout_refine(fmap0, phi_a, phi_b, spectrum_b.mass, self.k_final,
-                                     self.step, self.n_jobs, neighbours_a)
+            points_a = mesh_a.vertices[sub_a]
+            neighbours_a = cKDTree(points_a).query(points_a, k=self.n_neighbours)[1]
+        fmap_ab = zoomout_refine(fmap0, phi_a[sub_a], phi_b[sub_b], mass_b, self.k_final,
+                                 self.step, self.n_jobs, neighbours_a)
         # the final maps on all vertices; the reverse one from the adjoint, which for the
         # near-orthogonal maps ZoomOut converges to is the inverse
         p2p_ba = fmap_to_p2p(fmap_ab, phi_a, phi_b, n_jobs=self.n_jobs)
