@@ -116,7 +116,7 @@ class ZoomOut(Correspondence):
         final map is computed on all vertices. None (default): every vertex; with the local
         search the iterations cost O(n) each, and on the 7k-vertex GOAST pair a 2000-point
         subsample saved little time (2.7 s against 3.5 s, one run) for a larger error
-        (0.0100 against 0.0088); it pays on meshes of 100k vertices and more.
+        (0.0100 against 0.0088); it is meant for far larger meshes (not measured here).
     descriptor : str
         Signature for ``init="descriptors"`` (``hwks_lab.descriptors`` name, else local WKS).
     alpha : float
