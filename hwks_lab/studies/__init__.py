@@ -1,4 +1,10 @@
-"""Craniofacial cohort studies: sample cohorts (and, in other modules, the study runner).
+"""Stage 6 of the pipeline: craniofacial cohort studies.
+
+``manifest`` (the cohort file) -> ``engine`` (spectra, maps and pair results as Dask tasks,
+cached and resumable) -> ``stats`` (Pearson, Spearman, Mantel, bootstrap) -> ``report``
+(rankings, trend plots, heatmaps, index.html); ``runner.run_study`` ties them together.
+``tune`` chooses descriptor parameters from a cohort; ``samples`` writes the synthetic
+cohort of ``data_samples/``.
 
 Names are imported lazily, so that importing the package stays cheap.
 """
