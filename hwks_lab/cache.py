@@ -109,6 +109,27 @@ class ArrayCache:
             tmp.write_bytes(buf.getvalue())
         return p
 
+    def clean_partials(self, max_age_s: float = 3600.0) -> int:
+        """Remove temporary ``.part`` files older than ``max_age_s`` (left by a killed writer).
+
+        Younger ones may belong to a writer that is still running (another worker), so they
+        stay. Returns how many were removed.
+        """
+        import time
+
+        if not self.root.is_dir():
+            return 0
+        now = time.time()
+        removed = 0
+        for p in self.root.glob("*/*/.*.part*"):
+            try:
+                if now - p.stat().st_mtime > max_age_s:
+                    p.unlink()
+                    removed += 1
+            except OSError:
+                pass
+        return removed
+
     def __contains__(self, item) -> bool:
         namespace, key = item
         return self.path(namespace, key).exists()

@@ -135,3 +135,21 @@ def test_no_cache_writes_nothing(tmp_path, monkeypatch):
     monkeypatch.setenv("HWKS_LAB_CACHE", str(tmp_path / "c"))
     compute_spectrum(icosphere(2), 8, cache=False)
     assert not (tmp_path / "c").exists()
+
+
+def test_stale_partial_files_are_cleaned_but_fresh_ones_stay(tmp_path):
+    import os
+    import time
+
+    from hwks_lab.cache import ArrayCache
+
+    store = ArrayCache(tmp_path)
+    p = store.put("spectra", "ab" * 32, {"x": np.arange(3)})
+    stale = p.parent / ".deadbeef.abc.part.npz"
+    fresh = p.parent / ".cafe.def.part.npz"
+    stale.write_bytes(b"half")
+    fresh.write_bytes(b"half")
+    old = time.time() - 7200
+    os.utime(stale, (old, old))
+    assert store.clean_partials(3600) == 1
+    assert not stale.exists() and fresh.exists() and p.exists()

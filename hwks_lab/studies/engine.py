@@ -73,6 +73,8 @@ class WriteOnlyCache(ArrayCache):
 
 def resolve_cache(cache, resume: bool = True):
     store = resolve(cache)
+    if store is not None:
+        store.clean_partials()  # temporary files of writers killed an hour ago or more
     if store is not None and not resume:
         store = WriteOnlyCache(store.root)
     return store
