@@ -43,9 +43,35 @@ class MorphSequence:
         return [self.start, *self.morphs, self.end]
 
 
+def procrustes(source: np.ndarray, target: np.ndarray, scale: bool = False):
+    """Rigid (optionally similarity) motion that best maps ``source`` onto ``target``.
+
+    Kabsch's least-squares solution over corresponding rows; returns ``(R, s, t)`` with
+    ``target ~ s * source @ R.T + t`` and ``det(R) = +1`` (no reflection).
+    """
+    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
+    X, Y = source - mu_s, target - mu_t
+    U, sig, Vt = np.linalg.svd(X.T @ Y)
+    d = np.sign(np.linalg.det(U @ Vt)) or 1.0
+    D = np.diag([1.0, 1.0, d])
+    R = (U @ D @ Vt).T
+    s = float((sig * np.diag(D)).sum() / (X * X).sum()) if scale else 1.0
+    return R, s, mu_t - s * mu_s @ R.T
+
+
 def morph_sequence(S1, S2, steps: int = 4, correspondence="zoomout", k: int = 100,
-                   cache="default") -> MorphSequence:
-    """The morph meshes between ``S1`` and ``S2`` (Mesh or path)."""
+                   cache="default", align: str = "rigid") -> MorphSequence:
+    """The morph meshes between ``S1`` and ``S2`` (Mesh or path).
+
+    When the two do not share a topology, S2's points are pulled back onto S1's connectivity
+    through ``correspondence``; with ``align="rigid"`` (the default in that case) the pulled
+    back points are first moved rigidly onto S1 (Kabsch over the correspondence), because a
+    blend of two shapes in different coordinate frames would mostly morph the frame;
+    ``"similarity"`` also matches the scale, ``"none"`` keeps S2's frame. Meshes that share a
+    topology morph vertex by vertex in their own frames, as in the paper.
+    """
+    if align not in ("rigid", "similarity", "none"):
+        raise ValueError("align must be 'rigid', 'similarity' or 'none'")
     if steps < 1:
         raise ValueError("steps must be at least 1")
     a = as_mesh(S1)
@@ -63,6 +89,12 @@ def morph_sequence(S1, S2, steps: int = 4, correspondence="zoomout", k: int = 10
         end_vertices = b.vertices[pm.p2p_ab]
         mode = "through correspondence"
         info["correspondence"] = {kk: v for kk, v in pm.info.items() if kk != "params"}
+        if align != "none":
+            R, sc, t = procrustes(end_vertices, a.vertices, scale=(align == "similarity"))
+            end_vertices = sc * end_vertices @ R.T + t
+            info["alignment"] = {"kind": align, "scale": sc,
+                                 "rotation_degrees": float(np.degrees(np.arccos(
+                                     np.clip((np.trace(R) - 1) / 2, -1, 1))))}
     alpha = 1.0 / (steps + 1)
     morphs = [a.with_vertices((1 - i * alpha) * a.vertices + i * alpha * end_vertices,
                               name=f"M{i}") for i in range(1, steps + 1)]

@@ -144,3 +144,29 @@ def test_expression_robustness_on_real_faces():
         for j in range(i + 1, n):
             S[i, j] = S[j, i] = d_cosine(field_distance(fields[i], fields[j], idx, idx)[0])
     assert retrieval(S, subjects)["top1"] >= 0.8
+
+
+def test_procrustes_recovers_a_rigid_motion(rng):
+    X = rng.standard_normal((200, 3))
+    R_true = rotation(7)
+    Y = 1.7 * X @ R_true.T + np.array([1.0, 2.0, 3.0])
+    R, s, t = morph.procrustes(X, Y, scale=True)
+    assert np.allclose(R, R_true) and s == pytest.approx(1.7) and np.allclose(s * X @ R.T + t, Y)
+    R, s, t = morph.procrustes(X, Y / 1.7)
+    assert s == 1.0 and np.allclose(R, R_true)
+
+
+def test_morph_through_a_correspondence_aligns_the_frames(pair):
+    """A rotated, remeshed S2 morphs onto S1's connectivity in S1's frame."""
+    from hwks_lab.mesh import from_arrays
+
+    a, b = pair
+    perm = np.random.default_rng(0).permutation(b.n_vertices)
+    inv = np.argsort(perm)
+    moved = from_arrays(b.vertices[perm] @ rotation(5).T + 3.0, inv[b.faces], name="b_moved")
+    seq = morph.morph_sequence(a, moved, steps=4, correspondence="zoomout", k=100)
+    assert seq.mode == "through correspondence"
+    assert np.array_equal(seq.end.faces, a.faces)
+    # the pulled-back end is b (up to the map's error) in a's frame
+    err = np.linalg.norm(seq.end.vertices - b.vertices, axis=1)
+    assert np.median(err) < 0.05

@@ -50,6 +50,9 @@ def register(sub) -> None:
                    help="modality of the positional pair (sets the HWKS preset)")
     p.add_argument("--correspondence", default="zoomout",
                    help="to pull S2 onto S1's connectivity when they do not share a topology")
+    p.add_argument("--align", choices=["rigid", "similarity", "none"], default="rigid",
+                   help="move S2 onto S1 before blending when it is pulled through a "
+                        "correspondence (default rigid)")
     p.add_argument("-k", type=int, default=300)
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-cache", action="store_true")
@@ -111,14 +114,14 @@ def cmd_morph(args) -> int:
     tables, summary = [], []
     for modality, s1, s2 in tqdm(pairs, desc="morphs", disable=len(pairs) < 2):
         seq = morph.morph_sequence(s1, s2, steps=args.steps, correspondence=args.correspondence,
-                                   cache=cache)
+                                   cache=cache, align=args.align)
         folder = out if len(pairs) == 1 else out / modality
         for i, m in enumerate(seq.morphs, 1):
             write_ply(folder / f"M{i}.ply", m.vertices, m.faces)
         curves = morph.morph_curves(seq, methods, modality=modality, k=args.k, cache=cache)
         tables.append(curves)
         summary.append({"modality": modality, "s1": s1, "s2": s2, "mode": seq.mode,
-                        "folder": str(folder)})
+                        "folder": str(folder), "alignment": seq.info.get("alignment")})
     table = pd.concat(tables, ignore_index=True)
     from .._atomic import write_text
 
