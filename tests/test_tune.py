@@ -137,3 +137,19 @@ def test_tune_verb_on_real_faces(ict_manifest, tmp_path):
     # in-sample, the choice is at least as good as the defaults by construction
     assert choice["chosen_in_sample_score"] >= choice["paper_defaults_in_sample_score"]
     assert (out / "sweep_heatmap.png").stat().st_size > 5000
+
+
+def test_tabulated_hwks_equals_the_plugin():
+    """The sweep's shared log-WKS table gives exactly the plugin's HWKS."""
+    from hwks_lab import descriptors
+    from hwks_lab.mesh.shapes import ellipsoid
+    from hwks_lab.spectral import compute_spectrum
+
+    spec = compute_spectrum(ellipsoid(1.0, 0.8, 0.6, subdivisions=3), 60)
+    base = T.TabulatedHWKS(H=80, L=30)
+    for H, L in [(80, 30), (10, 90), (55, 20)]:
+        tab = base.set_params(H=H, L=L)
+        tab.table = base.table
+        ref = descriptors.get("hwks", H=H, L=L).compute(spec)
+        assert np.allclose(tab.compute(spec), ref, rtol=1e-12, atol=0)
+    assert len(base.table) == 1  # one table for the spectrum, shared by every setting

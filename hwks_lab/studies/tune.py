@@ -131,12 +131,13 @@ def score(S, subjects, rows=None, sequence=None, step=None) -> dict:
 def default_grid(descriptor_cls, n_energies: int = 100) -> list[dict]:
     """The settings a sweep visits for a plugin class.
 
-    HWKS: every (H, L) with H and L in 5, 10, ..., 95 and H != L (342 settings).
+    HWKS: every (H, L) with H and L in 10, 20, ..., 90 and H != L (72 settings; the paper's
+    defaults lie on it).
     Other plugins: each ``tunable`` parameter over ``descriptor_cls.tune_values[name]`` when
     the plugin declares it.
     """
     if getattr(descriptor_cls, "name", "") == "hwks":
-        levels = list(range(5, n_energies, 5))
+        levels = list(range(10, n_energies, 10))
         return [{"H": h, "L": l} for h in levels for l in levels if h != l]
     values = getattr(descriptor_cls, "tune_values", {})
     names = [n for n in getattr(descriptor_cls, "tunable", {}) if n in values]
@@ -166,8 +167,42 @@ def sweep_matrices(matrix_for, base_plugin, grid, progress=True) -> dict:
 
     out = {}
     for params in tqdm(grid, desc="settings", disable=not progress):
-        out[setting_key(params)] = np.asarray(matrix_for(base_plugin.set_params(**params)))
+        plugin = base_plugin.set_params(**params)
+        if isinstance(base_plugin, TabulatedHWKS):
+            plugin.table = base_plugin.table
+        out[setting_key(params)] = np.asarray(matrix_for(plugin))
     return out
+
+
+def _hwks_base():
+    from ..descriptors.hwks import HWKS
+
+    return HWKS
+
+
+class TabulatedHWKS(_hwks_base()):
+    """HWKS for sweeps over (H, L): ``log WKS`` at every energy of the grid is computed once
+    per spectrum, and each setting only picks two columns (``log H_e + log WKS(e_H) -
+    log WKS(e_L)``, the same log-domain formula as :class:`~hwks_lab.descriptors.hwks.HWKS`).
+    The table is shared between the copies ``set_params`` makes; it is keyed by spectrum."""
+
+    name = "hwks"
+
+    def compute(self, spectrum) -> np.ndarray:
+        from ..descriptors.grids import energy_grid
+        from ..descriptors.hwks import log_hwks_factor, log_wks_levels
+        from ..descriptors.kernels import nonzero_pairs
+
+        table = self.__dict__.setdefault("table", {})
+        key = (id(spectrum), self.energies, self.grid, self.variance)
+        if key not in table:
+            evals, evecs = nonzero_pairs(spectrum)
+            e, sigma = energy_grid(evals, self.energies, grid=self.grid, variance=self.variance)
+            table[key] = (spectrum, evals, e, sigma, log_wks_levels(evals, evecs, e, sigma))
+        _, evals, e, sigma, lw = table[key]
+        e_h, e_l = float(e[self.H - 1]), float(e[self.L - 1])
+        out = log_hwks_factor(evals, e_h, e_l, sigma) + lw[:, self.H - 1] - lw[:, self.L - 1]
+        return (out if self.log else np.exp(out))[:, None]
 
 
 def cross_validate(matrices: dict, subjects, criterion: str = "top1", folds: int | None = None,
@@ -295,6 +330,8 @@ def tune(manifest, descriptor: str = "hwks", modality: str = "face", grid=None,
     cls = descriptors.get_class(descriptor)
     preset = modality if modality in getattr(cls, "presets", {}) else None
     base = descriptors.get(descriptor, preset=preset)
+    if cls.name == "hwks" and type(base).__name__ == "HWKS":
+        base = TabulatedHWKS(**base.get_params())  # one log-WKS table per spectrum
     grid = list(grid) if grid is not None else default_grid(cls)
     defaults = PAPER_DEFAULTS.get(modality, {}) if cls.name == "hwks" else {}
     if defaults and setting_key(defaults) not in {setting_key(g) for g in grid}:
