@@ -188,12 +188,20 @@ class TabulatedHWKS(_hwks_base()):
 
     name = "hwks"
 
+    @property
+    def table(self) -> dict:
+        return self.__dict__.setdefault("_table", {})
+
+    @table.setter
+    def table(self, value: dict) -> None:
+        self.__dict__["_table"] = value
+
     def compute(self, spectrum) -> np.ndarray:
         from ..descriptors.grids import energy_grid
         from ..descriptors.hwks import log_hwks_factor, log_wks_levels
         from ..descriptors.kernels import nonzero_pairs
 
-        table = self.__dict__.setdefault("table", {})
+        table = self.table
         key = (id(spectrum), self.energies, self.grid, self.variance)
         if key not in table:
             evals, evecs = nonzero_pairs(spectrum)
