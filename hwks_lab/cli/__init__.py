@@ -86,6 +86,30 @@ def spectrum_from_args(mesh, args):
                             solver=args.solver, cache=False if args.no_cache else args.cache)
 
 
+def parse_params(items) -> dict:
+    """``["H=60", "grid=pyfm", "energies=[0.1,0.2]"]`` -> ``{"H": 60, "grid": "pyfm", ...}``."""
+    import ast
+
+    out = {}
+    for item in items or []:
+        name, sep, raw = item.partition("=")
+        name = name.strip()
+        if not sep or not name.isidentifier():
+            raise ValueError(f"--param must look like NAME=VALUE, got {item!r}")
+        raw = raw.strip()
+        if raw.lower() in ("none", "null"):
+            value = None
+        elif raw.lower() in ("true", "false"):
+            value = raw.lower() == "true"
+        else:
+            try:
+                value = ast.literal_eval(raw)
+            except (ValueError, SyntaxError):
+                value = raw
+        out[name] = value
+    return out
+
+
 def print_json(obj) -> None:
     json.dump(obj, sys.stdout, indent=2, default=_json_default)
     sys.stdout.write("\n")

@@ -2,22 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
 
-from . import add_mesh_options, add_spectrum_options, mesh_from_args, print_json, spectrum_from_args
-
-
-def _param(text: str):
-    """``NAME=VALUE`` -> (name, value), the value read as JSON when it parses (else a string)."""
-    import json
-
-    if "=" not in text:
-        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
-    name, value = text.split("=", 1)
-    try:
-        return name, json.loads(value)
-    except ValueError:
-        return name, value
+from . import (add_mesh_options, add_spectrum_options, mesh_from_args, parse_params, print_json,
+               spectrum_from_args)
 
 
 def register(sub) -> None:
@@ -26,7 +13,7 @@ def register(sub) -> None:
     p.add_argument("mesh_b", nargs="?", help="mesh B")
     p.add_argument("--method", default="zoomout",
                    help="correspondence plugin (default zoomout; see --list)")
-    p.add_argument("--param", "-p", action="append", type=_param, default=[], metavar="NAME=VALUE",
+    p.add_argument("--param", "-p", action="append", default=[], metavar="NAME=VALUE",
                    help="a parameter of the method, e.g. -p k_final=60 -p init=descriptors")
     p.add_argument("--out", help="MAP.npy: for each vertex of A (file order) its vertex of B "
                                  "(file order), -1 where clean-up removed it; MAP.npz: both "
@@ -83,7 +70,7 @@ def cmd_correspond(args) -> int:
     if not (args.mesh_a and args.mesh_b):
         raise ValueError("correspond needs two meshes, A and B")
     t0 = time.perf_counter()
-    plugin = corr.get(args.method, **dict(args.param))
+    plugin = corr.get(args.method, **parse_params(args.param))
     mesh_a = mesh_from_args(args.mesh_a, args)
     mesh_b = mesh_from_args(args.mesh_b, args)
     spectra = None

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import ast
 import time
 from pathlib import Path
 
-from . import add_mesh_options, add_spectrum_options, mesh_from_args, print_json, spectrum_from_args
+from . import (add_mesh_options, add_spectrum_options, mesh_from_args, parse_params, print_json,
+               spectrum_from_args)
 
 OUT_FORMATS = (".npy", ".csv", ".ply")
 
@@ -43,28 +43,6 @@ def register(sub) -> None:
     add_spectrum_options(p)
     add_mesh_options(p)
     p.set_defaults(func=cmd_gallery)
-
-
-def parse_params(items) -> dict:
-    """``["H=60", "grid=pyfm", "energies=[0.1,0.2]"]`` -> ``{"H": 60, "grid": "pyfm", ...}``."""
-    out = {}
-    for item in items:
-        name, sep, raw = item.partition("=")
-        name = name.strip()
-        if not sep or not name.isidentifier():
-            raise ValueError(f"--param must look like NAME=VALUE, got {item!r}")
-        raw = raw.strip()
-        if raw.lower() in ("none", "null"):
-            value = None
-        elif raw.lower() in ("true", "false"):
-            value = raw.lower() == "true"
-        else:
-            try:
-                value = ast.literal_eval(raw)
-            except (ValueError, SyntaxError):
-                value = raw
-        out[name] = value
-    return out
 
 
 def cmd_describe(args) -> int:

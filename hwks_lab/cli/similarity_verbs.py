@@ -2,23 +2,7 @@
 
 from __future__ import annotations
 
-from . import add_mesh_options, print_json
-
-
-def parse_params(items) -> dict:
-    """``["H=60", "L=10", "grid=pyfm"]`` -> ``{"H": 60, "L": 10, "grid": "pyfm"}``."""
-    import json
-
-    out = {}
-    for item in items or []:
-        if "=" not in item:
-            raise ValueError(f"--param expects NAME=VALUE, got {item!r}")
-        name, value = item.split("=", 1)
-        try:
-            out[name.strip()] = json.loads(value)
-        except json.JSONDecodeError:
-            out[name.strip()] = value
-    return out
+from . import add_mesh_options, parse_params, print_json
 
 
 def register(sub) -> None:
