@@ -153,3 +153,16 @@ def test_tabulated_hwks_equals_the_plugin():
         ref = descriptors.get("hwks", H=H, L=L).compute(spec)
         assert np.allclose(tab.compute(spec), ref, rtol=1e-12, atol=0)
     assert len(base.table) == 1  # one table for the spectrum, shared by every setting
+
+
+def test_ties_on_top1_are_broken_by_separation():
+    subjects = np.repeat(list("abcd"), 3)
+    # both retrieve perfectly (top-1 1.0) and separate perfectly (AUC 1): d' decides
+    loose = block_matrix(subjects, same=0.7, diff=0.6, noise=0.04, seed=1)
+    tight = block_matrix(subjects, same=0.9, diff=0.5, noise=0.04, seed=1)
+    mats = {T.setting_key({"H": 80, "L": 30}): loose, T.setting_key({"H": 20, "L": 70}): tight}
+    cv = T.cross_validate(mats, subjects, "top1")
+    assert all(r["chosen"] == {"H": 20, "L": 70} for r in cv["folds"])
+    assert T._order_key({"top1": 1.0, "separation_auc": np.nan}, "top1") > \
+        T._order_key({"top1": 1.0, "separation_auc": 0.5}, "top1")
+    assert T._order_key({"mean_rank": 1.5}, "mean_rank") < T._order_key({"mean_rank": 2.0}, "mean_rank")

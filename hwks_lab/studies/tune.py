@@ -240,20 +240,21 @@ def cross_validate(matrices: dict, subjects, criterion: str = "top1", folds: int
         test_subj = sorted(s for s, i in assignment.items() if i == f)
         test_rows = np.flatnonzero(np.isin(subjects, test_subj))
         train_rows = np.flatnonzero(~np.isin(subjects, test_subj))
-        train_scores = []
+        train_scores, tie_keys = [], []
         for key in keys:
             S = matrices[key]
             # the choice sees only training rows: the submatrix of training rows
             sub = S[np.ix_(train_rows, train_rows)]
             sc = score(sub, subjects[train_rows],
                        sequence=None if sequence is None else np.asarray(sequence)[train_rows],
-                       step=None if step is None else np.asarray(step)[train_rows])[criterion]
-            train_scores.append(sc)
+                       step=None if step is None else np.asarray(step)[train_rows])
+            train_scores.append(sc[criterion])
+            tie_keys.append(_order_key(sc, criterion))
         train_scores = np.asarray(train_scores, dtype=float)
         if np.all(np.isnan(train_scores)):
             raise ValueError(f"criterion {criterion!r} is undefined on the training rows of fold {f} "
                              "(does each training subject have several rows?)")
-        best = int(np.nanargmax(train_scores) if larger else np.nanargmin(train_scores))
+        best = int(min(range(len(keys)), key=lambda i: tie_keys[i]))
         S = matrices[keys[best]]
         test_score = score(S, subjects, rows=test_rows, sequence=sequence, step=step)[criterion]
         records.append({"fold": f, "test_subjects": test_subj,
@@ -263,6 +264,20 @@ def cross_validate(matrices: dict, subjects, criterion: str = "top1", folds: int
     return {"criterion": criterion, "folds": records, "n_folds": n_folds,
             "n_subjects": int(len(uniq)),
             "cv_score": float(np.nanmean([r["test_score"] for r in records]))}
+
+
+def _order_key(scores: dict, criterion: str) -> tuple:
+    """Sort key of a setting (smallest first): the criterion, then ties broken by the
+    separation of same- from different-subject similarities (AUC, then d'), then by mean
+    rank. Small cohorts tie often on top-1 accuracy (several settings reach 1.0); the
+    separation says which of them keeps subjects furthest apart."""
+    def val(name, larger):
+        v = scores.get(name, np.nan)
+        if v is None or np.isnan(v):
+            return np.inf  # undefined: last
+        return -float(v) if larger else float(v)
+    primary = val(criterion, CRITERIA[criterion])
+    return (primary, val("separation_auc", True), val("separation_d", True), val("mean_rank", False))
 
 
 def cv_score_of(matrices_one, subjects, criterion, folds_info, sequence=None, step=None) -> float:
@@ -353,7 +368,8 @@ def tune(manifest, descriptor: str = "hwks", modality: str = "face", grid=None,
                         sequence=sequence, step=step)
     larger = CRITERIA[criterion]
     full = table[table["criterion"] == criterion].set_index("setting")["value"]
-    best_key = full.idxmax() if larger else full.idxmin()
+    wide = table.pivot_table(index="setting", columns="criterion", values="value", sort=False)
+    best_key = min(wide.index, key=lambda key: _order_key(wide.loc[key].to_dict(), criterion))
     choice = {
         "descriptor": cls.name, "modality": modality, "criterion": criterion,
         "larger_is_better": larger,
