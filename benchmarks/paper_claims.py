@@ -1,13 +1,14 @@
 """The paper's claims on real data, as a table (issue 5).
 
 1. Morph curves: Kendall tau of similarity against morph step for the theoretical measure
-   (eq. 19), HKS, WKS and HWKS, on ICT face pairs (shared topology: vertex-wise morphs) and,
-   where a correspondence is available, on skull pairs.
-2. Expression robustness: identity retrieval over the ICT faces (5 identities x 4
+   (eq. 19), HKS, WKS and HWKS, on ICT face pairs (shared topology: vertex-wise morphs).
+2. Skull morphs through a correspondence (real skulls share no topology).
+3. Expression robustness: identity retrieval over the ICT faces (5 identities x 4
    expressions): top-1 accuracy and mean rank, per descriptor, with the identity
    correspondence (the ground truth of a shared topology) and with ZoomOut.
 
     python benchmarks/paper_claims.py [--k 300] [--data DIR] [--correspondence identity zoomout]
+                                      [--parts faces skulls retrieval]
 
 Needs the real data folder (../shared/data or $HWKS_LAB_REAL_DATA).
 """
@@ -79,21 +80,51 @@ def ict_morphs(data: Path, k: int):
     return rows
 
 
+def skull_morphs(data: Path, k: int):
+    """Real skulls do not share a topology: S2 is pulled onto S1 through ZoomOut, moved
+    rigidly onto S1, and the meshes are scaled to unit area first (their units differ)."""
+    from hwks_lab import morph
+    from hwks_lab.mesh import load_mesh
+
+    d = data / "skulls"
+    pairs = [("oded/skull_low_resolution.obj", "openforge/skull.c.stl"),
+             ("openforge/skull.d.stl", "openforge/skull.e.stl"),
+             ("openforge/skull.c.stl", "openforge/skull.a.stl")]
+    rows = []
+    for a, b in pairs:
+        ma = load_mesh(d / a, normalize_area=True)
+        mb = load_mesh(d / b, normalize_area=True)
+        seq = morph.morph_sequence(ma, mb, correspondence="zoomout")
+        curves = morph.morph_curves(seq, modality="skull", k=k)
+        for r in morph.monotonicity(curves).to_dict(orient="records"):
+            rows.append({"pair": f"skull {Path(a).stem}->{Path(b).stem}", **r,
+                         "vertices": f"{ma.n_vertices}/{mb.n_vertices}"})
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--k", type=int, default=300)
     ap.add_argument("--data")
     ap.add_argument("--correspondence", nargs="+", default=["identity"])
+    ap.add_argument("--parts", nargs="+", default=["faces", "skulls", "retrieval"],
+                    choices=["faces", "skulls", "retrieval"])
     args = ap.parse_args(argv)
     data = data_dir(args.data)
-    print(f"# morph curves (k={args.k}): Kendall tau of similarity vs step, -1 = monotone")
-    print(pd.DataFrame(ict_morphs(data, args.k)).to_string(index=False))
-    print()
-    print(f"# identity retrieval over ICT faces, 5 identities x 4 expressions (k={args.k})")
-    rows = []
-    for corr in args.correspondence:
-        rows += ict_retrieval(data, args.k, corr)
-    print(pd.DataFrame(rows).round(4).to_string(index=False))
+    if "faces" in args.parts:
+        print(f"# face morph curves (k={args.k}): Kendall tau of similarity vs step, -1 = monotone")
+        print(pd.DataFrame(ict_morphs(data, args.k)).to_string(index=False))
+        print()
+    if "skulls" in args.parts:
+        print(f"# skull morph curves through ZoomOut (k={args.k}), unit-area meshes")
+        print(pd.DataFrame(skull_morphs(data, args.k)).to_string(index=False))
+        print()
+    if "retrieval" in args.parts:
+        print(f"# identity retrieval over ICT faces, 5 identities x 4 expressions (k={args.k})")
+        rows = []
+        for corr in args.correspondence:
+            rows += ict_retrieval(data, args.k, corr)
+        print(pd.DataFrame(rows).round(4).to_string(index=False))
 
 
 if __name__ == "__main__":
