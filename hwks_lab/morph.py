@@ -163,19 +163,24 @@ def monotonicity(curves) -> "pd.DataFrame":
     return pd.DataFrame(out)
 
 
-def plot_curves(curves, path=None, title: str | None = None):
-    """Similarity against morph step, one line per method; skull solid, face dashed."""
-    import matplotlib
+def plot_curves(curves, path=None, title: str | None = None, size=(6.4, 4.2), dpi: int = 120):
+    """Similarity against morph step, one line per modality and method (paper Fig. 12-15).
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    Skull curves solid, face curves dashed, the theoretical ones (eq. 19) thick and black.
+    Drawn on a bare matplotlib ``Figure`` (no pyplot, so no backend is switched: notebooks
+    keep their inline plots); written atomically to ``path`` when given.
+    """
+    from matplotlib.figure import Figure
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig = Figure(figsize=size, dpi=dpi, layout="constrained")
+    ax = fig.add_subplot()
     styles = {"skull": "-", "face": "--"}
     for (modality, method), g in curves.groupby(["modality", "method"], sort=False):
         g = g.sort_values("step")
-        ax.plot(g["step"], g["similarity"], styles.get(modality, "-."), marker="o",
-                label=f"{modality} {method}", lw=2.4 if method == "theoretical" else 1.6)
+        theo = method == "theoretical"
+        ax.plot(g["step"], g["similarity"], styles.get(modality, "-."), marker="o", ms=4,
+                color="k" if theo else None, lw=2.6 if theo else 1.6,
+                label=f"{modality} {method}")
     n = int(curves["step"].max())
     ax.set_xticks(range(n + 1))
     ax.set_xticklabels(["S1"] + [f"M{i}" for i in range(1, n)] + ["S2"])
@@ -184,12 +189,10 @@ def plot_curves(curves, path=None, title: str | None = None):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, ncol=2)
     if title:
-        ax.set_title(title)
-    fig.tight_layout()
+        ax.set_title(title, fontsize=10)
     if path is not None:
         from ._atomic import atomic_path
 
         with atomic_path(path, suffix=".png") as tmp:
-            fig.savefig(tmp, dpi=120)
-        plt.close(fig)
+            fig.savefig(tmp, dpi=dpi)
     return fig

@@ -80,29 +80,10 @@ def set_step(viewer, step: int) -> None:
 
 
 def curves_figure(curves, title: str = "", size=(5.2, 3.4)):
-    """Similarity against morph step, one line per method; theoretical thick and dashed.
+    """Similarity against morph step (:func:`hwks_lab.morph.plot_curves` at widget size)."""
+    from ..morph import plot_curves
 
-    Like :func:`hwks_lab.morph.plot_curves`, but on a bare ``Figure``: that one goes through
-    pyplot and selects the Agg backend, which would turn off inline plots in the notebook.
-    """
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size, dpi=90, layout="constrained")
-    ax = fig.add_subplot()
-    for (modality, method), g in curves.groupby(["modality", "method"], sort=False):
-        g = g.sort_values("step")
-        theo = method == "theoretical"
-        ax.plot(g["step"], g["similarity"], "k--" if theo else "-", marker="o", ms=4,
-                lw=2.6 if theo else 1.5, label=f"{modality} {method}")
-    n = int(curves["step"].max())
-    ax.set_xticks(range(n + 1))
-    ax.set_xticklabels(["S1"] + [f"M{i}" for i in range(1, n)] + ["S2"])
-    ax.set_xlabel("morph step")
-    ax.set_ylabel("similarity to S1")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    ax.set_title(title, fontsize=10)
-    return fig
+    return plot_curves(curves, title=title, size=size, dpi=90)
 
 
 class MorphStudio(W.VBox):
