@@ -163,7 +163,7 @@ def monotonicity(curves) -> "pd.DataFrame":
     return pd.DataFrame(out)
 
 
-def plot_curves(curves, path=None, title: str | None = None, size=(6.4, 4.2), dpi: int = 120):
+def plot_curves(curves, path=None, title: str | None = None, size=(7.0, 5.0), dpi: int = 120):
     """Similarity against morph step, one line per modality and method (paper Fig. 12-15).
 
     Skull curves solid, face curves dashed, the theoretical ones (eq. 19) thick and black.
@@ -174,20 +174,29 @@ def plot_curves(curves, path=None, title: str | None = None, size=(6.4, 4.2), dp
 
     fig = Figure(figsize=size, dpi=dpi, layout="constrained")
     ax = fig.add_subplot()
+    # eq. 19 depends on the units of the coordinates and falls far below the descriptor
+    # curves on mm-scale meshes: it gets its own axis on the right, so both shapes show
+    has_theory = (curves["method"] == "theoretical").any()
+    ax_t = ax.twinx() if has_theory else None
     styles = {"skull": "-", "face": "--"}
     for (modality, method), g in curves.groupby(["modality", "method"], sort=False):
         g = g.sort_values("step")
         theo = method == "theoretical"
-        ax.plot(g["step"], g["similarity"], styles.get(modality, "-."), marker="o", ms=4,
-                color="k" if theo else None, lw=2.6 if theo else 1.6,
-                label=f"{modality} {method}")
+        (ax_t if theo else ax).plot(g["step"], g["similarity"], styles.get(modality, "-."),
+                                    marker="o", ms=4, color="k" if theo else None,
+                                    lw=2.6 if theo else 1.6, label=f"{modality} {method}")
     n = int(curves["step"].max())
     ax.set_xticks(range(n + 1))
     ax.set_xticklabels(["S1"] + [f"M{i}" for i in range(1, n)] + ["S2"])
-    ax.set_ylabel("similarity to S1 (D_cosine; theoretical: eq. 19)")
+    ax.set_ylabel("descriptor similarity to S1 (D_cosine)")
     ax.set_xlabel("morph step")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, ncol=2)
+    handles, labels = ax.get_legend_handles_labels()
+    if ax_t is not None:
+        ax_t.set_ylabel("theoretical similarity (eq. 19), black")
+        h2, l2 = ax_t.get_legend_handles_labels()
+        handles, labels = handles + h2, labels + l2
+    ax.legend(handles, labels, fontsize=8, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.14))
     if title:
         ax.set_title(title, fontsize=10)
     if path is not None:
