@@ -9,7 +9,10 @@ The similarity curve of a descriptor is ``D_cosine(S_1, M_i)`` for ``i = 1..step
 ``D_cosine(S_1, S_2)``. Every morph mesh shares S_1's connectivity, so the correspondence
 between S_1 and M_i is the identity (ground truth, no matching error enters the curve);
 ``correspondence="zoomout"`` runs the full pipeline on each pair instead. The theoretical
-curve is eq. 19 over the same corresponding points.
+curve is eq. 19 over the same corresponding points. When S_2 was pulled back through a map,
+the last point of a descriptor curve compares S_1 with S_2 itself through that map: the
+pulled-back S_2' has collapsed triangles wherever the map is many-to-one (a finer S_1), and
+the cotangent Laplacian is undefined on them.
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ class MorphSequence:
     end: object                    # Mesh S_2 (or S_2' on S_1's connectivity)
     mode: str                      # "vertex-wise" or "through correspondence"
     info: dict = field(default_factory=dict)
+    original_end: object = None    # S_2 as given, when it was pulled back through a map
+    end_map: object = None         # PointMap S_1 -> original S_2 (through-correspondence mode)
 
     @property
     def steps(self) -> int:
@@ -98,8 +103,11 @@ def morph_sequence(S1, S2, steps: int = 4, correspondence="zoomout", k: int = 10
     alpha = 1.0 / (steps + 1)
     morphs = [a.with_vertices((1 - i * alpha) * a.vertices + i * alpha * end_vertices,
                               name=f"M{i}") for i in range(1, steps + 1)]
-    end = b if mode == "vertex-wise" else a.with_vertices(end_vertices, name=f"{b.name}_on_{a.name}")
-    return MorphSequence(a, morphs, end, mode, {**info, "alpha": alpha})
+    if mode == "vertex-wise":
+        return MorphSequence(a, morphs, b, mode, {**info, "alpha": alpha})
+    end = a.with_vertices(end_vertices, name=f"{b.name}_on_{a.name}")
+    return MorphSequence(a, morphs, end, mode, {**info, "alpha": alpha}, original_end=b,
+                         end_map=pm)
 
 
 def morph_curves(sequence: MorphSequence, methods=DEFAULT_METHODS, modality: str = "face",
@@ -117,7 +125,12 @@ def morph_curves(sequence: MorphSequence, methods=DEFAULT_METHODS, modality: str
     from .spectral import compute_spectrum
 
     meshes = sequence.meshes()
-    spectra = [compute_spectrum(m, k, cache=cache) for m in meshes]
+    # S_2 pulled back through a many-to-one map has collapsed (zero-area) triangles, on which
+    # the cotangent Laplacian is undefined: the descriptor curve's last point compares S_1
+    # with S_2 itself through the same map (the theoretical one uses the pulled-back points)
+    through = sequence.mode == "through correspondence" and sequence.original_end is not None
+    spectral_meshes = meshes[:-1] + [sequence.original_end] if through else meshes
+    spectra = [compute_spectrum(m, k, cache=cache) for m in spectral_meshes]
     rows = []
     start = meshes[0]
     for step, m in enumerate(meshes):
@@ -135,11 +148,12 @@ def morph_curves(sequence: MorphSequence, methods=DEFAULT_METHODS, modality: str
             if step == 0:
                 d = 0.0
             else:
-                pm = point_map(start, spectra[0], m, spectra[step], correspondence, cache=cache)
+                pm = (sequence.end_map if through and step == len(meshes) - 1 else
+                      point_map(start, spectra[0], m, spectra[step], correspondence, cache=cache))
                 d, _, _ = field_distance(fields[0], fields[step], pm.p2p_ab, pm.p2p_ba,
                                          spectra[0].mass if weighted else None,
                                          spectra[step].mass if weighted else None,
-                                         names=(start.name, m.name))
+                                         names=(start.name, spectral_meshes[step].name))
             rows.append({"step": step, "modality": modality, "method": name,
                          "similarity": d_cosine(d), "distance": d})
     return pd.DataFrame(rows)

@@ -170,3 +170,23 @@ def test_morph_through_a_correspondence_aligns_the_frames(pair):
     # the pulled-back end is b (up to the map's error) in a's frame
     err = np.linalg.norm(seq.end.vertices - b.vertices, axis=1)
     assert np.median(err) < 0.05
+
+
+def test_morph_curves_onto_a_coarser_mesh_use_the_real_end():
+    """A finer S1 pulled onto a coarser S2 collapses triangles; the curves must still work
+    and end with S1 against S2 itself."""
+    from hwks_lab.measure import field_distance
+
+    a = ellipsoid(1.0, 0.8, 0.6, subdivisions=4)
+    b = ellipsoid(1.2, 0.8, 0.5, subdivisions=3)
+    seq = morph.morph_sequence(a, b, steps=4, correspondence="zoomout", k=100)
+    assert seq.mode == "through correspondence" and seq.original_end is b
+    curves = morph.morph_curves(seq, ["hwks"], modality="face", k=100)
+    last = curves[(curves["method"] == "hwks") & (curves["step"] == 5)]["similarity"].item()
+    from hwks_lab.spectral import compute_spectrum
+
+    plugin = descriptors.get("hwks", preset="face")
+    d = field_distance(plugin.compute(compute_spectrum(a, 100)), plugin.compute(compute_spectrum(b, 100)),
+                       seq.end_map.p2p_ab, seq.end_map.p2p_ba)[0]
+    assert last == pytest.approx(1 / (1 + d))
+    assert morph.monotonicity(curves).set_index("method").loc["theoretical", "kendall_tau"] == -1.0
