@@ -196,6 +196,26 @@ def test_subsampled_iterations_still_map_every_vertex(small_pair):
     assert mean_geodesic_error(b, pm.p2p_ab, truth, n_samples=None) < 0.05
 
 
+def test_auto_samples_only_large_meshes():
+    from hwks_lab.correspondence.zoomout import AUTO_ABOVE, AUTO_SAMPLES
+
+    z = corr.get("zoomout")
+    assert z.n_samples == "auto"
+    assert z._n_samples(20000) == AUTO_SAMPLES and z._n_samples(AUTO_ABOVE) is None
+    assert corr.get("zoomout", n_samples=None)._n_samples(20000) is None
+    assert corr.get("zoomout", n_samples=500)._n_samples(400) is None
+
+
+def test_icp_recovers_a_rotation():
+    from hwks_lab.correspondence.nearest import icp
+
+    pts = np.random.default_rng(0).normal(size=(500, 3)) * [3.0, 2.0, 1.0]
+    c, s = np.cos(0.2), np.sin(0.2)
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    tf = icp(pts, pts @ rot.T + [0.1, 0, 0], 2.0, np.eye(4), max_iteration=50)
+    assert np.allclose(tf[:3, :3], rot, atol=1e-6) and np.allclose(tf[:3, 3], [0.1, 0, 0])
+
+
 # -- real data: accuracy against ground truth ---------------------------------------------------
 
 @pytest.fixture(scope="session")

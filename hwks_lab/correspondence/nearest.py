@@ -2,8 +2,10 @@
 
 The alignment (:func:`rigid_align`) handles meshes in different coordinate frames (two
 scanners, a 90 degree rotation): centre, scale to equal area, then try the identity and the
-four proper rotations that align the principal axes, refine each by ICP (open3d's
-point-to-point registration) and keep the one with the smallest trimmed Chamfer distance.
+four proper rotations that align the principal axes, refine each by point-to-point ICP
+(:func:`icp`: KD-tree correspondences within a distance, Kabsch; the iteration of open3d's
+``registration_icp``, without the 0.7 s import of open3d) and keep the one with the smallest
+trimmed Chamfer distance.
 Only rotations are tried, never reflections, so a chiral shape such as a face can not be
 aligned onto its mirror image (the left-right flip of descriptor-based maps).
 """
@@ -40,6 +42,47 @@ def _trimmed_chamfer(pa: np.ndarray, pb: np.ndarray, tree_b, tree_a, keep: float
     return float(0.5 * (np.sqrt(np.mean(da ** 2)) + np.sqrt(np.mean(db ** 2))))
 
 
+def _kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """(4, 4) rotation + translation minimising ``sum |R src + t - dst|^2``."""
+    cs, cd = src.mean(axis=0), dst.mean(axis=0)
+    u, _, vt = np.linalg.svd((src - cs).T @ (dst - cd))
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    out = np.eye(4)
+    out[:3, :3] = rot
+    out[:3, 3] = cd - rot @ cs
+    return out
+
+
+def icp(source: np.ndarray, target: np.ndarray, threshold: float, init: np.ndarray,
+        tree_target=None, max_iteration: int = 30, tolerance: float = 1e-6) -> np.ndarray:
+    """Point-to-point ICP: the (4, 4) transform taking ``source`` onto ``target``.
+
+    Each iteration pairs every moved source point with its nearest target point closer than
+    ``threshold`` and composes the Kabsch fit of the pairs; it stops after ``max_iteration``
+    or when the fitness (share of points paired) and the RMS distance of the pairs change by
+    less than ``tolerance`` (relative), the convergence test of open3d's ``registration_icp``.
+    """
+    from scipy.spatial import cKDTree
+
+    tree = tree_target if tree_target is not None else cKDTree(target)
+    tf = np.array(init, dtype=np.float64)
+    previous = None
+    for _ in range(max_iteration):
+        moved = source @ tf[:3, :3].T + tf[:3, 3]
+        dist, idx = tree.query(moved, distance_upper_bound=threshold)
+        ok = np.isfinite(dist)
+        if ok.sum() < 3:
+            break
+        fitness, rmse = ok.mean(), float(np.sqrt(np.mean(dist[ok] ** 2)))
+        if previous is not None and abs(previous[0] - fitness) <= tolerance * fitness \
+                and abs(previous[1] - rmse) <= tolerance * max(rmse, 1e-300):
+            break
+        previous = (fitness, rmse)
+        tf = _kabsch(moved[ok], target[idx[ok]]) @ tf
+    return tf
+
+
 def rigid_align(points_a: np.ndarray, points_b: np.ndarray, *, area_a: float | None = None,
                 area_b: float | None = None, max_points: int = 3000, seed: int = 0) -> dict:
     """A similarity transform taking ``points_a`` into the frame of ``points_b``.
@@ -50,7 +93,8 @@ def rigid_align(points_a: np.ndarray, points_b: np.ndarray, *, area_a: float | N
     area_a, area_b : float, optional
         Surface areas: A is scaled by ``sqrt(area_b / area_a)`` (no scaling when omitted).
     max_points : int
-        Points sampled from each side for ICP and scoring.
+        Points sampled from each side for ICP and scoring (the candidates are tried on
+        ``max(1000, max_points // 3)`` of them, the winner refined on all).
 
     Returns
     -------
@@ -58,36 +102,39 @@ def rigid_align(points_a: np.ndarray, points_b: np.ndarray, *, area_a: float | N
     ``candidate`` ("identity" or "pca<signs>"), ``chamfer`` (trimmed, in B's units),
     ``angle_degrees`` of the rotation, and ``transform(points)``.
     """
-    import open3d as o3d
     from scipy.spatial import cKDTree
 
-    reg = o3d.pipelines.registration
     scale = float(np.sqrt(area_b / area_a)) if area_a and area_b else 1.0
     ca, cb = points_a.mean(axis=0), points_b.mean(axis=0)
     sa = _sample((points_a - ca) * scale, max_points, seed)
     sb = _sample(points_b - cb, max_points, seed + 1)
     size = float(np.sqrt(np.sum(np.var(sb, axis=0))))  # RMS radius of B
-    cloud_a = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sa))
-    cloud_b = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sb))
     tree_b = cKDTree(sb)
     fa, fb = _pca_frame(sa), _pca_frame(sb)
     candidates = {"identity": np.eye(3)}
     for signs in ([1, 1, 1], [-1, -1, 1], [-1, 1, -1], [1, -1, -1]):
         candidates["pca" + "".join("+" if s > 0 else "-" for s in signs)] = \
             fb @ np.diag(signs) @ fa.T
+    # every candidate on 1000 of the points (a third of max_points; random, so a random
+    # sample too), the winner refined and scored on all: a third of the time of ICP on all
+    n_try = min(len(sa), len(sb), max(1000, max_points // 3))
+    ta, tb = sa[:n_try], sb[:n_try]
+    tree_t = cKDTree(tb)
     best = None
     for label, rot in candidates.items():
         init = np.eye(4)
         init[:3, :3] = rot
         for threshold in (0.5 * size, 0.1 * size):  # coarse, then fine
-            init = reg.registration_icp(
-                cloud_a, cloud_b, threshold, init, reg.TransformationEstimationPointToPoint(),
-                reg.ICPConvergenceCriteria(max_iteration=30)).transformation
-        moved = sa @ init[:3, :3].T + init[:3, 3]
-        score = _trimmed_chamfer(moved, sb, tree_b, cKDTree(moved))
-        if best is None or score < best[0]:
+            init = icp(ta, tb, threshold, init, tree_t, max_iteration=30)
+        moved = ta @ init[:3, :3].T + init[:3, 3]
+        score = _trimmed_chamfer(moved, tb, tree_t, cKDTree(moved))
+        # ties (to rounding: symmetric shapes) go to the earlier candidate, the identity first
+        if best is None or score < best[0] - 1e-9 * size:
             best = (score, label, init)
-    score, label, tf = best
+    _, label, tf = best
+    tf = icp(sa, sb, 0.1 * size, tf, tree_b, max_iteration=30)
+    moved = sa @ tf[:3, :3].T + tf[:3, 3]
+    score = _trimmed_chamfer(moved, sb, tree_b, cKDTree(moved))
     rot = tf[:3, :3].copy()
     # x -> R (s (x - ca)) + t_icp + cb
     translation = cb + tf[:3, 3] - scale * rot @ ca

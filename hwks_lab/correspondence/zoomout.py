@@ -45,32 +45,49 @@ K_FINAL = 100
 #: 0.95-1.0, left-right flips -0.7 to -0.5, maps with part of the face mirrored in between.
 FLIP_THRESHOLD = 0.5
 INITS = ("auto", "nearest", "aligned", "descriptors")
+#: ``n_samples="auto"``: this many farthest-point samples per mesh for the iterations ...
+AUTO_SAMPLES = 3000
+#: ... when the larger mesh has more vertices than this (below, every vertex).
+AUTO_ABOVE = 12000
+#: ZoomOut steps at k_final on all vertices after subsampled iterations (see ``_run``;
+#: each costs a (n, k) x (k, k) product and a local search, 0.1 s at 20k vertices).
+FULL_STEPS = 3
 
 
 def farthest_point_sampling(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
     """(n,) indices of ``n`` points spread out by greedy farthest-point sampling (Euclidean).
 
     Euclidean rather than geodesic distance: O(n * len(points)) vector operations, a fraction
-    of a second for 5000 samples of 100k points, and on a surface the two agree locally.
+    of a second for 3000 samples of 20k points, and on a surface the two agree locally.
     """
     if n >= len(points):
         return np.arange(len(points))
     rng = np.random.default_rng(seed)
-    points = np.ascontiguousarray(points, dtype=np.float64)
+    # float32 and one coordinate at a time on contiguous rows: 8x faster than (n, 3) float64
+    # differences (0.1 s for 3000 of 20k points; the same samples on 20k random points)
+    coords = np.array(points, dtype=np.float32).T.copy()          # (3, n)
     chosen = np.empty(n, dtype=np.int64)
     chosen[0] = rng.integers(len(points))
-    diff = points - points[chosen[0]]
-    dist = np.einsum("ij,ij->i", diff, diff)                   # squared distances
-    for i in range(1, n):
-        chosen[i] = int(np.argmax(dist))
-        np.subtract(points, points[chosen[i]], out=diff)
-        np.minimum(dist, np.einsum("ij,ij->i", diff, diff), out=dist)
+    dist = np.full(len(points), np.inf, dtype=np.float32)      # squared distances
+    acc, tmp = np.empty_like(dist), np.empty_like(dist)
+    for i in range(n):
+        if i:
+            chosen[i] = int(dist.argmax())
+        p = coords[:, chosen[i]]
+        np.subtract(coords[0], p[0], out=acc)
+        np.multiply(acc, acc, out=acc)
+        for c in (1, 2):
+            np.subtract(coords[c], p[c], out=tmp)
+            np.multiply(tmp, tmp, out=tmp)
+            acc += tmp
+        np.minimum(dist, acc, out=dist)
     return chosen
 
 
 def zoomout_refine(fmap_ab: np.ndarray, evecs_a: np.ndarray, evecs_b: np.ndarray,
                    mass_b: np.ndarray | None, k_final: int, step: int = 1,
-                   n_jobs: int = 1, neighbours_a: np.ndarray | None = None) -> np.ndarray:
+                   n_jobs: int = 1, neighbours_a: np.ndarray | None = None,
+                   return_p2p: bool = False):
     """ZoomOut iterations on arrays: ``fmap_ab`` (k, k) -> (k_final, k_final).
 
     Parameters
@@ -82,6 +99,12 @@ def zoomout_refine(fmap_ab: np.ndarray, evecs_a: np.ndarray, evecs_b: np.ndarray
     k_final : int
     step : int
         Increase of k per iteration; the last step stops at ``k_final``.
+    neighbours_a : (n_a, K) int array, optional
+        Neighbour graph of A's rows for :func:`.fmaps.local_nearest` above dimension
+        :data:`.fmaps.TREE_MAX_DIM` (None: exact search at every size).
+    return_p2p : bool
+        Also return the last point map B -> A (rows of ``evecs_b`` to rows of ``evecs_a``),
+        the one the final functional map was computed from.
     """
     fmap = fmap_ab
     k = fmap.shape[0]
@@ -95,7 +118,30 @@ def zoomout_refine(fmap_ab: np.ndarray, evecs_a: np.ndarray, evecs_b: np.ndarray
                                    neighbours_a)
         k = min(k + step, k_final)
         fmap = p2p_to_fmap(p2p_ba, evecs_a[:, :k], evecs_b[:, :k], mass_b, gram_b)
+    if return_p2p:
+        return fmap, p2p_ba
     return fmap
+
+
+def upsample_map(fmap_ab: np.ndarray, evecs_a: np.ndarray, evecs_b: np.ndarray,
+                 points_b: np.ndarray, sub_a: np.ndarray, sub_b: np.ndarray,
+                 p2p_sub_ba: np.ndarray, neighbours_a: np.ndarray,
+                 max_rounds: int = 64) -> np.ndarray:
+    """Point map B -> A on all vertices of the functional map ``fmap_ab``, from a sample map.
+
+    Every vertex of B starts at the match of its nearest sample of B in 3D (``p2p_sub_ba``,
+    sample rows of B to sample rows of A, taken back to A's vertex numbers by ``sub_a``) and
+    descends over ``neighbours_a`` (A's nearest vertices in 3D, :func:`.fmaps.local_nearest`,
+    up to ``max_rounds``: a start is a few vertex spacings from its target). O(n K k) instead
+    of the O(n_a n_b k) of an exact search.
+    """
+    from scipy.spatial import cKDTree
+
+    k_b, k_a = fmap_ab.shape
+    nearest_sample = cKDTree(points_b[sub_b]).query(points_b, k=1)[1]
+    start = np.asarray(sub_a)[np.asarray(p2p_sub_ba)[nearest_sample]]
+    return local_nearest(evecs_a[:, :k_a] @ fmap_ab.T, evecs_b[:, :k_b], start, neighbours_a,
+                         max_rounds=max_rounds)
 
 
 class ZoomOut(Correspondence):
@@ -111,12 +157,19 @@ class ZoomOut(Correspondence):
         Increase of k per iteration (1 as in the paper).
     init : {"auto", "nearest", "aligned", "descriptors"}
         Initial map (module docstring).
-    n_samples : int or None
-        Farthest-point subsample of each mesh for the iterations (for large meshes); the
-        final map is computed on all vertices. None (default): every vertex; with the local
-        search the iterations cost O(n) each, and on the 7k-vertex GOAST pair a 2000-point
-        subsample saved little time (2.7 s against 3.5 s, one run) for a larger error
-        (0.0100 against 0.0088); it is meant for far larger meshes (not measured here).
+    n_samples : int, "auto" or None
+        Farthest-point subsample of each mesh for the iterations; the final maps are then
+        computed on all vertices: the local search from the nearest sample's match
+        (:func:`upsample_map`), then :data:`FULL_STEPS` ZoomOut steps at ``k_final`` on all
+        vertices. None: every vertex, with exact final maps. ``"auto"`` (default):
+        :data:`AUTO_SAMPLES` = 3000 samples when the larger mesh has more than
+        :data:`AUTO_ABOVE` = 12000 vertices, else every vertex. Why: on two 20k-vertex bumpy
+        tori (k 100) every vertex took 10.5-12.7 s (exact 20k x 20k searches at k 100,
+        KD-trees on 20k points), 3000 samples 1.6 s, with maps within 0.0028 sqrt(area) of
+        the full ones (under half a vertex spacing); on ICT smile (11248 vertices) 3000
+        samples gave errors 0.0034 / 0.0037 against 0.0034 / 0.0036; below 12000 vertices
+        every vertex costs 2-8 s and a subsample loses more (GOAST smile, 7118 vertices,
+        3000 samples: 0.0093 against 0.0088).
     descriptor : str
         Signature for ``init="descriptors"`` (``hwks_lab.descriptors`` name, else local WKS).
     alpha : float
@@ -127,7 +180,8 @@ class ZoomOut(Correspondence):
         Nearest neighbours in the spectral embedding above dimension 16: ``"exact"``
         searches all of A (blocked products); ``"local"`` (default) descends from the last
         iteration's match over the ``n_neighbours`` nearest vertices in 3D
-        (:func:`.fmaps.local_nearest`). The final maps are always exact. Measured on GOAST
+        (:func:`.fmaps.local_nearest`). The final maps are exact unless the iterations ran
+        on a subsample (``n_samples``). Measured on GOAST
         neutral -> surprise at k 100: exact 0.0280 (B -> A) in 60 s, local with 16
         neighbours 0.0279 in 6.3 s, with 8 neighbours 0.0283 in 5.5 s.
     n_neighbours : int
@@ -144,9 +198,9 @@ class ZoomOut(Correspondence):
     needs_spectra = True
 
     def __init__(self, k_init: int | None = None, k_final: int = K_FINAL, step: int = 1,
-                 init: str = "auto", n_samples: int | None = None, descriptor: str = "wks",
-                 alpha: float = 1.0, flip_check: str = "fallback", search: str = "local",
-                 n_neighbours: int = 16, n_jobs: int = 1, seed: int = 0):
+                 init: str = "auto", n_samples: int | str | None = "auto",
+                 descriptor: str = "wks", alpha: float = 1.0, flip_check: str = "fallback",
+                 search: str = "local", n_neighbours: int = 16, n_jobs: int = 1, seed: int = 0):
         self.search = search
         self.n_neighbours = n_neighbours
         self.k_init = k_init
@@ -163,6 +217,15 @@ class ZoomOut(Correspondence):
     def required_k(self) -> int:
         """Eigenpairs each spectrum must hold."""
         return int(max(self.k_final, self._k_init(self.init)))
+
+    def _n_samples(self, n_vertices: int) -> int | None:
+        """Samples for the iterations on meshes whose larger one has ``n_vertices`` (None: all)."""
+        n = self.n_samples
+        if n == "auto":
+            n = AUTO_SAMPLES if n_vertices > AUTO_ABOVE else None
+        if n is None or int(n) >= n_vertices:
+            return None
+        return int(n)
 
     def _k_init(self, init: str) -> int:
         if self.k_init is not None:
@@ -222,24 +285,47 @@ class ZoomOut(Correspondence):
         phi_a = spectrum_a.eigenvectors[:, :self.k_final]
         phi_b = spectrum_b.eigenvectors[:, :self.k_final]
         sub_a, sub_b, mass_b = slice(None), slice(None), spectrum_b.mass
-        if self.n_samples is not None and self.n_samples < max(len(phi_a), len(phi_b)):
-            sub_a = farthest_point_sampling(mesh_a.vertices, self.n_samples, self.seed)
-            sub_b = farthest_point_sampling(mesh_b.vertices, self.n_samples, self.seed + 1)
+        n_samples = self._n_samples(max(len(phi_a), len(phi_b)))
+        if n_samples is not None:
+            sub_a = farthest_point_sampling(mesh_a.vertices, n_samples, self.seed)
+            sub_b = farthest_point_sampling(mesh_b.vertices, n_samples, self.seed + 1)
             mass_b = None  # the subsample's rows are not M-orthonormal: least squares
-            info["n_samples"] = int(self.n_samples)
+            info["n_samples"] = int(n_samples)
         neighbours_a = None
         if self.search == "local":
             from scipy.spatial import cKDTree
 
             points_a = mesh_a.vertices[sub_a]
             neighbours_a = cKDTree(points_a).query(points_a, k=self.n_neighbours)[1]
-        fmap_ab = zoomout_refine(fmap0, phi_a[sub_a], phi_b[sub_b], mass_b, self.k_final,
-                                 self.step, self.n_jobs, neighbours_a)
-        # the final maps on all vertices; the reverse one from the adjoint, which for the
-        # near-orthogonal maps ZoomOut converges to is the inverse
-        p2p_ba = fmap_to_p2p(fmap_ab, phi_a, phi_b, n_jobs=self.n_jobs)
+        fmap_ab, p2p_sub_ba = zoomout_refine(fmap0, phi_a[sub_a], phi_b[sub_b], mass_b,
+                                             self.k_final, self.step, self.n_jobs,
+                                             neighbours_a, return_p2p=True)
         fmap_ba = fmap_ab.T.copy()
-        p2p_ab = fmap_to_p2p(fmap_ba, phi_b, phi_a, n_jobs=self.n_jobs)
+        if n_samples is None:
+            # the final maps on all vertices; the reverse one from the adjoint, which for the
+            # near-orthogonal maps ZoomOut converges to is the inverse
+            p2p_ba = fmap_to_p2p(fmap_ab, phi_a, phi_b, n_jobs=self.n_jobs)
+            p2p_ab = fmap_to_p2p(fmap_ba, phi_b, phi_a, n_jobs=self.n_jobs)
+        else:
+            # the final maps on all vertices by the local search from the nearest sample's
+            # match (:func:`upsample_map`), then FULL_STEPS ZoomOut steps at k_final on all
+            # vertices: the M-orthonormal map of that point map and its local search (the
+            # samples' least-squares map is rougher: ICT smile, 4000 of 11248 samples, A -> B
+            # 0.0043 with no such step, 0.0038 with one, 0.0036 with three, 0.0034 with
+            # every vertex)
+            from scipy.spatial import cKDTree
+
+            nb_a = cKDTree(mesh_a.vertices).query(mesh_a.vertices, k=self.n_neighbours)[1]
+            nb_b = cKDTree(mesh_b.vertices).query(mesh_b.vertices, k=self.n_neighbours)[1]
+            p2p_ba = upsample_map(fmap_ab, phi_a, phi_b, mesh_b.vertices, sub_a, sub_b,
+                                  p2p_sub_ba, nb_a)
+            for _ in range(FULL_STEPS):
+                fmap_ab = p2p_to_fmap(p2p_ba, phi_a, phi_b, spectrum_b.mass)
+                p2p_ba = local_nearest(phi_a @ fmap_ab.T, phi_b, p2p_ba, nb_a, max_rounds=64)
+            fmap_ba = fmap_ab.T.copy()
+            p2p_sub_ab = fmap_to_p2p(fmap_ba, phi_b[sub_b], phi_a[sub_a], n_jobs=self.n_jobs)
+            p2p_ab = upsample_map(fmap_ba, phi_b, phi_a, mesh_a.vertices, sub_b, sub_a,
+                                  p2p_sub_ab, nb_b)
         return PointMap(p2p_ab, p2p_ba, fmap_ab, fmap_ba, info), info
 
     def match(self, mesh_a, spectrum_a, mesh_b, spectrum_b) -> PointMap:
