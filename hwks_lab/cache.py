@@ -39,7 +39,7 @@ def make_key(*parts) -> str:
         if isinstance(p, np.ndarray):
             h.update(str(p.dtype).encode())
             h.update(np.asarray(p.shape).tobytes())
-            h.update(np.ascontiguousarray(p).tobytes())
+            h.update(memoryview(np.ascontiguousarray(p)).cast("B"))  # no copy
         elif isinstance(p, bytes):
             h.update(p)
         elif isinstance(p, str):
@@ -57,7 +57,7 @@ def _checksum(arrays: dict) -> str:
         h.update(name.encode())
         h.update(str(a.dtype).encode())
         h.update(np.asarray(a.shape).tobytes())
-        h.update(a.tobytes())
+        h.update(memoryview(a).cast("B"))  # hash the buffer in place, no copy
     return h.hexdigest()
 
 

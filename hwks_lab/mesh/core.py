@@ -82,9 +82,9 @@ class Mesh:
         if not self._hash:
             h = hashlib.sha256()
             h.update(np.asarray(self.vertices.shape, dtype=np.int64).tobytes())
-            h.update(self.vertices.tobytes())
+            h.update(memoryview(self.vertices).cast("B"))
             h.update(np.asarray(self.faces.shape, dtype=np.int64).tobytes())
-            h.update(self.faces.tobytes())
+            h.update(memoryview(self.faces).cast("B"))
             self._hash.append(h.hexdigest())
         return self._hash[0]
 
