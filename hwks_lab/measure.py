@@ -187,14 +187,6 @@ def point_map(mesh_a, spec_a, mesh_b, spec_b, correspondence="zoomout", cache="d
     return pm
 
 
-def descriptor_field(descriptor, spectrum, preset=None, **params) -> np.ndarray:
-    from . import descriptors
-
-    plugin = descriptors.get(descriptor, preset=preset, **params) if isinstance(descriptor, str) \
-        else (descriptor.set_params(**params) if params else descriptor)
-    return np.asarray(plugin.compute(spectrum), dtype=np.float64)
-
-
 @dataclass
 class SimilarityResult:
     """One similarity measurement of a pair (SPEC section 5)."""

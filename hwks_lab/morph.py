@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .measure import (as_mesh, d_cosine, descriptor_field, field_distance, point_map,
+from .measure import (as_mesh, d_cosine, field_distance, point_map,
                       same_topology, theoretical_similarity)
 
 DEFAULT_METHODS = ("hks", "wks", "hwks")
@@ -159,7 +159,7 @@ def morph_curves(sequence: MorphSequence, methods=DEFAULT_METHODS, modality: str
     return pd.DataFrame(rows)
 
 
-def monotonicity(curves) -> "pd.DataFrame":
+def monotonicity(curves):
     """Kendall tau of similarity against step, per modality and method (-1: strictly falling),
     and the steps where the curve turns up (the paper's 'turning points')."""
     import pandas as pd

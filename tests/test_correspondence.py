@@ -117,11 +117,10 @@ def test_identity_point_map_gives_identity_functional_map(ellipsoid):
 
 
 def test_descriptor_fit_of_a_shape_with_itself_is_near_identity(ellipsoid):
-    from hwks_lab.correspondence._signatures import wks
+    from hwks_lab import descriptors
 
     mesh, spec = ellipsoid
-    evals, evecs = spec.nonzero()
-    d = wks(evals, evecs, n_energies=40)
+    d = descriptors.get("wks", energies=40).compute(spec)
     k = 6
     fmap = fit_descriptors(d, d, spec.eigenvalues[:k], spec.eigenvalues[:k],
                            spec.eigenvectors[:, :k], spec.eigenvectors[:, :k], spec.mass,

@@ -257,11 +257,12 @@ class ZoomOut(Correspondence):
         phi_a = spectrum_a.eigenvectors[:, :k0]
         phi_b = spectrum_b.eigenvectors[:, :k0]
         if init == "descriptors":
-            from ._signatures import signature
+            from .. import descriptors
 
-            desc_a, source = signature(spectrum_a, self.descriptor)
-            desc_b, _ = signature(spectrum_b, self.descriptor)
-            info["descriptor"] = source
+            plugin = descriptors.get(self.descriptor)
+            desc_a = np.asarray(plugin.compute(spectrum_a), dtype=np.float64)
+            desc_b = np.asarray(plugin.compute(spectrum_b), dtype=np.float64)
+            info["descriptor"] = repr(plugin)
             return fit_descriptors(desc_a, desc_b, spectrum_a.eigenvalues[:k0],
                                    spectrum_b.eigenvalues[:k0], phi_a, phi_b,
                                    spectrum_a.mass, spectrum_b.mass, alpha=self.alpha)
@@ -329,10 +330,10 @@ class ZoomOut(Correspondence):
         return PointMap(p2p_ab, p2p_ba, fmap_ab, fmap_ba, info), info
 
     def match(self, mesh_a, spectrum_a, mesh_b, spectrum_b) -> PointMap:
-        from threadpoolctl import threadpool_limits
+        from .._threads import blas_threads
 
         self._check(spectrum_a, spectrum_b)
-        with threadpool_limits(None if self.n_jobs == -1 else max(1, self.n_jobs)):
+        with blas_threads(None if self.n_jobs == -1 else max(1, self.n_jobs)):
             return self._match(mesh_a, spectrum_a, mesh_b, spectrum_b)
 
     def _match(self, mesh_a, spectrum_a, mesh_b, spectrum_b) -> PointMap:

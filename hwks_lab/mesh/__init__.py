@@ -62,9 +62,6 @@ def load_mesh(path, *, cleanup: bool = True, components: str = "largest",
                        normalize_area=normalize_area, source=path)
     if report_pre:
         mesh.report.actions.insert(0, {"action": "welded_stl_vertices", "count": report_pre})
-    if path.suffix.lower() == ".stl":
-        # the file's vertex order of an STL soup is its welded order
-        pass
     return mesh
 
 

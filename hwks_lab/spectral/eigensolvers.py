@@ -429,11 +429,3 @@ def eigenpairs(W, M, k, *, solver="auto", sigma=None, threads=1, source=None, **
         warnings.warn(f"{where}eigenpairs have relative residuals up to {res.max():.2e}",
                       RuntimeWarning, stacklevel=2)
     return evals, evecs, info
-
-
-class _nullcontext:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *a):
-        return False
