@@ -1,9 +1,11 @@
-"""``hwks-lab samples`` (the synthetic sample cohort) and ``hwks-lab ct`` (CT volume to meshes).
+"""``hwks-lab samples`` (the synthetic sample cohort), ``hwks-lab ct`` (CT volume to meshes)
+and ``hwks-lab ct-cohort`` (a folder of CT volumes to a study manifest).
 
 Usage::
 
     hwks-lab samples --out data_samples [--subjects 8] [--seed 0] [--relationship strong|none|FLOAT]
-    hwks-lab ct VOLUME --out DIR [--bone-iso 1150] [--skin-iso 500] [--faces 20000] [--face-crop front]
+    hwks-lab ct VOLUME --out DIR [--bone-iso HU] [--skin-iso HU] [--vertices 10000] [--face-crop front]
+    hwks-lab ct-cohort FOLDER --out DIR [--jobs 2] [same options as ct]
 """
 
 from __future__ import annotations
@@ -32,18 +34,7 @@ def register(sub) -> None:
     p.add_argument("volume", help=".nrrd / .nhdr / .mhd file, a raw file (with --shape), "
                                   "or a folder with a DICOM series")
     p.add_argument("--out", required=True, help="output folder: skull.ply, face.ply, ct_report.json")
-    p.add_argument("--bone-iso", type=float, default=1150.0,
-                   help="bone threshold (default 1150, for the scale of headsq; in Hounsfield "
-                        "units, as DICOM series give them, try 300)")
-    p.add_argument("--skin-iso", type=float, default=500.0,
-                   help="skin threshold (default 500; in Hounsfield units try -300)")
-    p.add_argument("--faces", type=int, default=20000,
-                   help="decimate each surface to about this many faces (default 20000; 0: keep all)")
-    p.add_argument("--face-crop", choices=["front", "none"], default="none",
-                   help="keep only the front part of the skin (the face)")
-    p.add_argument("--front", default="auto", choices=["auto", "+x", "-x", "+y", "-y", "+z", "-z"],
-                   help="the face's direction for --face-crop (default: found from the air "
-                        "inside the head)")
+    _ct_options(p)
     p.add_argument("--shape", type=int, nargs=3, metavar=("NX", "NY", "NZ"),
                    help="shape of a headerless raw volume")
     p.add_argument("--dtype", default="int16", help="value type of a raw volume (default int16)")
@@ -52,6 +43,49 @@ def register(sub) -> None:
                    help="voxel spacing in mm (overrides the file's)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_ct)
+
+    p = sub.add_parser("ct-cohort", help="skull and face meshes for every CT volume in a folder "
+                                         "(one subfolder or file per subject), a manifest "
+                                         "for 'hwks-lab study', a report and a picture page")
+    p.add_argument("folder", help="folder with one volume (file or subfolder) per subject")
+    p.add_argument("--out", required=True, help="output folder: manifest.csv, ct_report.json, "
+                                                "ct_report.html, subjects/NAME/{skull,face}.ply")
+    _ct_options(p)
+    p.add_argument("--jobs", type=int, default=2, help="volumes processed at once (default 2)")
+    p.set_defaults(func=cmd_ct_cohort)
+
+
+def _ct_options(p) -> None:
+    from ..mesh.ct.extract import DEFAULT_ISO
+
+    (bone_hu, skin_hu), (bone, skin) = DEFAULT_ISO["HU"], DEFAULT_ISO[""]
+    p.add_argument("--bone-iso", type=float, help=f"bone threshold (default {bone_hu:g} HU for "
+                   f"DICOM, {bone:g} for other formats: the scale of headsq)")
+    p.add_argument("--skin-iso", type=float, help=f"skin threshold (default {skin_hu:g} HU for "
+                   f"DICOM, {skin:g} for other formats)")
+    p.add_argument("--vertices", type=int, default=10000,
+                   help="decimate each surface to about this many vertices (default 10000)")
+    p.add_argument("--faces", type=int, help="decimate to about this many faces instead")
+    p.add_argument("--skull", choices=["outer", "full"], default="outer",
+                   help="outer table only (default: the surface the face lies on) or both tables")
+    p.add_argument("--face-crop", choices=["front", "none"], default="none",
+                   help="keep only the face: the skin in front of a plane behind the ears")
+    p.add_argument("--front", default="auto", choices=["auto", "+x", "-x", "+y", "-y", "+z", "-z"],
+                   help="the face's direction in the volume (default: found from the air "
+                        "inside the head and the nose tip)")
+    p.add_argument("--seal-mm", type=float, default=4.0,
+                   help="openings of the skin narrower than twice this (nostrils, parted "
+                        "lips) are closed (default 4 mm)")
+
+
+def ct_options(args):
+    """The :class:`CtOptions` of the ``ct`` and ``ct-cohort`` verbs' arguments."""
+    from ..mesh.ct import CtOptions
+
+    return CtOptions(bone_iso=args.bone_iso, skin_iso=args.skin_iso,
+                     vertices=None if args.faces else args.vertices, faces=args.faces,
+                     face_crop=None if args.face_crop == "none" else args.face_crop,
+                     front=args.front, skull=args.skull, seal_mm=args.seal_mm)
 
 
 def cmd_samples(args) -> int:
@@ -76,22 +110,40 @@ def cmd_samples(args) -> int:
 def cmd_ct(args) -> int:
     from ..mesh.ct import ct_to_meshes
 
-    rep = ct_to_meshes(args.volume, args.out, bone_iso=args.bone_iso, skin_iso=args.skin_iso,
-                       faces=args.faces or None,
-                       face_crop=None if args.face_crop == "none" else args.face_crop,
-                       front=args.front, shape=args.shape, dtype=args.dtype,
+    opts = ct_options(args)
+    rep = ct_to_meshes(args.volume, args.out, options=opts, shape=args.shape, dtype=args.dtype,
                        byte_order=args.byte_order, spacing=args.spacing)
     if args.json:
         print_json(rep)
         return 0
     print(f"{args.volume}: {rep['kind']} volume {rep['shape']}, spacing {rep['spacing_mm']} mm, "
-          f"values {rep['value_range']}")
+          f"values {rep['value_range']} ({rep['units']})")
     for name in ("skull", "face"):
         r = rep[name]
         print(f"  {name}.ply: iso {r['iso']:g}, {r['vertices']} vertices, {r['faces']} faces, "
-              f"{r['boundary_loops']} boundary loops, area {r['area']:.6g} mm^2 "
-              f"(marching cubes: {r['marching_cubes']['faces']} faces)")
-    if "front" in rep:
-        print(f"  face cropped to the front ({rep['front']['direction']})")
+              f"{r['components']} components, {r['boundary_loops']} boundary loops, area "
+              f"{r['area']:.6g} mm^2")
+    parts = rep["skull_parts"]
+    print(f"  skull: {opts.skull}; removed {parts['removed_volume_mm3'] / 1000:.4g} cm^3 of bone "
+          f"({len(parts['removed'])} parts: "
+          f"{', '.join(sorted({r['reason'] for r in parts['removed']})) or 'none'})")
+    if "face_crop" in rep:
+        print(f"  face cropped at y = {rep['face_crop']['plane_y_mm']} mm (the nose tip at "
+              f"{rep['frame']['nose_tip_mm']})")
+    check = rep["threshold_check"]
+    if not check["ok"]:
+        print(f"  thresholds look wrong: {'; '.join(check['problems'])}; suggested: --bone-iso "
+              f"{check['suggested']['bone_iso']:g} --skin-iso {check['suggested']['skin_iso']:g}")
     print(f"  report: {args.out}/ct_report.json")
     return 0
+
+
+def cmd_ct_cohort(args) -> int:
+    from ..mesh.ct.cohort import ct_cohort
+
+    summary = ct_cohort(args.folder, args.out, options=ct_options(args), jobs=args.jobs)
+    print(f"{args.folder}: {summary['volumes']} volumes, {summary['done']} extracted "
+          f"({summary['reused']} reused), {summary['failed']} failed")
+    print(f"  manifest: {summary['manifest']}")
+    print(f"  report: {summary['report']} and {summary['html']}")
+    return 0 if summary["done"] else 1

@@ -1,38 +1,21 @@
-"""CT volume to skull and skin (face) surfaces, as the paper's database was built.
+"""Reading CT volumes: NRRD / NHDR series, MetaImage, headerless raw, DICOM series (in HU).
 
-Steps of :func:`ct_to_meshes`:
-
-1. read the volume (:func:`read_volume`): NRRD (``.nrrd``, or a detached ``.nhdr`` header
-   whose data are one file, a numbered series ``data file: name.%d first last step`` or a
-   ``LIST``), MetaImage (``.mhd`` + raw), a headerless raw file given its shape and type,
-   or a folder holding a DICOM series (through pydicom; slices sorted along their normal,
-   rescale slope and intercept applied). Arrays are indexed ``[x, y, z]`` (z: slices) and
-   come with the voxel spacing in mm;
-2. marching cubes (scikit-image) at the bone threshold (skull) and the skin threshold (face),
-   with the voxel spacing, so that coordinates are in mm;
-3. for the face, optionally only the front part (``face_crop="front"``): the vertices in
-   front of the middle of the skin's extent along the front direction (given, or found as
-   the in-plane direction where the skin stands out farthest beyond the bone: the face);
-4. clean-up (:func:`hwks_lab.mesh.clean`), keeping the largest component;
-5. quadric decimation to the requested number of faces (open3d), and clean-up again.
-
-The results are ``skull.ply``, ``face.ply`` and ``ct_report.json`` in the output folder.
+Arrays are indexed ``[x, y, z]`` (z: slices) and come with the voxel spacing in mm. DICOM
+slices are rescaled with their ``RescaleSlope`` and ``RescaleIntercept``, so that DICOM values
+are Hounsfield units (``Volume.units == "HU"``); other formats keep their stored values
+(``units == ""``).
 """
 
 from __future__ import annotations
 
-import json
 import os
 import re
-import time
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .._atomic import write_text
-from ..errors import HwksError
+from ...errors import HwksError
 
 NRRD_TYPES = {
     "signed char": "i1", "int8": "i1", "int8_t": "i1", "uchar": "u1", "unsigned char": "u1",
@@ -64,6 +47,7 @@ class Volume:
     source: str = ""
     kind: str = ""
     meta: dict = field(default_factory=dict)
+    units: str = ""          #: "HU" where the values are Hounsfield units (DICOM)
 
     @property
     def shape(self) -> tuple:
@@ -254,24 +238,43 @@ def _is_dicom(path: Path) -> bool:
     return len(head) == 132 and head[128:132] == b"DICM"
 
 
-def _read_dicom_series(folder: Path) -> Volume:
+def dicom_series(folder) -> dict:
+    """The DICOM image files under ``folder`` (recursively), grouped by ``SeriesInstanceUID``:
+    ``{uid: [paths]}`` (files that are not DICOM images are skipped)."""
     import pydicom
 
-    slices = []
-    for f in sorted(p for p in folder.iterdir() if p.is_file()):
+    groups: dict = {}
+    for f in sorted(p for p in Path(folder).rglob("*") if p.is_file()):
         try:
-            ds = pydicom.dcmread(str(f), force=False)
+            ds = pydicom.dcmread(str(f), stop_before_pixels=True, force=False)
         except Exception:  # noqa: BLE001 - not a DICOM file: skip it
             continue
-        if "PixelData" in ds:
-            slices.append(ds)
-    if not slices:
+        if "PixelData" in ds or getattr(ds, "Rows", None):
+            groups.setdefault(str(getattr(ds, "SeriesInstanceUID", "")), []).append(f)
+    return groups
+
+
+def _read_dicom_series(folder: Path) -> Volume:
+    groups = dicom_series(folder)
+    if not groups:
         raise VolumeError(folder, "a folder without DICOM image files (not a volume)")
-    series = sorted({str(getattr(s, "SeriesInstanceUID", "")) for s in slices})
-    if len(series) > 1:
+    if len(groups) > 1:
+        series = sorted(groups)
         raise VolumeError(folder, f"{len(series)} DICOM series in one folder "
                                   f"({', '.join(series[:3])}{', ...' if len(series) > 3 else ''}): "
                                   "give a folder that holds one series")
+    return read_dicom_files(next(iter(groups.values())), folder)
+
+
+def read_dicom_files(files, source) -> Volume:
+    """One DICOM series from its files (any order), rescaled to Hounsfield units."""
+    import pydicom
+
+    slices = [pydicom.dcmread(str(f)) for f in files]
+    slices = [s for s in slices if "PixelData" in s]
+    if not slices:
+        raise VolumeError(source, "no DICOM image files (not a volume)")
+    folder = source
     if len(slices) < 2:
         raise VolumeError(folder, "a single DICOM slice is not a volume")
     shapes = {(int(s.Rows), int(s.Columns)) for s in slices}
@@ -301,126 +304,7 @@ def _read_dicom_series(folder: Path) -> Volume:
     data = np.stack(planes, axis=-1).transpose(1, 0, 2)   # (rows=y, cols=x, z) -> (x, y, z)
     # PixelSpacing is (row spacing = along y, column spacing = along x)
     return Volume(data, (ps[1], ps[0], abs(dz)), str(folder), "dicom",
-                  {"slices": len(slices), "modality": str(getattr(slices[0], "Modality", ""))})
+                  {"slices": len(slices), "modality": str(getattr(slices[0], "Modality", "")),
+                   "series_uid": str(getattr(slices[0], "SeriesInstanceUID", ""))}, units="HU")
 
 
-# ---------------------------------------------------------------------------------------
-# surfaces
-# ---------------------------------------------------------------------------------------
-def _direction(front: str) -> np.ndarray:
-    axis = "xyz".index(front[1])
-    d = np.zeros(3)
-    d[axis] = 1.0 if front[0] == "+" else -1.0
-    return d
-
-
-def find_front(volume: Volume, skin_iso: float) -> str:
-    """The in-plane direction (``+x``, ``-x``, ``+y`` or ``-y``; slices along z) of the face.
-
-    Air enclosed by the skin (nasal cavity, sinuses, mouth, airway) lies in front of the
-    head's centre: the direction is the axis and sign of the largest offset (mm) of that
-    air's centroid from the centroid of the head (everything inside the skin)."""
-    from scipy.ndimage import binary_fill_holes
-
-    skin = volume.data > skin_iso
-    inside = np.stack([binary_fill_holes(skin[:, :, k]) for k in range(skin.shape[2])], axis=2)
-    air = inside & ~skin
-    if air.sum() == 0 or inside.sum() == 0:
-        raise VolumeError(volume.source, "cannot find the front (no air inside the skin): "
-                                         "give the front direction")
-    sp = np.asarray(volume.spacing[:2], dtype=float)
-    off = (np.argwhere(air)[:, :2].mean(0) - np.argwhere(inside)[:, :2].mean(0)) * sp
-    axis = int(np.argmax(np.abs(off)))
-    return f"{'+' if off[axis] > 0 else '-'}{'xy'[axis]}"
-
-
-def extract_surface(volume: Volume, iso: float, *, faces: int | None = 20000,
-                    crop_front: np.ndarray | None = None, name: str = "surface"):
-    """Marching cubes at ``iso``, optional front crop, clean-up (largest component),
-    decimation to about ``faces`` faces. Returns ``(Mesh, report dict)``."""
-    from skimage.measure import marching_cubes
-
-    from . import from_arrays
-
-    data = volume.data
-    lo, hi = float(np.min(data)), float(np.max(data))
-    if not lo < iso < hi:
-        raise VolumeError(volume.source, f"{name} threshold {iso:g} lies outside the volume's "
-                                         f"values [{lo:g}, {hi:g}]: nothing to extract")
-    t0 = time.perf_counter()
-    v, f, _, _ = marching_cubes(np.asarray(data, dtype=np.float32), level=float(iso),
-                                spacing=tuple(float(s) for s in volume.spacing),
-                                allow_degenerate=False)
-    rep = {"iso": float(iso), "marching_cubes": {"vertices": int(len(v)), "faces": int(len(f))}}
-    if crop_front is not None:
-        centre = 0.5 * (v.min(0) + v.max(0))
-        keep = (v - centre) @ crop_front > 0
-        f = f[keep[f].all(axis=1)]
-        rep["cropped_to_front"] = {"faces": int(len(f))}
-        if len(f) == 0:
-            raise VolumeError(volume.source, f"no {name} surface in front of the middle")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        mesh = from_arrays(v, f, name=name, source=volume.source)
-    rep["cleanup"] = mesh.report.as_dict()["actions"]
-    if faces and mesh.n_faces > faces:
-        import open3d as o3d
-
-        o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
-        om = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(mesh.vertices)),
-                                       o3d.utility.Vector3iVector(mesh.faces.astype(np.int32)))
-        om = om.simplify_quadric_decimation(target_number_of_triangles=int(faces))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            mesh = from_arrays(np.asarray(om.vertices), np.asarray(om.triangles), name=name,
-                               source=volume.source)
-        rep["decimation_cleanup"] = mesh.report.as_dict()["actions"]
-    from .topology import topology_summary
-
-    topo = topology_summary(mesh.vertices, mesh.faces)
-    rep.update({k: topo[k] for k in ("vertices", "faces", "components", "boundary_loops",
-                                     "non_manifold_edges", "area", "bbox_min", "bbox_max")})
-    rep["requested_faces"] = int(faces) if faces else None
-    rep["seconds"] = round(time.perf_counter() - t0, 3)
-    return mesh, rep
-
-
-def ct_to_meshes(volume, out, *, bone_iso: float = 1150.0, skin_iso: float = 500.0,
-                 faces: int | None = 20000, face_crop: str | None = None, front: str = "auto",
-                 **read_kwargs) -> dict:
-    """Write ``skull.ply`` (bone) and ``face.ply`` (skin) from a CT volume, plus
-    ``ct_report.json``; returns the report. ``volume`` is a path or a :class:`Volume`.
-
-    The skull is the bone iso-surface as it is: outer and inner tables of the vault, skull
-    base, and whatever bone the scan holds (vertebrae, hyoid) that connects to it."""
-    from .io import write_ply
-
-    if face_crop not in (None, "none", "front"):
-        raise ValueError(f"face_crop must be 'front' or None, got {face_crop!r}")
-    if front not in FRONTS:
-        raise ValueError(f"front must be one of {', '.join(FRONTS)}, got {front!r}")
-    if not skin_iso < bone_iso:
-        raise ValueError(f"the skin threshold ({skin_iso:g}) must lie below the bone "
-                         f"threshold ({bone_iso:g})")
-    if faces is not None and faces < 100:
-        raise ValueError(f"faces must be at least 100, got {faces}")
-    vol = volume if isinstance(volume, Volume) else read_volume(volume, **read_kwargs)
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise VolumeError(out, "the output exists and is not a folder")
-    report = {"volume": vol.source, "kind": vol.kind, "shape": list(vol.shape),
-              "spacing_mm": [float(s) for s in vol.spacing],
-              "value_range": [float(np.min(vol.data)), float(np.max(vol.data))]}
-    skull, report["skull"] = extract_surface(vol, bone_iso, faces=faces, name="skull")
-    crop = None
-    if face_crop == "front":
-        fr = find_front(vol, skin_iso) if front == "auto" else front
-        report["front"] = {"direction": fr, "found": front == "auto"}
-        crop = _direction(fr)
-    face, report["face"] = extract_surface(vol, skin_iso, faces=faces, crop_front=crop, name="face")
-    write_ply(out / "skull.ply", skull.vertices, skull.faces)
-    write_ply(out / "face.ply", face.vertices, face.faces)
-    report["files"] = ["skull.ply", "face.ply", "ct_report.json"]
-    write_text(out / "ct_report.json", json.dumps(report, indent=1) + "\n")
-    make_readable(*(out / f for f in report["files"]))
-    return report
