@@ -87,3 +87,42 @@ def hidden_vertices(vertices: np.ndarray, faces: np.ndarray, n_dirs: int = 96) -
         rays = o3d.core.Tensor(np.hstack([origins, np.broadcast_to(d, origins.shape)]))
         seen |= np.isinf(scene.cast_rays(rays)["t_hit"].numpy())
     return np.flatnonzero(~seen)
+
+
+def write_dicom_series(folder, vol, spacing, intercept=-1024, slope=1, series=None,
+                       prefix="IM", number=1):
+    """Write ``vol`` (values in HU) as a DICOM CT series (pydicom), slices out of order."""
+    from pydicom.dataset import Dataset, FileMetaDataset
+    from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
+
+    folder.mkdir(parents=True, exist_ok=True)
+    series = series or generate_uid()
+    order = np.random.default_rng(0).permutation(vol.shape[2])   # files out of slice order
+    for n, k in enumerate(order):
+        meta = FileMetaDataset()
+        meta.MediaStorageSOPClassUID = CTImageStorage
+        meta.MediaStorageSOPInstanceUID = generate_uid()
+        meta.TransferSyntaxUID = ExplicitVRLittleEndian
+        ds = Dataset()
+        ds.file_meta = meta
+        ds.SOPClassUID = CTImageStorage
+        ds.SOPInstanceUID = meta.MediaStorageSOPInstanceUID
+        ds.SeriesInstanceUID = series
+        ds.Modality = "CT"
+        ds.SeriesNumber = number
+        ds.Rows, ds.Columns = vol.shape[1], vol.shape[0]
+        ds.PixelSpacing = [spacing[1], spacing[0]]
+        ds.ImageOrientationPatient = [1, 0, 0, 0, 1, 0]
+        ds.ImagePositionPatient = [0.0, 0.0, float(k * spacing[2])]
+        ds.InstanceNumber = int(n + 1)
+        ds.SamplesPerPixel = 1
+        ds.PhotometricInterpretation = "MONOCHROME2"
+        ds.BitsAllocated = ds.BitsStored = 16
+        ds.HighBit = 15
+        ds.PixelRepresentation = 1
+        ds.RescaleSlope = slope
+        ds.RescaleIntercept = intercept
+        stored = np.round((vol[:, :, k].T - intercept) / slope).astype(np.int16)
+        ds.PixelData = stored.tobytes()
+        ds.save_as(folder / f"{prefix}{n:04d}", enforce_file_format=True)
+    (folder / "README.txt").write_text("not a DICOM file: skipped")

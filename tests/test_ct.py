@@ -13,6 +13,7 @@ from conftest import requires_real
 from hwks_lab.errors import HwksError
 from hwks_lab.mesh import load_mesh
 import ct_phantoms as P
+from ct_phantoms import write_dicom_series
 from hwks_lab.mesh.ct import CtOptions, Volume, VolumeError, ct_to_meshes, extract, read_volume
 
 SPACING = (2.0, 2.5, 3.0)
@@ -31,42 +32,6 @@ def _phantom(shape=(40, 44, 36)) -> np.ndarray:
     air = ((pos[0] / 8) ** 2 + ((pos[1] + 30) / 6) ** 2 + (pos[2] / 12) ** 2) < 1
     vol[air & (r < 1.0)] = 0
     return vol
-
-
-def _write_dicom_series(folder, vol, spacing, intercept=-1024, slope=1):
-    from pydicom.dataset import Dataset, FileMetaDataset
-    from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
-
-    folder.mkdir()
-    series = generate_uid()
-    order = np.random.default_rng(0).permutation(vol.shape[2])   # files out of slice order
-    for n, k in enumerate(order):
-        meta = FileMetaDataset()
-        meta.MediaStorageSOPClassUID = CTImageStorage
-        meta.MediaStorageSOPInstanceUID = generate_uid()
-        meta.TransferSyntaxUID = ExplicitVRLittleEndian
-        ds = Dataset()
-        ds.file_meta = meta
-        ds.SOPClassUID = CTImageStorage
-        ds.SOPInstanceUID = meta.MediaStorageSOPInstanceUID
-        ds.SeriesInstanceUID = series
-        ds.Modality = "CT"
-        ds.Rows, ds.Columns = vol.shape[1], vol.shape[0]
-        ds.PixelSpacing = [spacing[1], spacing[0]]
-        ds.ImageOrientationPatient = [1, 0, 0, 0, 1, 0]
-        ds.ImagePositionPatient = [0.0, 0.0, float(k * spacing[2])]
-        ds.InstanceNumber = int(n + 1)
-        ds.SamplesPerPixel = 1
-        ds.PhotometricInterpretation = "MONOCHROME2"
-        ds.BitsAllocated = ds.BitsStored = 16
-        ds.HighBit = 15
-        ds.PixelRepresentation = 1
-        ds.RescaleSlope = slope
-        ds.RescaleIntercept = intercept
-        stored = np.round((vol[:, :, k].T - intercept) / slope).astype(np.int16)
-        ds.PixelData = stored.tobytes()
-        ds.save_as(folder / f"IM{n:04d}", enforce_file_format=True)
-    (folder / "README.txt").write_text("not a DICOM file: skipped")
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +55,7 @@ def test_readers_agree(tmp_path, phantom):
         f"ObjectType = Image\nNDims = 3\nDimSize = {sizes}\nElementType = MET_SHORT\n"
         f"ElementSpacing = {' '.join(map(str, SPACING))}\nBinaryDataByteOrderMSB = False\n"
         "ElementDataFile = v.raw\n")
-    _write_dicom_series(tmp_path / "dicom", phantom, SPACING)
+    write_dicom_series(tmp_path / "dicom", phantom, SPACING)
     vols = {
         "nrrd": read_volume(tmp_path / "v.nrrd"),
         "nhdr": read_volume(tmp_path / "v.nhdr"),
@@ -191,7 +156,7 @@ def test_dicom_in_hu_equals_nrrd_with_converted_thresholds(tmp_path):
     hu = np.round(P.phantom(scale=0.6, seed=3)).astype(np.int16)
     slope, intercept = 2.0, -1024.0
     stored = np.round((hu - intercept) / slope).astype(np.int16)
-    _write_dicom_series(tmp_path / "dicom", stored * slope + intercept, (P.VOXEL,) * 3,
+    write_dicom_series(tmp_path / "dicom", stored * slope + intercept, (P.VOXEL,) * 3,
                         intercept=intercept, slope=slope)
     nrrd.write(str(tmp_path / "v.nrrd"), stored, {"spacings": [P.VOXEL] * 3}, index_order="F")
     dcm = read_volume(tmp_path / "dicom")
@@ -298,8 +263,8 @@ def test_bad_input(tmp_path, phantom, capsys):
     with pytest.raises(VolumeError, match="NRRD"):
         read_volume(tmp_path / "bad.nrrd")
     two = tmp_path / "two_series"
-    _write_dicom_series(two, phantom[:, :, :3], SPACING)
-    _write_dicom_series(tmp_path / "other", phantom[:, :, 3:6], SPACING)
+    write_dicom_series(two, phantom[:, :, :3], SPACING)
+    write_dicom_series(tmp_path / "other", phantom[:, :, 3:6], SPACING)
     for f in (tmp_path / "other").glob("IM*"):
         f.rename(two / f"B{f.name}")
     with pytest.raises(VolumeError, match="2 DICOM series"):

@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import html
 import json
+import multiprocessing
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -162,14 +163,17 @@ def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int = 2,
         else:
             todo.append((vol, key))
     bar = tqdm(total=len(todo), desc="CT volumes", unit="volume", disable=not progress)
-    pool = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 and len(todo) > 1 else None
+    # spawned, not forked: a forked child of a process that has run open3d or BLAS threads
+    # may crash
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) \
+        if jobs > 1 and len(todo) > 1 else None
     try:
         if pool is None:
             runs = ((vol, _call(_extract_one, vol, str(out / "subjects" / vol["subject"]), opts, key))
                     for vol, key in todo)
         else:
-            futs = {pool.submit(_extract_one, vol, str(out / "subjects" / vol["subject"]), opts,
-                                key): vol for vol, key in todo}
+            futs = {pool.submit(_call, _extract_one, vol, str(out / "subjects" / vol["subject"]),
+                                opts, key): vol for vol, key in todo}
             runs = ((futs[f], _result(f)) for f in as_completed(futs))
         for vol, (rep, err) in runs:
             if err is None:
@@ -193,8 +197,9 @@ def _call(fn, *args):
 
 
 def _result(fut):
+    """A worker's ``(report, error)``; the error of a worker that died (memory, a crash)."""
     try:
-        return fut.result(), None
+        return fut.result()
     except Exception as exc:  # noqa: BLE001
         return None, _message(exc)
 

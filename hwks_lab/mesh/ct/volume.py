@@ -35,7 +35,11 @@ class VolumeError(HwksError, ValueError):
 
     def __init__(self, source, problem: str):
         self.source = str(source)
+        self.problem = problem
         super().__init__(f"{source}: {problem}")
+
+    def __reduce__(self):   # picklable, so that a worker process can send it back
+        return (type(self), (self.source, self.problem))
 
 
 @dataclass
