@@ -240,6 +240,9 @@ def test_headsq(tmp_path):
 
     v, _, _, _ = marching_cubes(plain.data.astype(np.float32), 1150.0, spacing=plain.spacing)
     assert ((v > lo) & (v < hi)).all(axis=1).sum() > 200
+    # the outer skull: the outer table, nearly all of it seen from outside (the full bone
+    # isosurface of headsq hides its inner table, sinuses and spinal canal)
+    assert len(P.hidden_vertices(skull.vertices, skull.faces)) < 0.02 * skull.n_vertices
     # no skull component wholly below the skull base but in front of the head's centre
     from hwks_lab.mesh.topology import vertex_components
 

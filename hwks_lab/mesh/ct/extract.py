@@ -39,6 +39,9 @@ from .volume import FRONTS, Volume, VolumeError, read_volume
 #: VTK headsq scan for other formats (whose scale the file does not say)
 DEFAULT_ISO = {"HU": (300.0, -300.0), "": (1150.0, 500.0)}
 SKULLS = ("outer", "full")
+#: for ``skull="outer"``, gaps of the bone narrower than twice this (mm) are sealed: thin
+#: bone broken by partial volume, foramina, the sinuses' openings
+SKULL_SEAL_MM = 5.0
 
 
 @dataclass(frozen=True)
@@ -168,7 +171,9 @@ def extract(vol: Volume, opts: CtOptions) -> tuple[dict, dict]:
             up = frame["up"][2] > 0
             k = np.arange(keep.shape[2])
             cav &= ((k >= base["slice"]) if up else (k <= base["slice"]))[None, None, :]
-        filled = binary_fill_holes(keep | cav)
+        # what no ball of SKULL_SEAL_MM from the border reaches through the bone's gaps
+        outside, _ = anatomy.outside_air(binary_fill_holes(keep | cav), sp, SKULL_SEAL_MM)
+        filled = ~outside
     size = {"vertices": None if opts.faces else opts.vertices, "faces": opts.faces}
     meshes = {}
     v, f = surface.iso_surface(surface.sealed_field(data, bone_iso, filled, bone & ~keep),
