@@ -121,3 +121,10 @@ def test_cohort_real_headsq(tmp_path):
     rows = list(csv.DictReader(open(s["manifest"])))
     assert rows == [{"subject": "headsq", "skull": "subjects/headsq/skull.ply",
                      "face": "subjects/headsq/face.ply"}]
+
+
+def test_help_names_the_real_defaults():
+    from hwks_lab.cli.sample_verbs import _ISO_HELP
+    from hwks_lab.mesh.ct import DEFAULT_ISO
+
+    assert _ISO_HELP == DEFAULT_ISO

@@ -55,10 +55,13 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_ct_cohort)
 
 
-def _ct_options(p) -> None:
-    from ..mesh.ct.extract import DEFAULT_ISO
+#: the defaults of hwks_lab.mesh.ct.extract.DEFAULT_ISO, written out so that building the
+#: parser imports nothing heavy (a test checks that they agree)
+_ISO_HELP = {"HU": (300.0, -300.0), "": (1150.0, 500.0)}
 
-    (bone_hu, skin_hu), (bone, skin) = DEFAULT_ISO["HU"], DEFAULT_ISO[""]
+
+def _ct_options(p) -> None:
+    (bone_hu, skin_hu), (bone, skin) = _ISO_HELP["HU"], _ISO_HELP[""]
     p.add_argument("--bone-iso", type=float, help=f"bone threshold (default {bone_hu:g} HU for "
                    f"DICOM, {bone:g} for other formats: the scale of headsq)")
     p.add_argument("--skin-iso", type=float, help=f"skin threshold (default {skin_hu:g} HU for "
