@@ -161,41 +161,41 @@ def extract(vol: Volume, opts: CtOptions) -> tuple[dict, dict]:
                        "convention": "mm, origin at the head's centre, +z up, +y back (face "
                                      "toward -y), +x = y x z"}
     keep, report["skull_parts"] = anatomy.skull_parts(bone, sp, frame)
-    filled = None
-    if opts.skull == "outer":
-        from scipy.ndimage import binary_fill_holes
-
-        cav = anatomy.cavity(keep, sp)
-        base = report["skull_parts"]["skull_base"]
-        if base is not None:   # the cranial cavity, not the mouth inside the mandible
-            up = frame["up"][2] > 0
-            k = np.arange(keep.shape[2])
-            cav &= ((k >= base["slice"]) if up else (k <= base["slice"]))[None, None, :]
-        # what no ball of SKULL_SEAL_MM from the border reaches through the bone's gaps
-        outside, _ = anatomy.outside_air(binary_fill_holes(keep | cav), sp, SKULL_SEAL_MM)
-        filled = ~outside
+    filled = _outer_skull(keep, sp, frame, report["skull_parts"]) if opts.skull == "outer" else None
     size = {"vertices": None if opts.faces else opts.vertices, "faces": opts.faces}
+    common = {"frame": frame, "rotation": rot, "source": vol.source, **size}
     meshes = {}
     v, f = surface.iso_surface(surface.sealed_field(data, bone_iso, filled, bone & ~keep),
                                bone_iso, sp, vol.source, "skull")
-    meshes["skull"], report["skull"] = surface.finish(
-        v, f, frame=frame, rotation=rot, source=vol.source, name="skull", components="all",
-        **size)
+    meshes["skull"], report["skull"] = surface.finish(v, f, name="skull", components="all",
+                                                      **common)
     crop = None
     if opts.face_crop == "front":
-        y_nose = float(report["frame"]["nose_tip_mm"][1])
-        y_cut = y_nose + anatomy.FACE_DEPTH * frame["depth"]
+        y_cut = report["frame"]["nose_tip_mm"][1] + anatomy.FACE_DEPTH * frame["depth"]
         report["face_crop"] = {"plane_y_mm": round(y_cut, 2), "depth_fraction": anatomy.FACE_DEPTH}
 
         def crop(vo):
             return vo[:, 1] <= y_cut
     v, f = surface.iso_surface(surface.sealed_field(data, skin_iso, inside), skin_iso, sp,
                                vol.source, "face")
-    meshes["face"], report["face"] = surface.finish(
-        v, f, frame=frame, rotation=rot, source=vol.source, name="face", keep=crop, **size)
-    for name in ("skull", "face"):
-        report[name]["iso"] = bone_iso if name == "skull" else skin_iso
+    meshes["face"], report["face"] = surface.finish(v, f, name="face", keep=crop, **common)
+    report["skull"]["iso"], report["face"]["iso"] = bone_iso, skin_iso
     return meshes, report
+
+
+def _outer_skull(keep: np.ndarray, sp, frame: dict, parts: dict) -> np.ndarray:
+    """The skull's inside for ``skull="outer"``: the cranial cavity (slices above the skull
+    base, not the mouth inside the mandible) and what no ball of :data:`SKULL_SEAL_MM` from
+    the border reaches through the bone's gaps."""
+    from scipy.ndimage import binary_fill_holes
+
+    cav = anatomy.cavity(keep, sp)
+    base = parts["skull_base"]
+    if base is not None:
+        k = np.arange(keep.shape[2])
+        cav &= ((k >= base["slice"]) if frame["up"][2] > 0 else (k <= base["slice"]))[None, None, :]
+    outside, _ = anatomy.outside_air(binary_fill_holes(keep | cav), sp, SKULL_SEAL_MM)
+    return ~outside
 
 
 def read_for(volume, read_kwargs) -> Volume:

@@ -52,7 +52,6 @@ def finish(v, f, *, frame: dict, rotation: np.ndarray, source, name: str,
     faces whose vertices all pass ``keep(vertices_out)`` (a boolean per vertex), clean up,
     and decimate to about ``vertices`` vertices (or ``faces`` faces). Returns
     ``(Mesh, report)``."""
-    from .. import from_arrays
     from ..topology import topology_summary
     from .volume import VolumeError
 
