@@ -194,11 +194,14 @@ def skull_parts(bone: np.ndarray, spacing, frame: dict) -> tuple[np.ndarray, dic
             slab[:] = False
             labels, kinds = _parts(bone, slab, below, sp, total, None)
         rep["junction_mm"] = round(float(slab.sum() * sp[2]), 2)
-    if slab.any():   # junction voxels: to the nearest labelled part
-        _, idx = distance_transform_edt(labels == 0, sampling=sp, return_indices=True)
-        near = labels[tuple(idx)]
-        jx = bone & slab[None, None, :]
-        labels[jx] = near[jx]
+    if slab.any():   # junction voxels: to the nearest labelled part (within the slab's
+        ks = np.flatnonzero(slab)   # slices and as many again on each side: less memory)
+        z0, z1 = max(0, ks[0] - len(ks)), min(nz, ks[-1] + len(ks) + 1)
+        sub = labels[:, :, z0:z1]
+        _, idx = distance_transform_edt(sub == 0, sampling=sp, return_indices=True)
+        near = sub[tuple(idx)]
+        jx = bone[:, :, z0:z1] & slab[None, None, z0:z1]
+        sub[jx] = near[jx]
     keep = np.zeros_like(bone)
     for i, kind in kinds.items():
         part = labels == i
