@@ -96,10 +96,110 @@ def test_fit_view_frames_the_bounding_sphere():
     mesh = Mesh(s.vertices + [10.0, -4.0, 2.0], s.faces, name="moved")
     v = MeshViewer(mesh)
     target = np.array(v.controls.target)
-    np.testing.assert_allclose(target, [10.0, -4.0, 2.0], atol=0.05)
+    # the mesh is drawn moved by mesh_object.position: the camera looks at its centre
+    np.testing.assert_allclose(target - v.mesh_object.position, [10.0, -4.0, 2.0], atol=0.05)
     dist = np.linalg.norm(np.array(v.camera.position) - target)
     half_fov = np.radians(v.camera.fov) / 2
     assert 3.0 / np.sin(half_fov) <= dist <= 1.2 * 3.0 / np.sin(half_fov)
+
+
+def test_viewer_is_shaded_in_its_shader_without_light_objects(bumpy):
+    """Light objects fail with ipywidgets 8 (pythreejs issue 388): the shader lights."""
+    import pythreejs as p3
+    from hwks_lab.widgets import MeshViewer
+    from hwks_lab.widgets.shading import headlight_material
+
+    v = MeshViewer(bumpy, bumpy.vertices[:, 2])
+    m = v.material
+    assert isinstance(m, p3.ShaderMaterial) and m.side == "DoubleSide" and not m.lights
+    assert m.vertexColors == "VertexColors"          # the colour buffer reaches the shader
+    assert "gl_FrontFacing" in m.fragmentShader      # back faces are told apart
+    assert "morphtarget_vertex" in m.vertexShader
+    assert not [c for c in v.scene.children if isinstance(c, p3.Light)]
+    assert not v.wireframe.value and not m.wireframe
+    v.wireframe.value = True
+    assert m.wireframe
+    with pytest.raises(ValueError, match="unknown shading parameter"):
+        headlight_material(glossiness=2.0)
+
+
+def _browser_pick(viewer, vertex, face):
+    """Set the picker's traits as pythreejs does for a hit near ``vertex`` on ``face``."""
+    world = viewer._vertices[vertex] + np.asarray(viewer.mesh_object.position)
+    others = viewer._vertices[[f for f in face if f != vertex]].mean(axis=0) \
+        + np.asarray(viewer.mesh_object.position)
+    hit = 0.8 * world + 0.2 * others  # inside the triangle, nearest to ``vertex``
+    with viewer.picker.hold_trait_notifications():
+        viewer.picker.distance = 1.0
+        viewer.picker.face = tuple(int(f) for f in face)
+        viewer.picker.point = tuple(float(x) for x in hit)
+
+
+def test_picking_reports_the_vertex_and_its_value(bumpy):
+    from hwks_lab.widgets import MeshViewer
+
+    values = bumpy.vertices[:, 0] * 10
+    v = MeshViewer(bumpy, values, label="x10")
+    face = bumpy.faces[123]
+    _browser_pick(v, int(face[2]), face)
+    assert v.picked == face[2]
+    assert f"data-vertex='{face[2]}'" in v.pick_info.value
+    assert f"{values[face[2]]:.5g}" in v.pick_info.value
+    # the marker sits where the vertex is drawn
+    np.testing.assert_allclose(np.asarray(v.marker.position) - v.mesh_object.position,
+                               bumpy.vertices[face[2]], atol=1e-5)
+    assert v.marker.visible
+    with v.picker.hold_trait_notifications():  # a click beside the mesh picks nothing
+        v.picker.distance = None
+        v.picker.point = (0.0, 0.0, 0.0)
+    assert v.picked == face[2]
+    with pytest.raises(ValueError, match="not on this mesh"):
+        v.pick(bumpy.n_vertices)
+
+
+def test_linked_views_share_a_frame_links_and_one_colour_scale():
+    from hwks_lab.widgets import LinkedViews, MeshViewer
+    from hwks_lab.widgets.colors import scalar_to_rgb
+
+    small = icosphere(2)
+    big = Mesh(icosphere(3).vertices * 3.0 + [5.0, 0.0, 0.0], icosphere(3).faces, name="big")
+    a, b = MeshViewer(small), MeshViewer(big)
+    va, vb = small.vertices[:, 2], big.vertices[:, 2]   # b's values span 3x a's
+    views = LinkedViews([a, b], [va, vb], label="z")
+    linked = {(l.source[0], l.source[1], l.target[0], l.target[1]) for l in views.links}
+    assert (a.camera, "position", b.camera, "position") in linked
+    assert (a.camera, "quaternion", b.camera, "quaternion") in linked
+    assert (a.controls, "target", b.controls, "target") in linked
+    # one pose frames both: the same camera, the larger bounding sphere
+    np.testing.assert_allclose(a.camera.position, b.camera.position)
+    assert a._view_radius == b._view_radius == pytest.approx(3.0, rel=1e-3)
+    lo, hi = value_range(np.r_[va, vb])
+    np.testing.assert_array_equal(a.colors, scalar_to_rgb(va, lo, hi, "viridis"))
+    np.testing.assert_array_equal(b.colors, scalar_to_rgb(vb, lo, hi, "viridis"))
+    assert (a.vmin, a.vmax) == (b.vmin, b.vmax) == (lo, hi)
+    assert f"{lo:.4g}" in views.colorbar.value and a.colorbar.layout.display == "none"
+    with pytest.raises(ValueError, match="fields for 2 viewers"):
+        views.set_values([va])
+
+
+def test_screenshot_writes_a_new_png_and_never_overwrites(tmp_path):
+    from hwks_lab.widgets import ScreenshotButton
+
+    png = b"\x89PNG\r\n\x1a\n" + bytes(range(40))
+    mine = tmp_path / "S01-001.png"
+    mine.write_bytes(b"the user's own file")
+    button = ScreenshotButton(folder=tmp_path, stem="S01")
+    button._on_msg(button, {"png": True, "width": 2, "height": 2}, [memoryview(png)])
+    assert mine.read_bytes() == b"the user's own file"
+    assert button.last_path == str(tmp_path / "S01-002.png")
+    assert (tmp_path / "S01-002.png").read_bytes() == png
+    assert button.save(png) == tmp_path / "S01-003.png"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["S01-001.png", "S01-002.png",
+                                                          "S01-003.png"]  # no temporary left
+    with pytest.raises(ValueError, match="not a PNG"):
+        button.save(b"GIF89a")
+    with pytest.raises(ValueError, match="stem"):
+        ScreenshotButton(stem="../up")
 
 
 # -- descriptor explorer ----------------------------------------------------------------
@@ -212,6 +312,25 @@ def test_correspondence_view_carries_colours_through_the_map(bumpy):
         CorrespondenceView(bumpy, b, PointMap(inv[:5], perm[:5]))
 
 
+def test_correspondence_view_marks_the_matched_vertex(bumpy):
+    """With the true map of a shuffled copy, a picked vertex's match is the same point."""
+    from hwks_lab.widgets import CorrespondenceView
+
+    perm = np.random.default_rng(1).permutation(bumpy.n_vertices)
+    inv = np.argsort(perm)
+    b = Mesh(bumpy.vertices[perm], inv[bumpy.faces], name="shuffled")
+    view = CorrespondenceView(bumpy, b, PointMap(p2p_ab=inv, p2p_ba=perm), values_a=bumpy.vertices[:, 1])
+    face = bumpy.faces[40]
+    _browser_pick(view.viewer_a, int(face[0]), face)
+    assert view.viewer_a.picked == face[0]
+    np.testing.assert_array_equal(b.vertices[view.viewer_b.picked], bumpy.vertices[face[0]])
+    assert view.viewer_b.marker.visible and "match of vertex" in view.viewer_b.pick_info.value
+    face_b = b.faces[77]
+    _browser_pick(view.viewer_b, int(face_b[1]), face_b)
+    np.testing.assert_array_equal(bumpy.vertices[view.viewer_a.picked], b.vertices[face_b[1]])
+    np.testing.assert_allclose(view.viewer_a.camera.position, view.viewer_b.camera.position)
+
+
 # -- morph ------------------------------------------------------------------------------
 def test_morph_targets_reproduce_every_step(bumpy):
     """three.js r97: shown = base + sum_i w_i (target_i - base), w from the keyframe tracks."""
@@ -257,6 +376,10 @@ def test_morph_studio_generates_and_plots(samples):
     assert studio.step.max == 4
     studio.step.value = 2
     assert studio.viewer.mesh_object.morphTargetInfluences[1] == 1.0
+    # S1 beside the morph, on one colour scale, cameras linked
+    assert studio.views.viewers == [studio.first_viewer, studio.viewer]
+    np.testing.assert_array_equal(studio.first_viewer.colors, studio.viewer.colors)
+    assert len(studio.views.links) == 3
 
 
 # -- cohort dashboard -------------------------------------------------------------------

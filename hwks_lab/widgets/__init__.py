@@ -7,8 +7,11 @@ r97) does every part here well enough. An indexed ``BufferGeometry`` of 100k ver
 a few seconds, a recolour swaps one 8-bit colour array in place, ``OrbitControls`` orbit and
 zoom, and ``morphAttributes`` with an ``AnimationClip`` play a morph in the browser with no
 Python loop. It works with jupyterlab_widgets 3.0.17 in JupyterLab 4.6. What it needs care
-with: lights must be children of the scene, not of the camera ("t.on is not a function").
-An anywidget would need a three.js bundle vendored into the package (no CDN is reachable
+with: light objects (a light under the camera fails with "t.on is not a function", a
+directional or point light fails to sync with ipywidgets 8), so the views are shaded by a
+headlight in a ShaderMaterial (``shading.py``). The one thing pythreejs cannot do, send the
+view's pixels back, is a few lines of anywidget (``screenshot.py``). A full anywidget viewer
+would need a three.js bundle vendored into the package (no CDN is reachable
 here) and its own orbit, morph and colour code, for no gain measured here.
 
 Browser timings for a 100k-vertex, 200k-face mesh (JupyterLab 4.6, headless Chromium with
@@ -25,6 +28,9 @@ _LAZY = {
     "MeshViewer": "viewer",
     "DescriptorExplorer": "explorer",
     "CorrespondenceView": "correspondence_view",
+    "LinkedViews": "linked",
+    "link_cameras": "linked",
+    "ScreenshotButton": "screenshot",
     "MorphStudio": "morph_studio",
     "morph_viewer": "morph_studio",
     "CohortDashboard": "dashboard",

@@ -2,7 +2,10 @@
 
 Every vertex ``j`` of B takes the colour of its vertex ``p2p_ba[j]`` on A, so a good map shows
 the same pattern on both meshes and a bad one shows it torn. A is coloured by its own
-coordinates (x, y, z -> red, green, blue) by default, or by any per-vertex field.
+coordinates (x, y, z -> red, green, blue) by default, or by any per-vertex field (one colour
+bar: B's values are A's, pulled through the map). The cameras are linked; double-click a
+vertex on either mesh and its match is marked on the other (B -> A by ``p2p_ba``, A -> B by
+``p2p_ab``).
 """
 
 from __future__ import annotations
@@ -10,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import ipywidgets as W
 
-from .colors import scalar_to_rgb, value_range
+from .linked import LinkedViews
 from .viewer import MeshViewer
 
 
@@ -55,6 +58,12 @@ class CorrespondenceView(W.VBox):
         self.cmap = cmap
         self.viewer_a = MeshViewer(mesh_a, width=width, height=height, label=mesh_a.name)
         self.viewer_b = MeshViewer(mesh_b, width=width, height=height, label=mesh_b.name)
+        self.views = LinkedViews([self.viewer_a, self.viewer_b], cmap=cmap,
+                                 titles=[f"A: {mesh_a.name}", f"B: {mesh_b.name}"])
+        self.viewer_a.on_pick(lambda _, i: self.viewer_b.mark(
+            int(point_map.p2p_ab[i]), note=f"(the match of vertex {i} of A)"))
+        self.viewer_b.on_pick(lambda _, j: self.viewer_a.mark(
+            int(p2p_ba[j]), note=f"(the match of vertex {j} of B)"))
         options = ["coordinates"] + (["field"] if values_a is not None else [])
         self.values_a = None if values_a is None else np.asarray(values_a, dtype=np.float64)
         self.mode = W.ToggleButtons(options=options, value=options[-1], description="colour by")
@@ -63,16 +72,20 @@ class CorrespondenceView(W.VBox):
         self.caption = W.HTML(
             f"<b>{mesh_a.name}</b> ({mesh_a.n_vertices} vertices) &rarr; <b>{mesh_b.name}</b> "
             f"({mesh_b.n_vertices}); map: {info.get('method', 'given')}"
-            + (f", {info['seconds']:.2f} s" if isinstance(info.get("seconds"), float) else ""))
-        super().__init__([self.caption, self.mode, W.HBox([self.viewer_a, self.viewer_b])])
+            + (f", {info['seconds']:.2f} s" if isinstance(info.get("seconds"), float) else "")
+            + "; double-click a vertex to mark its match")
+        super().__init__([self.caption, self.mode, self.views])
         self.add_class("hwks-correspondence-view")
         self.recolor()
 
     def recolor(self) -> None:
+        p2p_ba = np.asarray(self.point_map.p2p_ba, dtype=np.int64)
         if self.mode.value == "field" and self.values_a is not None:
-            lo, hi = value_range(self.values_a)
-            colors_a = scalar_to_rgb(self.values_a, lo, hi, self.cmap)
-        else:
-            colors_a = position_colors(self.mesh_a.vertices)
+            self.views.set_values([self.values_a, self.values_a[p2p_ba]], label="field of A")
+            return
+        for v in (self.viewer_a, self.viewer_b):
+            v.values = None
+        colors_a = position_colors(self.mesh_a.vertices)
         self.viewer_a.set_colors(colors_a)
-        self.viewer_b.set_colors(transfer_colors(colors_a, self.point_map.p2p_ba))
+        self.viewer_b.set_colors(transfer_colors(colors_a, p2p_ba))
+        self.views.colorbar.layout.display = "none"

@@ -6,7 +6,8 @@ and a three.js ``AnimationClip`` of ``NumberKeyframeTrack`` s drives
 ``mesh.morphTargetInfluences`` (target ``i`` has influence 1 at time ``i`` and 0 at the other
 whole times, so the shape between two steps is their linear blend). The pythreejs
 ``AnimationAction`` widget shows the play / pause / stop buttons. The step slider jumps to
-one step from Python (one message per move, not per frame).
+one step from Python (one message per move, not per frame). S1 stands beside the morph, the
+two cameras linked, both coloured on one scale.
 
 The curves are :func:`hwks_lab.morph.morph_curves` of each chosen descriptor, with the
 theoretical similarity (paper eq. 19) as a thick dashed line.
@@ -19,6 +20,7 @@ import ipywidgets as W
 import pythreejs as p3
 
 from .filters import figure_png
+from .linked import LinkedViews
 from .viewer import MeshViewer
 
 #: morph targets a WebGL 1 vertex shader takes without morph normals (three.js r97)
@@ -105,13 +107,14 @@ class MorphStudio(W.VBox):
 
     Attributes
     ----------
-    sequence : MorphSequence, curves : DataFrame, viewer : MeshViewer,
+    sequence : MorphSequence, curves : DataFrame, viewer : MeshViewer (the morph),
+    first_viewer : MeshViewer (S1), views : LinkedViews of the two,
     action : pythreejs.AnimationAction
     """
 
     def __init__(self, manifest, subject_a=None, subject_b=None, *, modality: str = "face",
                  methods=None, steps: int = 4, k: int = 100, correspondence: str = "zoomout",
-                 autorun: bool = True, width: int = 460, height: int = 380, cache="default"):
+                 autorun: bool = True, width: int = 380, height: int = 340, cache="default"):
         from .. import descriptors
         from ..studies.manifest import Manifest, read_manifest
 
@@ -145,6 +148,7 @@ class MorphStudio(W.VBox):
         self.curves_plot = W.Image(format="png", layout=W.Layout(width="460px"))
         self.table = W.HTML()
         self.sequence = self.curves = self.viewer = self.action = None
+        self.first_viewer = self.views = None
         form = W.VBox([W.HBox([self.subject_a, self.subject_b]), self.modality,
                        W.HBox([self.methods, W.VBox([self.steps, self.k, self.generate_button])]),
                        self.status])
@@ -181,9 +185,15 @@ class MorphStudio(W.VBox):
             meshes = self.sequence.meshes()
             self.viewer, self.action = morph_viewer(meshes, width=self._size[0],
                                                     height=self._size[1])
+            self.first_viewer = MeshViewer(meshes[0], width=self._size[0], height=self._size[1])
+            shown = self.viewer.values
+            self.views = LinkedViews([self.first_viewer, self.viewer], [shown, shown],
+                                     label=self.viewer.label,
+                                     titles=[f"S1: {meshes[0].name}",
+                                             f"morph to S2: {meshes[-1].name}"])
             self.step.max = len(meshes) - 1
             self.step.value = 0
-            self.stage.children = (self.viewer, W.HBox([W.Label("play"), self.action]), self.step)
+            self.stage.children = (self.views, W.HBox([W.Label("play"), self.action]), self.step)
             self.curves = morph_curves(self.sequence, methods=list(self.methods.value),
                                        modality=self.modality.value, k=self.k.value,
                                        cache=self.cache)
