@@ -338,7 +338,9 @@ def test_notebook_in_lab(path, lab, browser, screenshots):
             Image.fromarray(px).save(screenshots / f"{path.stem}_view{i}.png")
             assert took is not None, f"{path.name}: 3D view {i} stayed blank ({frac:.1%} drawn)"
         if path.stem.startswith("01"):
-            orbit_and_fit(page, page.locator(".hwks-mesh-viewer").first, screenshots)
+            # a viewer of its own (linked views have one "fit views" for the group)
+            orbit_and_fit(page, page.locator(
+                ".hwks-mesh-viewer:not(.hwks-linked-views .hwks-mesh-viewer)").first, screenshots)
         explorers = page.locator(".hwks-descriptor-explorer")
         for i in range(explorers.count()):
             ex = explorers.nth(i)
@@ -355,15 +357,15 @@ def test_notebook_in_lab(path, lab, browser, screenshots):
             print(f"{path.name}: explorer {i} recoloured {took:.2f} s after the slider moved")
         studios = page.locator(".hwks-morph-studio")
         for i in range(studios.count()):
-            canvas = studios.nth(i).locator("canvas").first
+            canvas = studios.nth(i).locator(".hwks-morph-viewer canvas").first
             before = canvas_pixels(canvas)
             studios.nth(i).locator("button:has(i.fa-play)").first.click()  # AnimationAction
             took, after = wait_changed(canvas, before)
             Image.fromarray(after).save(screenshots / f"{path.stem}_morph{i}_playing.png")
             assert took is not None, f"{path.name}: the morph did not play"
         page.screenshot(path=str(screenshots / f"{path.stem}.png"))
-        for cls in ("hwks-descriptor-explorer", "hwks-correspondence-view", "hwks-morph-studio",
-                    "hwks-cohort-dashboard"):
+        for cls in ("hwks-linked-views", "hwks-descriptor-explorer", "hwks-correspondence-view",
+                    "hwks-morph-studio", "hwks-cohort-dashboard"):
             found = page.locator(f".{cls}")
             for i in range(found.count()):
                 found.nth(i).scroll_into_view_if_needed()
@@ -428,5 +430,159 @@ def test_100k_vertices_display_and_recolour(lab, browser, screenshots):
         # the timing includes typing into the slider and taking screenshots to see the change
         assert display < 15, f"100k mesh took {display:.1f} s to show"
         assert median < 1.0, f"recolouring 100k vertices took {median:.2f} s (median)"
+    finally:
+        page.close()
+
+
+VIEWER_NOTEBOOK = '''import json
+import numpy as np
+from hwks_lab.mesh.shapes import icosphere, torus
+from hwks_lab.widgets import LinkedViews, MeshViewer
+sphere = icosphere(4)                       # unit sphere, 2562 vertices, uniform grey
+plain = MeshViewer(sphere, None, width=400, height=400)
+plain.add_class("hwks-test-sphere")
+print(json.dumps({"camera": list(plain.camera.position), "fov": plain.camera.fov,
+                  "center": list(map(float, plain.center))}))
+plain
+'''
+
+BOWL_CELL = '''from hwks_lab.mesh import Mesh
+lower = sphere.faces[(sphere.vertices[sphere.faces][:, :, 2] < 0).all(axis=1)]
+bowl = MeshViewer(Mesh(sphere.vertices, lower), None, width=300, height=300)
+bowl.add_class("hwks-test-bowl")    # the lower half seen from above: its inside
+bowl
+'''
+
+LINKED_CELL = '''ring = torus(60, 30, bumps=0.4, seed=5)    # no symmetry: a turn changes the picture
+views = LinkedViews([MeshViewer(ring, width=360, height=320),
+                     MeshViewer(ring, width=360, height=320)],
+                    [ring.vertices[:, 2], ring.vertices[:, 2]], label="z")
+views.add_class("hwks-test-linked")
+views
+'''
+
+
+def _brightness_by_ring(px: np.ndarray, bins: int = 6):
+    """Mean grey level of the drawn disc in rings from its centre to its rim, and the centre
+    and radius found from the pixels (drawn: not the white background)."""
+    grey = px.astype(np.float64).mean(axis=2)
+    drawn = np.abs(px.astype(np.int16) - 255).max(axis=2) > 12
+    ys, xs = np.nonzero(drawn)
+    cy, cx = ys.mean(), xs.mean()
+    radius = np.sqrt(drawn.sum() / np.pi)
+    r = np.hypot(*np.indices(grey.shape) - np.array([cy, cx])[:, None, None]) / radius
+    edges = np.linspace(0.0, 0.95, bins + 1)
+    means = [float(grey[drawn & (r >= a) & (r < b)].mean()) for a, b in zip(edges, edges[1:])]
+    return means, (cx, cy), radius, grey, drawn
+
+
+def _project(point, camera, fov_deg, width, height):
+    """Pixel of a world point for a camera on the +z axis looking at the origin (y up)."""
+    x, y, z = np.asarray(point, dtype=float)
+    depth = camera[2] - z
+    f = 1.0 / np.tan(np.radians(fov_deg) / 2)
+    ndc_x, ndc_y = f * x / depth * (height / width), f * y / depth
+    return (ndc_x + 1) / 2 * width, (1 - ndc_y) / 2 * height
+
+
+@pytest.mark.timeout(600)
+def test_headlight_picking_and_linked_cameras(lab, browser, screenshots):
+    """A lit sphere darkens from centre to rim and stays lit from the eye after a turn; a
+    double-click on a known vertex reports it; the screenshot button saves the canvas's
+    pixels; turning one linked view turns the other."""
+    import nbformat
+    from hwks_lab.mesh.shapes import icosphere
+
+    nb = nbformat.v4.new_notebook()
+    nb.metadata = {"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}}
+    nb.cells = [nbformat.v4.new_code_cell(c) for c in (VIEWER_NOTEBOOK, BOWL_CELL, LINKED_CELL)]
+    nbformat.write(nb, lab["served"] / "notebooks" / "viewer_checks.ipynb")
+    page = open_notebook(browser, lab, "viewer_checks.ipynb")
+    try:
+        run_all(page, timeout_s=120)
+        assert error_outputs(page) == []
+        setup = json.loads(page.locator(".jp-OutputArea-output pre").first.inner_text())
+        sphere_view = page.locator(".hwks-test-sphere")
+        canvas = sphere_view.locator("canvas").first
+        took, px, _ = wait_drawn(canvas)
+        assert took is not None, "the sphere was not drawn"
+        Image.fromarray(px).save(screenshots / "headlight_sphere.png")
+        # 1. shading: brightness falls from the centre of the disc to its rim (Lambert,
+        #    light at the eye), by a factor that flat ambient/hemisphere light cannot give
+        means, (cx, cy), radius, _, _ = _brightness_by_ring(px)
+        print(f"\nsphere brightness, centre to rim: {', '.join(f'{m:.0f}' for m in means)}")
+        assert all(a > b for a, b in zip(means, means[1:])), f"not darker towards the rim: {means}"
+        assert means[0] > 1.8 * means[-1], f"centre/rim brightness {means[0]:.0f}/{means[-1]:.0f}"
+        # back faces differ from front faces: the inside of a grey bowl is tinted warm,
+        # the outside of the grey sphere is not
+        took, bowl_px, _ = wait_drawn(page.locator(".hwks-test-bowl canvas").first)
+        assert took is not None, "the bowl was not drawn"
+        Image.fromarray(bowl_px).save(screenshots / "headlight_bowl_inside.png")
+
+        def warmth(p):
+            d = np.abs(p.astype(np.int16) - 255).max(axis=2) > 12
+            return float(p[d][:, 0].astype(float).mean() - p[d][:, 2].astype(float).mean())
+        print(f"red - blue: sphere outside {warmth(px):.1f}, bowl inside {warmth(bowl_px):.1f}")
+        assert abs(warmth(px)) < 3 and warmth(bowl_px) > 8, "back faces look like front faces"
+        # 2. picking: double-click where a known vertex is drawn
+        sphere = icosphere(4)
+        target = int(np.argmin(np.linalg.norm(sphere.vertices - [0.35, 0.25, 0.9], axis=1)))
+        box = canvas.bounding_box()
+        world = sphere.vertices[target] - np.asarray(setup["center"])
+        u, v = _project(world, setup["camera"], setup["fov"], box["width"], box["height"])
+        page.mouse.dblclick(box["x"] + u, box["y"] + v)
+        info = sphere_view.locator(".hwks-picked")
+        info.wait_for(timeout=20_000)
+        assert int(info.get_attribute("data-vertex")) == target, \
+            f"clicked vertex {target}, the viewer reports {info.inner_text()}"
+        # 3. the screenshot button saves what the canvas shows, next to the notebook
+        folder = lab["served"] / "notebooks"
+        before_files = set(folder.glob("*.png"))
+        shown = canvas_pixels(canvas)
+        sphere_view.locator("button.hwks-screenshot").click()
+        for _ in range(100):
+            new = set(folder.glob("*.png")) - before_files
+            if new:
+                break
+            time.sleep(0.2)
+        assert len(new) == 1, f"the screenshot button wrote {sorted(new)}"
+        saved = np.asarray(Image.open(new.pop()).convert("RGB"))
+        assert saved.shape == shown.shape, f"screenshot {saved.shape}, canvas {shown.shape}"
+        gap = float(np.abs(saved.astype(np.int16) - shown).mean())
+        assert gap < 3.0 and drawn_fraction(saved) > 0.3, f"the screenshot differs ({gap:.1f})"
+        # 4. the light follows the camera: after a turn the brightest spot is still central
+        page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        page.mouse.down()
+        page.mouse.move(box["x"] + box["width"] / 2 + 150, box["y"] + box["height"] / 2 + 60,
+                        steps=10)
+        page.mouse.up()
+        time.sleep(1.0)
+        px = canvas_pixels(canvas)
+        Image.fromarray(px).save(screenshots / "headlight_sphere_turned.png")
+        means, (cx, cy), radius, grey, drawn = _brightness_by_ring(px)
+        bright = drawn & (grey >= np.percentile(grey[drawn], 97))
+        by, bx = np.nonzero(bright)
+        off = np.hypot(bx.mean() - cx, by.mean() - cy) / radius
+        assert off < 0.15, f"the brightest spot moved {off:.2f} radii off centre after a turn"
+        # 5. linked cameras: drag the first view; the second turns to the same picture
+        linked = page.locator(".hwks-test-linked canvas")
+        first, second = linked.nth(0), linked.nth(1)
+        for c in (first, second):
+            assert wait_drawn(c)[0] is not None, "a linked view stayed blank"
+        before = canvas_pixels(second)
+        np.testing.assert_array_less(np.abs(canvas_pixels(first).astype(np.int16) - before).mean(), 2.0)
+        first.scroll_into_view_if_needed()
+        b1 = first.bounding_box()
+        page.mouse.move(b1["x"] + b1["width"] / 2, b1["y"] + b1["height"] / 2)
+        page.mouse.down()
+        page.mouse.move(b1["x"] + b1["width"] / 2 + 110, b1["y"] + b1["height"] / 2 - 70, steps=10)
+        page.mouse.up()
+        took, after = wait_changed(second, before, timeout_s=10)
+        Image.fromarray(np.hstack([canvas_pixels(first), after])).save(screenshots / "linked_turned.png")
+        assert took is not None, "turning the first linked view did not turn the second"
+        time.sleep(0.5)
+        gap = float(np.abs(canvas_pixels(first).astype(np.int16) - canvas_pixels(second)).mean())
+        assert gap < 2.0, f"the linked views show different poses (mean pixel gap {gap:.1f})"
+        assert widget_errors(page) == []
     finally:
         page.close()

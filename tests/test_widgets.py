@@ -123,6 +123,22 @@ def test_viewer_is_shaded_in_its_shader_without_light_objects(bumpy):
         headlight_material(glossiness=2.0)
 
 
+def test_viewer_shows_the_outside_as_front_whatever_the_winding():
+    """On a unit sphere the outward normal at a vertex is the vertex itself."""
+    from hwks_lab.widgets import MeshViewer
+
+    s = icosphere(3)
+    for faces in (s.faces, s.faces[:, ::-1]):            # wound outwards, then inwards
+        v = MeshViewer(Mesh(s.vertices, faces))
+        sent = v.geometry.attributes["index"].array.reshape(-1, 3).astype(np.int64)
+        p = s.vertices[sent]                              # (m, 3, 3)
+        winding = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+        assert (np.sum(winding * p.mean(axis=1), axis=1) > 0).all()
+        normals = v.geometry.attributes["normal"].array
+        np.testing.assert_allclose(normals, s.vertices / np.linalg.norm(s.vertices, axis=1,
+                                                                         keepdims=True), atol=0.02)
+
+
 def _browser_pick(viewer, vertex, face):
     """Set the picker's traits as pythreejs does for a hit near ``vertex`` on ``face``."""
     world = viewer._vertices[vertex] + np.asarray(viewer.mesh_object.position)

@@ -45,6 +45,23 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return vn.astype(np.float32)
 
 
+def outward_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``faces`` wound so that their normals point away from the centroid on the whole.
+
+    The shader tells front faces from back faces by winding; a mesh wound inwards (a face
+    surface whose normals point into the head, say) would show its outside as "inside".
+    The vote is area-weighted: ``sum_f area_f * n_f . (c_f - centroid)`` (for a closed mesh,
+    3 times its signed volume). A mesh with no consistent orientation keeps its faces.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # (m, 3), |fn| = 2 area
+    centres = v[f].mean(axis=1) - v.mean(axis=0)                     # (m, 3)
+    if float(np.einsum("ij,ij->", fn, centres)) < 0:
+        return f[:, [0, 2, 1]]
+    return f
+
+
 def _mesh_arrays(mesh):
     if hasattr(mesh, "vertices") and hasattr(mesh, "faces"):
         return np.asarray(mesh.vertices), np.asarray(mesh.faces), getattr(mesh, "name", "")
@@ -110,6 +127,7 @@ class MeshViewer(W.VBox):
         if pick_event not in ("click", "dblclick", "mousemove"):
             raise ValueError(f"pick_event={pick_event!r}: use 'click', 'dblclick' or 'mousemove'")
         vertices, faces, name = _mesh_arrays(mesh)
+        faces = outward_faces(vertices, faces)  # front faces are the outside
         self.n_vertices = len(vertices)
         self.name = name
         self.cmap = cmap
