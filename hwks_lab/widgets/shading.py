@@ -22,7 +22,7 @@ from __future__ import annotations
 import pythreejs as p3
 
 #: shading strengths (uniforms of the material; change ``material.uniforms`` to retune)
-SHADING = {"ambient": 0.30, "diffuse": 0.75, "specular": 0.12, "shininess": 24.0,
+SHADING = {"ambient": 0.22, "diffuse": 0.85, "specular": 0.12, "shininess": 24.0,
            "back_tint": 0.55}
 
 VERTEX_SHADER = """

@@ -122,8 +122,6 @@ class MeshViewer(W.VBox):
                  width: int = 480, height: int = 400, label: str = "", background: str = "white",
                  morph_targets: bool = False, pick_event: str = "dblclick",
                  screenshot_folder=None):
-        from .screenshot import ScreenshotButton
-
         if pick_event not in ("click", "dblclick", "mousemove"):
             raise ValueError(f"pick_event={pick_event!r}: use 'click', 'dblclick' or 'mousemove'")
         vertices, faces, name = _mesh_arrays(mesh)
@@ -168,19 +166,7 @@ class MeshViewer(W.VBox):
                                     width=width, height=height,
                                     antialias=self.n_vertices <= ANTIALIAS_MAX_VERTICES)
         self.colorbar = W.HTML(layout=W.Layout(width=f"{max(120, width - 110)}px"))
-        self.fit_button = W.Button(description="fit view", tooltip="frame the whole mesh",
-                                   layout=W.Layout(width="90px"))
-        self.fit_button.on_click(lambda _: self.fit_view())
-        self.wireframe = W.ToggleButton(value=False, description="wireframe",
-                                        tooltip="show the triangle edges",
-                                        layout=W.Layout(width="100px"))
-        W.link((self.wireframe, "value"), (self.material, "wireframe"))
-        self.screenshot = ScreenshotButton(folder=screenshot_folder,
-                                           stem=_file_stem(name or "view"))
-        self.pick_info = W.HTML("<span style='color:#777;font-size:11px'>double-click a vertex "
-                                "to see its value</span>")
-        self.pick_info.add_class("hwks-pick-info")
-        self.toolbar = W.HBox([self.fit_button, self.wireframe, self.screenshot])
+        self._build_toolbar(screenshot_folder)
         super().__init__([self.renderer, self.colorbar, self.toolbar, self.pick_info])
         self.add_class("hwks-mesh-viewer")
         self.add_class("hwks-screenshot-root")
@@ -189,6 +175,23 @@ class MeshViewer(W.VBox):
             self.set_values(values, vmin=vmin, vmax=vmax)
         else:
             self.colorbar.value = ""
+
+    def _build_toolbar(self, screenshot_folder) -> None:
+        from .screenshot import ScreenshotButton
+
+        self.fit_button = W.Button(description="fit view", tooltip="frame the whole mesh",
+                                   layout=W.Layout(width="90px"))
+        self.fit_button.on_click(lambda _: self.fit_view())
+        self.wireframe = W.ToggleButton(value=False, description="wireframe",
+                                        tooltip="show the triangle edges",
+                                        layout=W.Layout(width="100px"))
+        W.link((self.wireframe, "value"), (self.material, "wireframe"))
+        self.screenshot = ScreenshotButton(folder=screenshot_folder,
+                                           stem=_file_stem(self.name or "view"))
+        self.pick_info = W.HTML("<span style='color:#777;font-size:11px'>double-click a vertex "
+                                "to see its value</span>")
+        self.pick_info.add_class("hwks-pick-info")
+        self.toolbar = W.HBox([self.fit_button, self.wireframe, self.screenshot])
 
     # -- colours -------------------------------------------------------------------------
     @property
