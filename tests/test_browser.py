@@ -547,8 +547,11 @@ def test_headlight_picking_and_linked_cameras(lab, browser, screenshots):
             time.sleep(0.2)
         assert len(new) == 1, f"the screenshot button wrote {sorted(new)}"
         saved = np.asarray(Image.open(new.pop()).convert("RGB"))
-        assert saved.shape == shown.shape, f"screenshot {saved.shape}, canvas {shown.shape}"
-        gap = float(np.abs(saved.astype(np.int16) - shown).mean())
+        # the element screenshot can take one row or column more (sub-pixel bounds)
+        assert np.abs(np.subtract(saved.shape, shown.shape)).max() <= 1, \
+            f"screenshot {saved.shape}, canvas {shown.shape}"
+        h, w = min(saved.shape[0], shown.shape[0]), min(saved.shape[1], shown.shape[1])
+        gap = float(np.abs(saved[:h, :w].astype(np.int16) - shown[:h, :w]).mean())
         assert gap < 3.0 and drawn_fraction(saved) > 0.3, f"the screenshot differs ({gap:.1f})"
         # 4. the light follows the camera: after a turn the brightest spot is still central
         page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
