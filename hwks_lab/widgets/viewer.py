@@ -32,34 +32,45 @@ ANTIALIAS_MAX_VERTICES = 50_000
 MARKER_RADIUS = 0.025
 
 
+def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # (m, 3), |fn| = 2 area
+
+
+def _unit_vertex_normals(fn: np.ndarray, f: np.ndarray, n: int) -> np.ndarray:
+    # bincount over the flattened faces: each face adds its normal to its three vertices
+    flat = f.ravel()
+    vn = np.column_stack([np.bincount(flat, weights=np.repeat(fn[:, k], 3), minlength=n)
+                          for k in range(3)])  # (n, 3)
+    norm = np.linalg.norm(vn, axis=1, keepdims=True)
+    return (vn / np.where(norm > 0, norm, 1.0)).astype(np.float32)
+
+
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(n, 3) float32 unit vertex normals, area-weighted from the faces."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # (m, 3), |fn| = 2 area
-    vn = np.zeros_like(v)
-    for j in range(3):
-        np.add.at(vn, f[:, j], fn)
-    norm = np.linalg.norm(vn, axis=1, keepdims=True)
-    vn /= np.where(norm > 0, norm, 1.0)
-    return vn.astype(np.float32)
+    return _unit_vertex_normals(_face_normals(v, f), f, len(v))
 
 
-def outward_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """``faces`` wound so that their normals point away from the centroid on the whole.
+def display_geometry(vertices: np.ndarray, faces: np.ndarray):
+    """Faces wound so that their normals point away from the centroid on the whole, and the
+    unit vertex normals of that winding: ``(faces (m, 3), normals (n, 3) float32)``.
 
     The shader tells front faces from back faces by winding; a mesh wound inwards (a face
     surface whose normals point into the head, say) would show its outside as "inside".
-    The vote is area-weighted: ``sum_f area_f * n_f . (c_f - centroid)`` (for a closed mesh,
-    3 times its signed volume). A mesh with no consistent orientation keeps its faces.
+    The vote is area-weighted: ``sum_f n_f . (c_f - centroid)`` with ``|n_f|`` twice the
+    area and ``c_f`` the face centre (for a closed mesh, 6 times its signed volume). A mesh
+    with no consistent orientation keeps its faces.
     """
     v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # (m, 3), |fn| = 2 area
-    centres = v[f].mean(axis=1) - v.mean(axis=0)                     # (m, 3)
-    if float(np.einsum("ij,ij->", fn, centres)) < 0:
-        return f[:, [0, 2, 1]]
-    return f
+    f = np.asarray(faces, dtype=np.int64)
+    fn = _face_normals(v, f)
+    vote = sum(float(np.einsum("ij,ij->", v[f[:, j]], fn)) for j in range(3)) / 3.0
+    vote -= float(v.mean(axis=0) @ fn.sum(axis=0))
+    normals = _unit_vertex_normals(fn, f, len(v))
+    if vote < 0:
+        return f[:, [0, 2, 1]], -normals
+    return f, normals
 
 
 def _mesh_arrays(mesh):
@@ -125,7 +136,7 @@ class MeshViewer(W.VBox):
         if pick_event not in ("click", "dblclick", "mousemove"):
             raise ValueError(f"pick_event={pick_event!r}: use 'click', 'dblclick' or 'mousemove'")
         vertices, faces, name = _mesh_arrays(mesh)
-        faces = outward_faces(vertices, faces)  # front faces are the outside
+        faces, normals = display_geometry(vertices, faces)  # front faces are the outside
         self.n_vertices = len(vertices)
         self.name = name
         self.cmap = cmap
@@ -138,7 +149,7 @@ class MeshViewer(W.VBox):
         self._vertices = pos
         self.geometry = p3.BufferGeometry(attributes={
             "position": p3.BufferAttribute(pos, normalized=False),
-            "normal": p3.BufferAttribute(vertex_normals(vertices, faces), normalized=False),
+            "normal": p3.BufferAttribute(normals, normalized=False),
             "color": p3.BufferAttribute(np.full((len(pos), 3), 200, np.uint8), normalized=True),
             "index": p3.BufferAttribute(np.ascontiguousarray(faces, dtype=np.uint32).ravel(),
                                         normalized=False),
