@@ -1,0 +1,65 @@
+"""Sphinx configuration of the hwks_lab documentation (build: ``python -m sphinx -W docs docs/_build/html``)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+DOCS = Path(__file__).resolve().parent
+ROOT = DOCS.parent
+sys.path.insert(0, str(ROOT))            # the checkout's hwks_lab, not an installed copy
+sys.path.insert(0, str(DOCS / "_ext"))
+
+import hwks_lab  # noqa: E402
+
+project = "hwks_lab"
+author = "the hwks_lab authors"
+copyright = "the hwks_lab authors, BSD-3-Clause"
+release = version = hwks_lab.__version__
+
+extensions = [
+    "sphinx.ext.autodoc",
+    "numpydoc",
+    "myst_nb",
+    "hwks_mathml",     # equations as MathML: no MathJax download, readable offline
+    "hwks_generate",   # CLI, plugin, API and output pages generated from the code
+]
+
+exclude_patterns = ["_build", "**.ipynb_checkpoints", "Thumbs.db", ".DS_Store"]
+source_suffix = {".rst": "restructuredtext", ".md": "myst-nb", ".ipynb": "myst-nb"}
+root_doc = "index"
+nitpicky = False
+suppress_warnings = ["myst.header"]
+
+# -- API pages: autodoc + numpydoc ------------------------------------------------------
+autodoc_member_order = "bysource"
+autodoc_typehints = "none"          # the numpydoc sections say the types (with shapes)
+autodoc_default_options = {"show-inheritance": True}
+numpydoc_show_class_members = False
+numpydoc_class_members_toctree = False
+numpydoc_xref_param_type = False
+numpydoc_validation_checks: set = set()
+
+# -- notebooks: executed at build time, cached between builds ---------------------------
+nb_execution_mode = os.environ.get("HWKS_DOCS_EXECUTE", "cache")
+nb_execution_cache_path = str(DOCS / "_build" / ".jupyter_cache")
+nb_execution_timeout = 600
+nb_execution_raise_on_error = True
+nb_execution_show_tb = True
+nb_merge_streams = True
+# 3D widgets need a live kernel: the pages show their text summary, not a dead canvas, and
+# load no widget JavaScript from a CDN
+nb_ipywidgets_js: dict = {}
+nb_mime_priority_overrides = [("*", "application/vnd.jupyter.widget-view+json", None),
+                              ("*", "application/vnd.jupyter.widget-state+json", None)]
+myst_enable_extensions = ["dollarmath", "amsmath"]
+myst_heading_anchors = 3
+
+# -- HTML: furo, every asset local (navigation and search work offline) -----------------
+html_theme = "furo"
+html_title = f"hwks_lab {release}"
+html_static_path = ["_static"]
+html_math_renderer = "mathml"
+html_show_sourcelink = False
+html_copy_source = False
