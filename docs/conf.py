@@ -13,6 +13,17 @@ sys.path.insert(0, str(DOCS / "_ext"))
 
 import hwks_lab  # noqa: E402
 
+# The build runs the notebooks and the verbs on the embedded samples: nothing it writes goes
+# into the repository or the user's cache (the caller's HWKS_LAB_CACHE wins when set).
+BUILD = DOCS / "_build"
+os.environ.setdefault("HWKS_LAB_CACHE", str(BUILD / ".hwks_cache"))
+os.environ["HWKS_LAB_SAMPLES"] = str(ROOT / "data_samples")
+os.environ["HWKS_LAB_STUDY_OUT"] = str(BUILD / ".notebook_study")
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")  # this process draws files only; the notebooks' kernels draw inline:
+os.environ["MPLBACKEND"] = "module://matplotlib_inline.backend_inline"
+
 project = "hwks_lab"
 author = "the hwks_lab authors"
 copyright = "the hwks_lab authors, BSD-3-Clause"
@@ -29,7 +40,10 @@ extensions = [
 exclude_patterns = ["_build", "**.ipynb_checkpoints", "Thumbs.db", ".DS_Store"]
 source_suffix = {".rst": "restructuredtext", ".md": "myst-nb", ".ipynb": "myst-nb"}
 root_doc = "index"
-nitpicky = False
+# every reference to an hwks_lab object must resolve (a renamed function breaks the build);
+# references to other libraries' objects are not checked (no intersphinx: no network)
+nitpicky = True
+nitpick_ignore_regex = [(r"py:.*", r"(?!hwks_lab\.).*")]
 suppress_warnings = ["myst.header"]
 
 # -- API pages: autodoc + numpydoc ------------------------------------------------------
@@ -43,7 +57,7 @@ numpydoc_validation_checks: set = set()
 
 # -- notebooks: executed at build time, cached between builds ---------------------------
 nb_execution_mode = os.environ.get("HWKS_DOCS_EXECUTE", "cache")
-nb_execution_cache_path = str(DOCS / "_build" / ".jupyter_cache")
+nb_execution_cache_path = str(BUILD / ".jupyter_cache")
 nb_execution_timeout = 600
 nb_execution_raise_on_error = True
 nb_execution_show_tb = True

@@ -22,6 +22,7 @@ from pathlib import Path
 
 from sphinx.util import logging
 
+import hwks_examples
 from hwks_reference import STAGES, public_modules, stage_of
 
 logger = logging.getLogger(__name__)
@@ -296,6 +297,31 @@ def notebook_pages(root: Path, out: Path) -> None:
     _write(out / "index.md", "\n".join(page))
 
 
+# -- what the verbs write ----------------------------------------------------------------
+def example_outputs(root: Path, docs: Path, gen: Path) -> None:
+    """Fragments of the output contracts from real runs, the study's figures, and a warning
+    for every file, column or key the hand-written contract page does not describe."""
+    results = hwks_examples.run_examples(root, docs / "_build" / ".examples")
+    labels = hwks_examples._labels(root)
+    for key, res in results.items():
+        _write(gen / "outputs" / f"{key}.inc", hwks_examples.fragment(key, res, labels))
+        _write(gen / "outputs" / f"{key}.txt", res["stdout"])
+    figures = gen / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    block = []
+    for png in sorted((results["study"]["out"] / "figures").glob("*.png")):
+        if not (figures / png.name).exists() or \
+                (figures / png.name).read_bytes() != png.read_bytes():
+            shutil.copyfile(png, figures / png.name)
+        block += [f".. figure:: /generated/figures/{png.name}", "   :width: 80%", "",
+                  f"   ``figures/{png.name}``", ""]
+    _write(gen / "outputs" / "study-figures.inc", "\n".join(block) + "\n")
+    contract = (docs / "outputs.rst").read_text()
+    for item in hwks_examples.undocumented(results, contract, labels):
+        logger.warning("outputs.rst does not describe %s", item, location="outputs",
+                       type="hwks", subtype="contract")
+
+
 # -- Sphinx hook -------------------------------------------------------------------------
 def generate(app) -> None:
     docs = Path(app.srcdir)
@@ -305,6 +331,7 @@ def generate(app) -> None:
     plugin_pages(gen / "plugins")
     api_pages(gen / "api")
     notebook_pages(root, gen / "notebooks")
+    example_outputs(root, docs, gen)
     logger.info("hwks_generate: reference pages written to %s", gen)
 
 
@@ -317,7 +344,52 @@ def skip_foreign(app, what, name, obj, skip, options):
     return None
 
 
+def resolve_reexport(app, env, node, contnode):
+    """Resolve a reference to a re-exported name (``hwks_lab.studies.run_study``) to where
+    the object is documented (``hwks_lab.studies.runner.run_study``); a name that does not
+    exist stays unresolved (a warning under ``nitpicky``)."""
+    if node.get("refdomain") != "py" or not node.get("reftarget", "").startswith("hwks_lab."):
+        return None
+    target = node["reftarget"]
+    parts = target.split(".")
+    obj = None
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        try:
+            for attr in parts[i:]:
+                obj = getattr(obj, attr)
+        except AttributeError:
+            return None
+        break
+    if inspect.ismodule(obj):
+        canonical = obj.__name__
+    elif hasattr(obj, "__module__") and hasattr(obj, "__qualname__"):
+        canonical = f"{obj.__module__}.{obj.__qualname__}"
+    else:
+        return None
+    if canonical == target:
+        return None
+    domain = env.get_domain("py")
+    return domain.resolve_xref(env, node["refdoc"], app.builder, node["reftype"], canonical,
+                               node, contnode)
+
+
+def drop_widget_state(app, pagename, templatename, context, doctree):
+    """Leave the executed notebooks' widget state (hundreds of kB of mesh buffers that only a
+    live kernel could use) out of their pages."""
+    files = context.get("script_files")
+    if files:
+        context["script_files"] = [
+            f for f in files if getattr(f, "attributes", {}).get("type")
+            != "application/vnd.jupyter.widget-state+json"]
+
+
 def setup(app):
     app.connect("builder-inited", generate)
+    app.connect("html-page-context", drop_widget_state, priority=900)
+    app.connect("missing-reference", resolve_reexport)
     app.connect("autodoc-skip-member", skip_foreign)
     return {"parallel_read_safe": True, "parallel_write_safe": True, "version": "1"}
