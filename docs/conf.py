@@ -37,7 +37,7 @@ extensions = [
     "hwks_generate",   # CLI, plugin, API and output pages generated from the code
 ]
 
-exclude_patterns = ["_build", "**.ipynb_checkpoints", "Thumbs.db", ".DS_Store"]
+exclude_patterns = ["_build", "README.md", "**.ipynb_checkpoints", "Thumbs.db", ".DS_Store"]
 source_suffix = {".rst": "restructuredtext", ".md": "myst-nb", ".ipynb": "myst-nb"}
 root_doc = "index"
 # every reference to an hwks_lab object must resolve (a renamed function breaks the build);

@@ -120,7 +120,7 @@ def cli_page() -> str:
     parser = build_parser()
     lines = [
         ".. This page is generated from the argparse parsers (docs/_ext/hwks_generate.py).", "",
-        ".. _cli:", "", _title("Command-line reference"),
+        ".. _cli:", "", ".. _cli-hwks-lab:", "", _title("Command-line reference"),
         "Every verb and option of ``hwks-lab``, read from the parsers themselves. Errors are "
         "one line on stderr with a non-zero exit code (2 for bad input, 1 otherwise); "
         "``hwks-lab --debug VERB ...`` shows the traceback. The files each verb writes are "
