@@ -172,3 +172,45 @@ def test_notebook_pages_show_their_outputs(site, inventory):
         assert "widget-state+json" not in page, f"{nb.name}: widget state embedded"
     if os.environ.get("HWKS_DOCS_EXECUTE", "cache") != "off":
         assert pictures >= len(books) - 1, f"only {pictures} pictures on the notebook pages"
+
+
+@pytest.mark.browser
+@pytest.mark.timeout(300)
+def test_navigation_and_search_in_headless_chromium(site, inventory, tmp_path):
+    """Open the built site from disk: the sidebar leads to the plugin pages, and the search box
+    finds a plugin's page by its name; nothing is fetched from the network."""
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+    chromium = os.environ.get("HWKS_LAB_CHROMIUM", "/usr/bin/chromium")
+    if not Path(chromium).is_file():
+        pytest.skip(f"no Chromium at {chromium} (apt install chromium, or set HWKS_LAB_CHROMIUM)")
+    shots = Path(os.environ.get("HWKS_LAB_SCREENSHOTS", tmp_path))
+    _, html = site
+    kind, name = ref.plugin_entries()[-1]
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, headless=True,
+                                    args=["--no-sandbox", "--disable-background-networking"])
+        page = browser.new_page(viewport={"width": 1300, "height": 900})
+        remote = []
+        page.route(re.compile(r"^https?://"), lambda route: (remote.append(route.request.url),
+                                                             route.abort()))
+        page.goto((html / "index.html").as_uri())
+        page.get_by_role("link", name="Plugins", exact=True).first.click()
+        page.wait_for_load_state()
+        assert page.url.endswith("generated/plugins/index.html"), page.url
+        assert page.locator("h1").first.inner_text().startswith("Plugins")
+        page.get_by_role("link", name=name, exact=True).first.click()
+        page.wait_for_load_state()
+        assert page.locator("h1").first.inner_text().startswith(f"{name} ({kind})")
+        page.locator("input[name=q]").first.fill(name)
+        page.locator("input[name=q]").first.press("Enter")
+        results = page.locator("#search-results a", has_text=f"{name} ({kind})")
+        results.first.wait_for(timeout=30000)
+        page.screenshot(path=str(shots / "docs_search.png"))
+        results.first.click()
+        page.wait_for_load_state()
+        assert page.url.split("#")[0].endswith(f"generated/plugins/{kind}-{name}.html"), page.url
+        page.goto((html / "method.html").as_uri())
+        assert page.locator("math").count() > 10, "the equations are not MathML"
+        page.screenshot(path=str(shots / "docs_method.png"))
+        browser.close()
+    assert remote == [], f"the site fetched {remote[:5]}"

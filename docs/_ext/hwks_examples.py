@@ -19,7 +19,6 @@ import csv
 import hashlib
 import io
 import json
-import os
 import re
 import shutil
 import struct
@@ -54,8 +53,11 @@ MARKER = ".complete"
 
 
 def _source_hash(root: Path) -> str:
+    """Hash of what the runs depend on: the hwks_lab sources and the sample cohort."""
     h = hashlib.sha256()
-    for p in sorted((root / "hwks_lab").rglob("*.py")):
+    files = sorted((root / "hwks_lab").rglob("*.py")) + sorted(
+        p for p in (root / "data_samples").rglob("*") if p.is_file())
+    for p in files:
         h.update(p.relative_to(root).as_posix().encode())
         h.update(p.read_bytes())
     return h.hexdigest()[:16]
@@ -82,17 +84,11 @@ def run_examples(root: Path, work: Path) -> dict[str, dict]:
                     for a in template]
             buf = io.StringIO()
             shown_warning = warnings.showwarning  # main() installs its own; put it back
-            quiet = os.environ.get("TQDM_DISABLE")
-            os.environ["TQDM_DISABLE"] = "1"  # no progress bars in the build log
             try:
                 with contextlib.redirect_stdout(buf):
                     rc = main(argv)
             finally:
                 warnings.showwarning = shown_warning
-                if quiet is None:
-                    os.environ.pop("TQDM_DISABLE", None)
-                else:
-                    os.environ["TQDM_DISABLE"] = quiet
             if rc:
                 raise RuntimeError(f"hwks-lab {' '.join(shown)} failed (exit {rc})")
             text = buf.getvalue().replace(str(out / "OUT"), "OUT").replace(str(samples),
