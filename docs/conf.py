@@ -1,4 +1,4 @@
-"""Sphinx configuration of the hwks_lab documentation (build: ``python -m sphinx -W docs docs/_build/html``)."""
+"""Sphinx configuration of the hwks_lab site: ``python -m sphinx -W docs docs/_build/html``."""
 
 from __future__ import annotations
 
@@ -13,12 +13,15 @@ sys.path.insert(0, str(DOCS / "_ext"))
 
 import hwks_lab  # noqa: E402
 
-# The build runs the notebooks and the verbs on the embedded samples: nothing it writes goes
-# into the repository or the user's cache (the caller's HWKS_LAB_CACHE wins when set).
+# The build runs the notebooks and the verbs on the embedded samples; what it writes stays in
+# docs/_build and docs/generated (not committed), never in data_samples/ or the user's cache
+# (the caller's HWKS_LAB_CACHE wins when set).
 BUILD = DOCS / "_build"
 os.environ.setdefault("HWKS_LAB_CACHE", str(BUILD / ".hwks_cache"))
 os.environ["HWKS_LAB_SAMPLES"] = str(ROOT / "data_samples")
 os.environ["HWKS_LAB_STUDY_OUT"] = str(BUILD / ".notebook_study")
+os.environ.pop("HWKS_LAB_REAL_DATA", None)  # the site shows the samples only, on any machine
+
 import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")  # this process draws files only; the notebooks' kernels draw inline:

@@ -79,7 +79,7 @@ def _option_text(action) -> str:
         pass
     elif action.option_strings and default not in (None, argparse.SUPPRESS) \
             and not isinstance(action, (argparse._HelpAction, argparse._VersionAction)):
-        parts.append(f"Default: ``{default!r}``.")
+        parts.append(f"Default: ``{default!r}``.")  # the parser's value, even where help says it
     if action.required and action.option_strings:
         parts.append("Required.")
     if isinstance(action, argparse._AppendAction):
