@@ -18,6 +18,11 @@ def register(sub) -> None:
     p.add_argument("--out", help="MAP.npy: for each vertex of A (file order) its vertex of B "
                                  "(file order), -1 where clean-up removed it; MAP.npz: both "
                                  "directions, the functional maps and the info")
+    p.add_argument("--via", metavar="T", help="compose the map through the template mesh T "
+                                              "(A -> T -> B: one map per mesh to T)")
+    p.add_argument("--refine", type=int, default=None, metavar="STEPS",
+                   help="with --via: ZoomOut steps on the composed map (default: the library's "
+                        "DEFAULT_REFINE, see benchmarks/README.md)")
     p.add_argument("--transfer", metavar="OUT.ply",
                    help="write B coloured by the transferred coordinates of A")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -51,6 +56,43 @@ def transfer_colours(mesh_a, mesh_b, p2p_ba):
     return np.round(255 * rgb[np.asarray(p2p_ba)]).astype(np.uint8)
 
 
+def _check_via(args) -> int:
+    """The ``--via`` / ``--refine`` options, checked before any work: the refine steps."""
+    from pathlib import Path
+
+    if args.refine is not None and not args.via:
+        raise ValueError("--refine refines a map composed through a template: give --via T")
+    if not args.via:
+        return 0
+    if not Path(args.via).is_file():
+        raise FileNotFoundError(f"--via: template mesh {args.via} not found")
+    if args.refine is None:
+        from ..correspondence.template import DEFAULT_REFINE
+
+        return DEFAULT_REFINE
+    if args.refine < 0:
+        raise ValueError(f"--refine must be >= 0 ZoomOut steps, got {args.refine}")
+    return args.refine
+
+
+def _match_via(plugin, mesh_a, mesh_b, spectra, refine, args):
+    """A <-> B composed through the template ``args.via`` (one map per mesh to it)."""
+    from ..correspondence import template as tp
+
+    mesh_t = mesh_from_args(args.via, args)
+    spec_a, spec_b = spectra if spectra else (None, None)
+    spec_t = spectrum_from_args(mesh_t, args) if spectra else None
+    cache = False if args.no_cache else args.cache
+    map_a = tp.map_to_template(mesh_a, spec_a, mesh_t, spec_t, plugin, cache=cache)
+    map_b = tp.map_to_template(mesh_b, spec_b, mesh_t, spec_t, plugin, cache=cache)
+    pm = tp.composed_map(map_a, map_b, mesh_a, spec_a, mesh_b, spec_b, refine=refine)
+    pm.info.update(via=str(args.via), template_vertices=mesh_t.n_vertices,
+                   params=plugin.get_params(),
+                   maps_to_template=[{k: v for k, v in m.info.items() if k != "params"}
+                                     for m in (map_a, map_b)])
+    return pm
+
+
 def cmd_correspond(args) -> int:
     import time
 
@@ -69,17 +111,21 @@ def cmd_correspond(args) -> int:
         return 0
     if not (args.mesh_a and args.mesh_b):
         raise ValueError("correspond needs two meshes, A and B")
+    refine = _check_via(args)
     t0 = time.perf_counter()
     plugin = corr.get(args.method, **parse_params(args.param))
     mesh_a = mesh_from_args(args.mesh_a, args)
     mesh_b = mesh_from_args(args.mesh_b, args)
     spectra = None
-    if plugin.needs_spectra:
+    if plugin.needs_spectra or refine:
         if not args.k:
             args.k = plugin.required_k() if hasattr(plugin, "required_k") else 100
         spectra = (spectrum_from_args(mesh_a, args), spectrum_from_args(mesh_b, args))
-    pm = plugin.match(mesh_a, spectra[0] if spectra else None, mesh_b,
-                      spectra[1] if spectra else None)
+    if args.via:
+        pm = _match_via(plugin, mesh_a, mesh_b, spectra, refine, args)
+    else:
+        pm = plugin.match(mesh_a, spectra[0] if spectra else None, mesh_b,
+                          spectra[1] if spectra else None)
     seconds = time.perf_counter() - t0
     map_ab = file_order_map(mesh_a, mesh_b, pm.p2p_ab)
     map_ba = file_order_map(mesh_b, mesh_a, pm.p2p_ba)
@@ -106,7 +152,7 @@ def cmd_correspond(args) -> int:
         write_ply(args.transfer, mesh_b.vertices, mesh_b.faces,
                   colors=transfer_colours(mesh_a, mesh_b, pm.p2p_ba))
     params = pm.info.get("params", plugin.get_params())
-    out = {"method": plugin.name, "seconds": seconds, "match_seconds": pm.info.get("seconds"),
+    out = {"method": plugin.name + (" via template" if args.via else ""), "seconds": seconds, "match_seconds": pm.info.get("seconds"),
            "params": params, "mesh_a": str(args.mesh_a), "mesh_b": str(args.mesh_b),
            "vertices_a": mesh_a.n_vertices, "vertices_b": mesh_b.n_vertices,
            "k": getattr(args, "k", None) if plugin.needs_spectra else None,
@@ -120,7 +166,7 @@ def cmd_correspond(args) -> int:
     else:
         print(f"{plugin.name}: {mesh_a.name} ({mesh_a.n_vertices} vertices) <-> {mesh_b.name} "
               f"({mesh_b.n_vertices}) in {seconds:.2f} s")
-        for key in ("init", "alignment", "orientation_score", "flip_detected"):
+        for key in ("via", "refine", "init", "alignment", "orientation_score", "flip_detected"):
             if key in pm.info:
                 print(f"  {key}: {pm.info[key]}")
         if args.out:

@@ -123,6 +123,42 @@ def zoomout_refine(fmap_ab: np.ndarray, evecs_a: np.ndarray, evecs_b: np.ndarray
     return fmap
 
 
+def zoomout_steps(p2p_ba: np.ndarray, evecs_a: np.ndarray, evecs_b: np.ndarray,
+                  mass_b: np.ndarray, neighbours_a: np.ndarray, n_steps: int,
+                  max_rounds: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """``n_steps`` ZoomOut steps at a fixed size from a point map on all vertices.
+
+    Each step takes the M-orthonormal functional map of the point map B -> A and returns to a
+    point map by the local search over ``neighbours_a`` (:func:`.fmaps.local_nearest`,
+    starting at the current match). The final steps of :class:`ZoomOut` on subsampled meshes
+    and the refinement of maps composed through a template (:mod:`.template`).
+
+    Parameters
+    ----------
+    p2p_ba : (n_b,) int array, for every vertex of B a vertex of A
+    evecs_a, evecs_b : (n_a, k), (n_b, k) arrays, the bases at the size to refine at
+    mass_b : (n_b,) array, B's lumped mass
+    neighbours_a : (n_a, K) int array, A's nearest vertices in 3D
+    n_steps : int
+        0 returns the functional map of ``p2p_ba`` and ``p2p_ba`` itself.
+
+    Returns
+    -------
+    fmap_ab : (k, k) array, the functional map the last search followed (that of the point
+        map before it; of ``p2p_ba`` itself when ``n_steps`` is 0)
+    p2p_ba : (n_b,) int array
+    """
+    p2p_ba = np.asarray(p2p_ba)
+    fmap_ab = None
+    for _ in range(n_steps):
+        fmap_ab = p2p_to_fmap(p2p_ba, evecs_a, evecs_b, mass_b)
+        p2p_ba = local_nearest(evecs_a @ fmap_ab.T, evecs_b, p2p_ba, neighbours_a,
+                               max_rounds=max_rounds)
+    if fmap_ab is None:
+        fmap_ab = p2p_to_fmap(p2p_ba, evecs_a, evecs_b, mass_b)
+    return fmap_ab, p2p_ba
+
+
 def upsample_map(fmap_ab: np.ndarray, evecs_a: np.ndarray, evecs_b: np.ndarray,
                  points_b: np.ndarray, sub_a: np.ndarray, sub_b: np.ndarray,
                  p2p_sub_ba: np.ndarray, neighbours_a: np.ndarray,
@@ -320,9 +356,8 @@ class ZoomOut(Correspondence):
             nb_b = cKDTree(mesh_b.vertices).query(mesh_b.vertices, k=self.n_neighbours)[1]
             p2p_ba = upsample_map(fmap_ab, phi_a, phi_b, mesh_b.vertices, sub_a, sub_b,
                                   p2p_sub_ba, nb_a)
-            for _ in range(FULL_STEPS):
-                fmap_ab = p2p_to_fmap(p2p_ba, phi_a, phi_b, spectrum_b.mass)
-                p2p_ba = local_nearest(phi_a @ fmap_ab.T, phi_b, p2p_ba, nb_a, max_rounds=64)
+            fmap_ab, p2p_ba = zoomout_steps(p2p_ba, phi_a, phi_b, spectrum_b.mass, nb_a,
+                                            FULL_STEPS)
             fmap_ba = fmap_ab.T.copy()
             p2p_sub_ab = fmap_to_p2p(fmap_ba, phi_b[sub_b], phi_a[sub_a], n_jobs=self.n_jobs)
             p2p_ab = upsample_map(fmap_ba, phi_b, phi_a, mesh_a.vertices, sub_b, sub_a,

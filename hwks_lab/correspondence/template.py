@@ -1,0 +1,374 @@
+"""Cohort correspondence through a template: one map per subject, pair maps by composition.
+
+A study of N subjects needs N(N-1)/2 pairwise maps; dense phenotyping pipelines instead map
+every subject once to one template T and compare subjects through it (N maps, consistent by
+construction). The pieces, each usable alone on meshes and spectra:
+
+1. :func:`choose_template` picks a representative subject, the medoid of the shape-DNA
+   distance (Reuter et al. 2006: the first eigenvalues, made scale-free by the area); it
+   reads only eigenvalues, so it needs no map and does not change when a subject is moved
+   rigidly or its vertices renumbered. A user may give a mesh instead
+   (:func:`build_template` with a path), or ask for ``"mean"``: the cohort's mean shape in
+   the chosen subject's topology after a first round of maps, then one more round.
+2. :func:`map_to_template`: the subject <-> template maps, both directions, by a registered
+   correspondence (ZoomOut by default, with its rigid pre-alignment and flip check; cached on
+   disk like any pair map). One independent task per subject.
+3. :func:`compose`: the pair map A -> T -> B (``p2p_ab = p2p_tb[p2p_at]``), two index
+   look-ups; :func:`refine_composed` optionally runs a few ZoomOut steps at full size from
+   that start (:func:`.zoomout.zoomout_steps`).
+4. :func:`pull_back` and :func:`aligned_positions`: a subject's descriptor field and its
+   rigidly aligned vertex positions on the template's vertices (rows of a cohort table).
+
+Map directions are in the names: ``p2p_st[i]`` is the template vertex matched to subject
+vertex ``i``; ``p2p_ts[j]`` the subject vertex matched to template vertex ``j``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import HwksError
+from .base import PointMap
+
+#: Eigenvalues in the shape-DNA of :func:`shape_dna` (the first non-zero ones). 30 is in the
+#: range Reuter et al. use to tell shapes apart; more reach the fine detail that differs
+#: between tessellations of one shape.
+DNA_EIGENVALUES = 30
+#: ZoomOut steps run on a composed map by default (:func:`refine_composed`); decided by
+#: ``benchmarks/bench_template.py`` (see benchmarks/README.md, "Maps through a template").
+DEFAULT_REFINE = 3
+#: Template choices besides a mesh or a path.
+TEMPLATE_CHOICES = ("auto", "mean")
+
+
+@dataclass
+class TemplateMap:
+    """Maps between one subject S and the template T, both directions (mesh vertex order)."""
+
+    p2p_st: np.ndarray          # (n_s,) int64: for every vertex of S, a vertex of T
+    p2p_ts: np.ndarray          # (n_t,) int64: for every vertex of T, a vertex of S
+    info: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_point_map(cls, pm: PointMap) -> "TemplateMap":
+        """From a :class:`PointMap` computed with the subject as A and the template as B."""
+        return cls(np.asarray(pm.p2p_ab, dtype=np.int64), np.asarray(pm.p2p_ba, dtype=np.int64),
+                   dict(pm.info))
+
+
+@dataclass
+class TemplateChoice:
+    """Which subject :func:`choose_template` took, and why."""
+
+    index: int                  # position of the template in the meshes given
+    name: str
+    criterion: str
+    distances: np.ndarray       # (N, N) the distances the medoid was taken over
+    scores: np.ndarray          # (N,) sum of each subject's distances (the medoid's is least)
+
+
+# ---------------------------------------------------------------------------------------
+# choosing a template
+# ---------------------------------------------------------------------------------------
+def shape_dna(spectrum, area: float, n: int = DNA_EIGENVALUES) -> np.ndarray:
+    """(n,) ``log(lambda_i * area)`` for the first ``n`` non-zero eigenvalues.
+
+    Multiplying by the area removes the scale (eigenvalues go as 1 / length^2); the log
+    weighs relative differences alike across the spectrum.
+    """
+    lam = np.asarray(spectrum.eigenvalues, dtype=np.float64)[spectrum.n_zero:]
+    if len(lam) < n:
+        raise HwksError(f"the shape-DNA needs {n} non-zero eigenvalues, the spectrum has "
+                        f"{len(lam)}: compute more eigenpairs or lower n_eigenvalues")
+    return np.log(np.maximum(lam[:n], 1e-300) * float(area))
+
+
+def medoid(distances: np.ndarray) -> tuple[int, np.ndarray]:
+    """Index of the row with the least sum of distances (the first on ties), and the sums."""
+    d = np.asarray(distances, dtype=np.float64)
+    if d.ndim != 2 or d.shape[0] != d.shape[1] or len(d) == 0:
+        raise HwksError(f"medoid needs a square, non-empty distance matrix, got {d.shape}")
+    scores = d.sum(axis=1)
+    return int(np.argmin(scores)), scores
+
+
+def choose_template(meshes, spectra, n_eigenvalues: int = DNA_EIGENVALUES) -> TemplateChoice:
+    """The cohort's shape-DNA medoid (criterion ``auto``).
+
+    Parameters
+    ----------
+    meshes : sequence of Mesh (for the areas and names)
+    spectra : sequence of Spectrum, one per mesh, each with ``n_eigenvalues`` non-zero
+        eigenvalues (a study's spectra have 300)
+    n_eigenvalues : int
+        Length of each shape-DNA (:data:`DNA_EIGENVALUES`).
+
+    Returns
+    -------
+    TemplateChoice
+        The subject whose shape-DNA is nearest, in sum of Euclidean distances, to all others.
+        Only eigenvalues and areas enter, so the choice does not change when a subject is
+        moved rigidly or its vertices renumbered; O(N^2 n) arithmetic on N x n numbers.
+    """
+    meshes, spectra = list(meshes), list(spectra)
+    if not meshes:
+        raise HwksError("choose_template: no meshes given")
+    if len(meshes) != len(spectra):
+        raise HwksError(f"choose_template: {len(meshes)} meshes but {len(spectra)} spectra")
+    dna = np.stack([shape_dna(s, m.area, n_eigenvalues) for m, s in zip(meshes, spectra)])
+    dist = np.linalg.norm(dna[:, None, :] - dna[None, :, :], axis=2)      # (N, N)
+    index, scores = medoid(dist)
+    return TemplateChoice(index, meshes[index].name,
+                          f"shape-DNA medoid ({n_eigenvalues} eigenvalues x area, log)",
+                          dist, scores)
+
+
+# ---------------------------------------------------------------------------------------
+# one map per subject, composition, refinement
+# ---------------------------------------------------------------------------------------
+def map_to_template(mesh, spectrum, template, template_spectrum, correspondence="zoomout",
+                    cache="default", **params) -> TemplateMap:
+    """Subject <-> template maps, both directions (one independent task per subject).
+
+    Parameters
+    ----------
+    mesh, spectrum : the subject and its spectrum
+    template, template_spectrum : the template and its spectrum
+    correspondence : str or Correspondence
+        Any registered method (default ZoomOut: rigid pre-alignment, flip check).
+    cache : where pair maps are cached (:func:`hwks_lab.measure.point_map`)
+    **params : parameters of the method
+
+    Returns
+    -------
+    TemplateMap
+    """
+    from ..measure import point_map
+
+    pm = point_map(mesh, spectrum, template, template_spectrum, correspondence, cache=cache,
+                   **params)
+    tm = TemplateMap.from_point_map(pm)
+    tm.info.update(subject=mesh.name, template=template.name)
+    return tm
+
+
+def compose(map_a: TemplateMap, map_b: TemplateMap) -> PointMap:
+    """Pair maps through the template: ``p2p_ab = p2p_tb[p2p_at]`` and the reverse.
+
+    O(n_a + n_b) index look-ups; ``map_a`` and ``map_b`` must share one template.
+    """
+    n_t = len(map_a.p2p_ts)
+    if len(map_b.p2p_ts) != n_t:
+        raise HwksError(f"compose: the maps go to different templates ({n_t} and "
+                        f"{len(map_b.p2p_ts)} template vertices)")
+    p2p_ab = map_b.p2p_ts[map_a.p2p_st]                 # (n_a,) A -> T -> B
+    p2p_ba = map_a.p2p_ts[map_b.p2p_st]                 # (n_b,) B -> T -> A
+    info = {"method": "template", "refine": 0,
+            "template": map_a.info.get("template"),
+            "subjects": [map_a.info.get("subject"), map_b.info.get("subject")]}
+    return PointMap(p2p_ab, p2p_ba, info=info)
+
+
+def _neighbours(mesh, n_neighbours: int) -> np.ndarray:
+    from scipy.spatial import cKDTree
+
+    return cKDTree(mesh.vertices).query(mesh.vertices, k=min(n_neighbours, mesh.n_vertices))[1]
+
+
+def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
+                    steps: int = DEFAULT_REFINE, k: int | None = None,
+                    n_neighbours: int = 16) -> PointMap:
+    """``steps`` ZoomOut steps at size ``k`` from a composed map, each direction on its own.
+
+    Parameters
+    ----------
+    pm : PointMap from :func:`compose` (A -> B and B -> A)
+    mesh_a, spectrum_a, mesh_b, spectrum_b : the pair
+    steps : int
+        0 returns ``pm`` unchanged.
+    k : int or None
+        Basis size (None: the ZoomOut default :data:`.zoomout.K_FINAL`, capped by the spectra).
+    n_neighbours : int
+        Neighbourhood of the local search (as ZoomOut's).
+
+    Returns
+    -------
+    PointMap with both point maps refined and the functional maps they followed.
+    """
+    from .zoomout import K_FINAL, zoomout_steps
+
+    if steps < 0:
+        raise HwksError(f"refine must be >= 0 ZoomOut steps, got {steps}")
+    if steps == 0:
+        return pm
+    t0 = time.perf_counter()
+    k = min(K_FINAL if k is None else int(k), spectrum_a.k, spectrum_b.k)
+    phi_a = spectrum_a.eigenvectors[:, :k]
+    phi_b = spectrum_b.eigenvectors[:, :k]
+    fmap_ab, p2p_ba = zoomout_steps(pm.p2p_ba, phi_a, phi_b, spectrum_b.mass,
+                                    _neighbours(mesh_a, n_neighbours), steps)
+    fmap_ba, p2p_ab = zoomout_steps(pm.p2p_ab, phi_b, phi_a, spectrum_a.mass,
+                                    _neighbours(mesh_b, n_neighbours), steps)
+    info = {**pm.info, "refine": int(steps), "refine_k": int(k),
+            "refine_seconds": time.perf_counter() - t0}
+    return PointMap(p2p_ab, p2p_ba, fmap_ab, fmap_ba, info)
+
+
+def composed_map(map_a: TemplateMap, map_b: TemplateMap, mesh_a=None, spectrum_a=None,
+                 mesh_b=None, spectrum_b=None, refine: int = DEFAULT_REFINE) -> PointMap:
+    """The pair map A <-> B through the template, refined by ``refine`` ZoomOut steps.
+
+    The meshes and spectra are needed only when ``refine > 0``. ``info`` holds the
+    orientation score of the result (:func:`.evaluation.orientation_score`).
+    """
+    pm = compose(map_a, map_b)
+    if refine:
+        if any(x is None for x in (mesh_a, spectrum_a, mesh_b, spectrum_b)):
+            raise HwksError("composed_map: refine > 0 needs both meshes and both spectra")
+        pm = refine_composed(pm, mesh_a, spectrum_a, mesh_b, spectrum_b, refine)
+    if mesh_a is not None and mesh_b is not None:
+        from .evaluation import orientation_score
+
+        pm.info["orientation_score"] = orientation_score(mesh_a, mesh_b, pm.p2p_ab)
+    return pm
+
+
+# ---------------------------------------------------------------------------------------
+# subjects on the template's vertices
+# ---------------------------------------------------------------------------------------
+def pull_back(values: np.ndarray, tmap: TemplateMap) -> np.ndarray:
+    """A subject's per-vertex field on the template vertices: ``values[p2p_ts]``.
+
+    ``values`` is (n_s,) or (n_s, d); the result (n_t,) or (n_t, d).
+    """
+    values = np.asarray(values)
+    n_s = int(tmap.p2p_st.shape[0])
+    if values.shape[:1] != (n_s,):
+        raise HwksError(f"pull_back: the field has {values.shape[0] if values.ndim else 0} rows, "
+                        f"the subject {tmap.info.get('subject', '')!s} has {n_s} vertices")
+    return values[tmap.p2p_ts]
+
+
+def aligned_positions(mesh, template, tmap: TemplateMap) -> np.ndarray:
+    """(n_t, 3) the subject's matched vertices, rigidly aligned onto the template.
+
+    Row ``j`` is the subject vertex ``p2p_ts[j]`` after the rotation and translation that
+    best fit all matched points onto the template's (Kabsch, least squares; no scaling, so
+    size stays in the positions, as in a Procrustes form space).
+    """
+    from .nearest import _kabsch
+
+    points = mesh.vertices[tmap.p2p_ts]                             # (n_t, 3)
+    tf = _kabsch(points, template.vertices)
+    return points @ tf[:3, :3].T + tf[:3, 3]
+
+
+# ---------------------------------------------------------------------------------------
+# the whole cohort (a study calls the per-subject pieces itself, as separate tasks)
+# ---------------------------------------------------------------------------------------
+@dataclass
+class CohortTemplate:
+    """A cohort's template and every subject's map to it (in the order of the meshes given)."""
+
+    template: object            # Mesh
+    spectrum: object            # the template's Spectrum
+    maps: list                  # TemplateMap per subject
+    choice: TemplateChoice | None = None
+    info: dict = field(default_factory=dict)
+
+
+def identity_template_map(mesh) -> TemplateMap:
+    """The map of the subject that is itself the template."""
+    idx = np.arange(mesh.n_vertices, dtype=np.int64)
+    return TemplateMap(idx, idx.copy(), {"method": "identity", "subject": mesh.name,
+                                         "template": mesh.name, "seconds": 0.0})
+
+
+def mean_shape(template, meshes, maps, name: str | None = None):
+    """The mean of the subjects' :func:`aligned_positions`, with the template's faces."""
+    from ..mesh import Mesh
+
+    total = np.zeros_like(template.vertices)
+    for mesh, tmap in zip(meshes, maps):
+        total += aligned_positions(mesh, template, tmap)
+    return Mesh(total / len(maps), template.faces, name=name or f"mean-on-{template.name}")
+
+
+def _map_all(meshes, spectra, template, template_spectrum, skip, correspondence, cache,
+             progress, params):
+    from tqdm.auto import tqdm
+
+    maps = []
+    for i, (mesh, spec) in enumerate(tqdm(list(zip(meshes, spectra)), desc="maps to template",
+                                          unit="subject", disable=not progress)):
+        if i == skip:
+            maps.append(identity_template_map(mesh))
+        else:
+            maps.append(map_to_template(mesh, spec, template, template_spectrum, correspondence,
+                                        cache, **params))
+    return maps
+
+
+def build_template(meshes, spectra, template="auto", *, correspondence="zoomout",
+                   cache="default", n_eigenvalues: int = DNA_EIGENVALUES, progress: bool = True,
+                   **params) -> CohortTemplate:
+    """Choose (or read) a template and map every subject to it.
+
+    Parameters
+    ----------
+    meshes, spectra : sequences, one Spectrum per Mesh (one modality)
+    template : "auto", "mean", a path or a Mesh
+        ``"auto"``: :func:`choose_template` (the subject's own map is the identity);
+        ``"mean"``: the auto template's topology carrying the mean of every subject's
+        :func:`aligned_positions` after a first round of maps, then a second round onto it;
+        a path or Mesh: that mesh (spectrum computed with the subjects' ``k``).
+    correspondence, cache, **params : as :func:`map_to_template`
+    progress : bool
+        A progress bar over subjects.
+
+    Returns
+    -------
+    CohortTemplate
+    """
+    from ..mesh import Mesh
+
+    meshes, spectra = list(meshes), list(spectra)
+    if len(meshes) != len(spectra) or not meshes:
+        raise HwksError(f"build_template: {len(meshes)} meshes and {len(spectra)} spectra; "
+                        "give one spectrum per mesh, at least one")
+    if not isinstance(template, Mesh) and not (isinstance(template, str)
+                                               and template in TEMPLATE_CHOICES):
+        from pathlib import Path
+
+        if not isinstance(template, (str, Path)) or not Path(template).is_file():
+            raise HwksError(f"template must be one of {TEMPLATE_CHOICES}, a mesh or the path "
+                            f"of a mesh file; {template!r} is none of these")
+    t0 = time.perf_counter()
+    choice = None
+    k = min(s.k for s in spectra)
+    if isinstance(template, str) and template in TEMPLATE_CHOICES:
+        choice = choose_template(meshes, spectra, n_eigenvalues)
+        mesh_t, spec_t, skip = meshes[choice.index], spectra[choice.index], choice.index
+    else:
+        from ..measure import as_mesh
+        from ..spectral import compute_spectrum
+
+        mesh_t = as_mesh(template)
+        spec_t, skip = compute_spectrum(mesh_t, k, cache=cache), None
+    maps = _map_all(meshes, spectra, mesh_t, spec_t, skip, correspondence, cache, progress,
+                    params)
+    info = {"template": mesh_t.name, "kind": template if isinstance(template, str)
+            and template in TEMPLATE_CHOICES else "given", "rounds": 1}
+    if isinstance(template, str) and template == "mean":
+        from ..spectral import compute_spectrum
+
+        mesh_t = mean_shape(mesh_t, meshes, maps)
+        spec_t = compute_spectrum(mesh_t, k, cache=cache)
+        maps = _map_all(meshes, spectra, mesh_t, spec_t, None, correspondence, cache, progress,
+                        params)
+        info.update(template=mesh_t.name, rounds=2)
+    info["seconds"] = time.perf_counter() - t0
+    return CohortTemplate(mesh_t, spec_t, maps, choice, info)
