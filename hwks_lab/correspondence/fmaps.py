@@ -117,6 +117,12 @@ def nearest(points: np.ndarray, queries: np.ndarray, n_jobs: int = 1):
     return dist, idx
 
 
+def neighbour_graph(points: np.ndarray, n_neighbours: int = 16) -> np.ndarray:
+    """(n, K) for each point its ``n_neighbours`` nearest points in 3D (itself first), the
+    graph :func:`local_nearest` descends over."""
+    return cKDTree(points).query(points, k=min(int(n_neighbours), len(points)))[1]
+
+
 def local_nearest(points: np.ndarray, queries: np.ndarray, start: np.ndarray,
                   neighbours: np.ndarray, max_rounds: int = 8, block: int = 2048) -> np.ndarray:
     """Nearest row of ``points`` to each query by descent over a neighbour graph.
@@ -156,7 +162,6 @@ def local_nearest(points: np.ndarray, queries: np.ndarray, start: np.ndarray,
                 break
             active = active[moved]
             cur[active] = best[moved]
-    return out
     return out
 
 

@@ -118,11 +118,23 @@ def choose_template(meshes, spectra, n_eigenvalues: int = DNA_EIGENVALUES) -> Te
         raise HwksError("choose_template: no meshes given")
     if len(meshes) != len(spectra):
         raise HwksError(f"choose_template: {len(meshes)} meshes but {len(spectra)} spectra")
-    dna = np.stack([shape_dna(s, m.area, n_eigenvalues) for m, s in zip(meshes, spectra)])
+    dna = [shape_dna(s, m.area, n_eigenvalues) for m, s in zip(meshes, spectra)]
+    return choose_from_dna(dna, [m.name for m in meshes])
+
+
+def choose_from_dna(dna, names) -> TemplateChoice:
+    """:func:`choose_template` from the subjects' :func:`shape_dna` vectors alone.
+
+    For distributed studies: each subject's task returns its shape-DNA (a few numbers), and
+    the choice needs no spectrum in memory.
+    """
+    dna = np.stack([np.asarray(d, dtype=np.float64) for d in dna])          # (N, n)
+    if len(names) != len(dna):
+        raise HwksError(f"choose_from_dna: {len(dna)} shape-DNAs but {len(names)} names")
     dist = np.linalg.norm(dna[:, None, :] - dna[None, :, :], axis=2)      # (N, N)
     index, scores = medoid(dist)
-    return TemplateChoice(index, meshes[index].name,
-                          f"shape-DNA medoid ({n_eigenvalues} eigenvalues x area, log)",
+    return TemplateChoice(index, str(names[index]),
+                          f"shape-DNA medoid ({dna.shape[1]} eigenvalues x area, log)",
                           dist, scores)
 
 
@@ -172,15 +184,11 @@ def compose(map_a: TemplateMap, map_b: TemplateMap) -> PointMap:
     return PointMap(p2p_ab, p2p_ba, info=info)
 
 
-def _neighbours(mesh, n_neighbours: int) -> np.ndarray:
-    from scipy.spatial import cKDTree
-
-    return cKDTree(mesh.vertices).query(mesh.vertices, k=min(n_neighbours, mesh.n_vertices))[1]
 
 
 def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
                     steps: int = DEFAULT_REFINE, k: int | None = None,
-                    n_neighbours: int = 16) -> PointMap:
+                    n_neighbours: int = 16, neighbours=None) -> PointMap:
     """``steps`` ZoomOut steps at size ``k`` from a composed map, each direction on its own.
 
     Parameters
@@ -193,11 +201,15 @@ def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
         Basis size (None: the ZoomOut default :data:`.zoomout.K_FINAL`, capped by the spectra).
     n_neighbours : int
         Neighbourhood of the local search (as ZoomOut's).
+    neighbours : ((n_a, K), (n_b, K)) int arrays, optional
+        Each mesh's nearest vertices in 3D (:func:`.fmaps.neighbour_graph` of its vertices),
+        for a caller that reuses them over many pairs; None: computed here.
 
     Returns
     -------
     PointMap with both point maps refined and the functional maps they followed.
     """
+    from .fmaps import neighbour_graph
     from .zoomout import K_FINAL, zoomout_steps
 
     if steps < 0:
@@ -208,27 +220,32 @@ def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
     k = min(K_FINAL if k is None else int(k), spectrum_a.k, spectrum_b.k)
     phi_a = spectrum_a.eigenvectors[:, :k]
     phi_b = spectrum_b.eigenvectors[:, :k]
-    fmap_ab, p2p_ba = zoomout_steps(pm.p2p_ba, phi_a, phi_b, spectrum_b.mass,
-                                    _neighbours(mesh_a, n_neighbours), steps)
-    fmap_ba, p2p_ab = zoomout_steps(pm.p2p_ab, phi_b, phi_a, spectrum_a.mass,
-                                    _neighbours(mesh_b, n_neighbours), steps)
+    if neighbours is None:
+        neighbours = (neighbour_graph(mesh_a.vertices, n_neighbours),
+                      neighbour_graph(mesh_b.vertices, n_neighbours))
+    nb_a, nb_b = neighbours
+    fmap_ab, p2p_ba = zoomout_steps(pm.p2p_ba, phi_a, phi_b, spectrum_b.mass, nb_a, steps)
+    fmap_ba, p2p_ab = zoomout_steps(pm.p2p_ab, phi_b, phi_a, spectrum_a.mass, nb_b, steps)
     info = {**pm.info, "refine": int(steps), "refine_k": int(k),
             "refine_seconds": time.perf_counter() - t0}
     return PointMap(p2p_ab, p2p_ba, fmap_ab, fmap_ba, info)
 
 
 def composed_map(map_a: TemplateMap, map_b: TemplateMap, mesh_a=None, spectrum_a=None,
-                 mesh_b=None, spectrum_b=None, refine: int = DEFAULT_REFINE) -> PointMap:
+                 mesh_b=None, spectrum_b=None, refine: int = DEFAULT_REFINE,
+                 neighbours=None) -> PointMap:
     """The pair map A <-> B through the template, refined by ``refine`` ZoomOut steps.
 
-    The meshes and spectra are needed only when ``refine > 0``. ``info`` holds the
-    orientation score of the result (:func:`.evaluation.orientation_score`).
+    The meshes and spectra are needed only when ``refine > 0`` (``neighbours``: see
+    :func:`refine_composed`). With the meshes, ``info`` holds the orientation score of the
+    result (:func:`.evaluation.orientation_score`).
     """
     pm = compose(map_a, map_b)
     if refine:
         if any(x is None for x in (mesh_a, spectrum_a, mesh_b, spectrum_b)):
             raise HwksError("composed_map: refine > 0 needs both meshes and both spectra")
-        pm = refine_composed(pm, mesh_a, spectrum_a, mesh_b, spectrum_b, refine)
+        pm = refine_composed(pm, mesh_a, spectrum_a, mesh_b, spectrum_b, refine,
+                             neighbours=neighbours)
     if mesh_a is not None and mesh_b is not None:
         from .evaluation import orientation_score
 

@@ -35,7 +35,7 @@ import numpy as np
 
 from .base import Correspondence, PointMap
 from .fmaps import (TREE_MAX_DIM, fit_descriptors, fmap_to_p2p, local_nearest, nearest,
-                    p2p_to_fmap)
+                    neighbour_graph, p2p_to_fmap)
 
 #: Default final size. ZoomOut's experiments end near 100 (SPEC section 4); on the face
 #: meshes the error stops falling between 80 and 100 (benchmarks/README.md) while the cost
@@ -330,10 +330,7 @@ class ZoomOut(Correspondence):
             info["n_samples"] = int(n_samples)
         neighbours_a = None
         if self.search == "local":
-            from scipy.spatial import cKDTree
-
-            points_a = mesh_a.vertices[sub_a]
-            neighbours_a = cKDTree(points_a).query(points_a, k=self.n_neighbours)[1]
+            neighbours_a = neighbour_graph(mesh_a.vertices[sub_a], self.n_neighbours)
         fmap_ab, p2p_sub_ba = zoomout_refine(fmap0, phi_a[sub_a], phi_b[sub_b], mass_b,
                                              self.k_final, self.step, self.n_jobs,
                                              neighbours_a, return_p2p=True)
@@ -350,10 +347,8 @@ class ZoomOut(Correspondence):
             # samples' least-squares map is rougher: ICT smile, 4000 of 11248 samples, A -> B
             # 0.0043 with no such step, 0.0038 with one, 0.0036 with three, 0.0034 with
             # every vertex)
-            from scipy.spatial import cKDTree
-
-            nb_a = cKDTree(mesh_a.vertices).query(mesh_a.vertices, k=self.n_neighbours)[1]
-            nb_b = cKDTree(mesh_b.vertices).query(mesh_b.vertices, k=self.n_neighbours)[1]
+            nb_a = neighbour_graph(mesh_a.vertices, self.n_neighbours)
+            nb_b = neighbour_graph(mesh_b.vertices, self.n_neighbours)
             p2p_ba = upsample_map(fmap_ab, phi_a, phi_b, mesh_b.vertices, sub_a, sub_b,
                                   p2p_sub_ba, nb_a)
             fmap_ab, p2p_ba = zoomout_steps(p2p_ba, phi_a, phi_b, spectrum_b.mass, nb_a,
