@@ -37,8 +37,10 @@ from .base import PointMap
 #: range Reuter et al. use to tell shapes apart; more reach the fine detail that differs
 #: between tessellations of one shape.
 DNA_EIGENVALUES = 30
-#: ZoomOut steps run on a composed map by default (:func:`refine_composed`); decided by
-#: ``benchmarks/bench_template.py`` (see benchmarks/README.md, "Maps through a template").
+#: ZoomOut steps run on a composed map by default (:func:`refine_composed`). Measured by
+#: ``benchmarks/bench_template.py`` on 10 face pairs with ground truth, the worst ratio of
+#: composed to direct ZoomOut error was 1.61 with no step (two expressions of one ICT
+#: identity, where the direct map is best), 1.13 with one, 1.09 with three.
 DEFAULT_REFINE = 3
 #: Template choices besides a mesh or a path.
 TEMPLATE_CHOICES = ("auto", "mean")
@@ -157,6 +159,10 @@ def map_to_template(mesh, spectrum, template, template_spectrum, correspondence=
     Returns
     -------
     TemplateMap
+        ``info`` is the method's: for ZoomOut ``orientation_score`` and ``flip_detected``. A
+        flip of the aligned start is reported, not replaced (ZoomOut falls back only from
+        descriptor and nearest-point starts); it would spoil every pair of this subject, so
+        a study should check it.
     """
     from ..measure import point_map
 
