@@ -164,7 +164,7 @@ def cmd_correspond(args) -> int:
     if args.json:
         print_json(out)
     else:
-        print(f"{plugin.name}: {mesh_a.name} ({mesh_a.n_vertices} vertices) <-> {mesh_b.name} "
+        print(f"{out['method']}: {mesh_a.name} ({mesh_a.n_vertices} vertices) <-> {mesh_b.name} "
               f"({mesh_b.n_vertices}) in {seconds:.2f} s")
         for key in ("via", "refine", "init", "alignment", "orientation_score", "flip_detected"):
             if key in pm.info:
