@@ -28,7 +28,6 @@ import numpy as np
 
 from .errors import HwksError
 
-DEFAULT_K = 300
 
 
 # ---------------------------------------------------------------------------------------
@@ -118,17 +117,13 @@ def _check_map(p2p, n_from, n_to, names):
 
 
 # ---------------------------------------------------------------------------------------
-# mesh-level pipeline pieces (shared with morphs and studies)
+# the pair path: one assembly used by similarity(), studies, sweeps and morph curves
 # ---------------------------------------------------------------------------------------
-def as_mesh(obj, **load_kwargs):
-    """A Mesh from a Mesh or a path."""
-    from .mesh import Mesh, load_mesh
+def as_mesh(obj, mesh_options=None, **load_kwargs):
+    """A Mesh from a Mesh or a path (read with ``mesh_options`` or ``load_kwargs``)."""
+    from .mesh.options import MeshOptions
 
-    if isinstance(obj, Mesh):
-        return obj
-    if isinstance(obj, (str, Path)):
-        return load_mesh(obj, **load_kwargs)
-    raise TypeError(f"expected a Mesh or a path, got {type(obj).__name__}")
+    return (mesh_options or MeshOptions(**load_kwargs)).load(obj)
 
 
 def same_topology(a, b) -> bool:
@@ -137,32 +132,26 @@ def same_topology(a, b) -> bool:
 
 def identity_map(a, b):
     """The identity correspondence of two meshes that share a topology."""
-    from .correspondence.base import PointMap
+    from .correspondence.identity import Identity
 
-    if a.n_vertices != b.n_vertices:
-        raise HwksError(f"identity correspondence needs equal vertex counts: {a.name} has "
-                        f"{a.n_vertices}, {b.name} has {b.n_vertices}")
-    idx = np.arange(a.n_vertices)
-    return PointMap(idx, idx.copy(), info={"method": "identity", "seconds": 0.0, "params": {}})
+    return Identity().match(a, None, b, None)
 
 
 def point_map(mesh_a, spec_a, mesh_b, spec_b, correspondence="zoomout", cache="default",
               **params):
     """Two-way map between two meshes by a registered correspondence (cached on disk).
 
-    ``correspondence`` may be a plugin, a registered name or ``"identity"`` (meshes that
+    ``correspondence`` may be a plugin or a registered name (``"identity"`` for meshes that
     share a topology). The cache key is both meshes' content hashes, the plugin's repr and
     the spectra sizes; it lives in the ``pointmaps`` namespace of :mod:`hwks_lab.cache`.
+    Plugins with ``cached = False`` (identity) are not stored.
     """
+    from . import correspondence as corr
     from .cache import make_key, resolve
     from .correspondence.base import PointMap
 
-    if isinstance(correspondence, str) and correspondence == "identity":
-        return identity_map(mesh_a, mesh_b)
-    from . import correspondence as corr
-
     plugin = corr.get(correspondence, **params)
-    store = resolve(cache)
+    store = resolve(cache) if getattr(plugin, "cached", True) else None
     key = make_key("pointmap", mesh_a.content_hash(), mesh_b.content_hash(), repr(plugin),
                    None if spec_a is None else spec_a.k, None if spec_b is None else spec_b.k)
     if store is not None:
@@ -185,6 +174,96 @@ def point_map(mesh_a, spec_a, mesh_b, spec_b, correspondence="zoomout", cache="d
         store.put("pointmaps", key, arrays, pm.info)
     pm.info["from_cache"] = False
     return pm
+
+
+@dataclass
+class PairSide:
+    """One mesh of a pair: the mesh, its spectrum and its descriptor fields by name.
+
+    Anything with these three attributes works (the study engine's ``MeshData`` does).
+    """
+
+    mesh: object
+    spectrum: object
+    fields: dict = field(default_factory=dict)
+
+
+@dataclass
+class PairComparison:
+    """What :func:`compare_pair` returns, oriented from ``p`` to ``q``.
+
+    ``distances[name] = (d, d_pq, d_qp)`` per descriptor field; ``point_map`` goes p -> q.
+    """
+
+    distances: dict
+    point_map: object
+
+
+def canonical(p, q) -> tuple:
+    """``(a, b, swapped)``: the two sides in the order of their meshes' content hashes.
+
+    The one place the canonical order of a pair is decided: every pair is mapped and
+    compared in this order, so that ``similarity(P, Q) == similarity(Q, P)`` exactly and a
+    study's pair does not depend on the order of the manifest's rows.
+    """
+    swapped = p.mesh.content_hash() > q.mesh.content_hash()
+    return (q, p, True) if swapped else (p, q, False)
+
+
+def canonical_map(a, b, correspondence, cache="default"):
+    """The two-way map of a pair already in canonical order (``a`` first)."""
+    return point_map(a.mesh, a.spectrum, b.mesh, b.spectrum, correspondence, cache=cache)
+
+
+def compare_pair(p, q, correspondence="zoomout", *, cache="default", weighted: bool = False,
+                 pair_map=None, names=None) -> PairComparison:
+    """The pair comparison of SPEC sections 4-5 for every descriptor field of two sides.
+
+    The one assembly of "two-way map -> field distances" that ``similarity``, the study
+    engine, parameter sweeps and morph curves call.
+
+    Parameters
+    ----------
+    p, q : PairSide (or anything with ``mesh``, ``spectrum``, ``fields``)
+    correspondence : str or Correspondence
+        Used when ``pair_map`` is None: the map is computed (or read from the cache) with
+        the pair in :func:`canonical` order.
+    weighted : bool
+        Area-weighted z-scores.
+    pair_map : PointMap, optional
+        A map already planned (from ``p`` to ``q``), e.g. by a study's map planner.
+    names : list of str, optional
+        The fields to compare (default: every field of ``p``).
+
+    Returns
+    -------
+    PairComparison
+        ``distances[name] = (d, d_pq, d_qp)``; ``d`` does not depend on the order of p, q.
+    """
+    a, b, swapped = canonical(p, q)
+    if pair_map is None:
+        pm = canonical_map(a, b, correspondence, cache)
+    else:
+        pm = pair_map.reversed() if swapped else pair_map
+    out = {}
+    for name in (list(p.fields) if names is None else names):
+        d, d_ab, d_ba = field_distance(a.fields[name], b.fields[name], pm.p2p_ab, pm.p2p_ba,
+                                       a.spectrum.mass if weighted else None,
+                                       b.spectrum.mass if weighted else None,
+                                       names=(a.mesh.name, b.mesh.name))
+        out[name] = (d, d_ba, d_ab) if swapped else (d, d_ab, d_ba)
+    return PairComparison(out, pm.reversed() if swapped else pm)
+
+
+def descriptor_field(plugin, spectrum, mesh=None) -> np.ndarray:
+    """``plugin.compute(spectrum)`` as an (n, d) float64 array, checked against the mesh."""
+    F = np.asarray(plugin.compute(spectrum), dtype=np.float64)
+    F = F[:, None] if F.ndim == 1 else F
+    n = spectrum.n_vertices if mesh is None else mesh.n_vertices
+    if len(F) != n:
+        where = getattr(mesh, "name", "mesh")
+        raise HwksError(f"{where}: descriptor {plugin!r} returned {len(F)} values for {n} vertices")
+    return F
 
 
 @dataclass
@@ -217,73 +296,94 @@ class SimilarityResult:
         return pd.DataFrame([row])
 
 
-def similarity(P, Q, descriptor="hwks", correspondence="zoomout", *, preset=None, k: int = DEFAULT_K,
-               descriptor_params: dict | None = None, correspondence_params: dict | None = None,
-               weighted: bool = False, cache="default", spectra=None, normalize_area: bool = False,
-               components: str = "largest") -> SimilarityResult:
+def similarity(P, Q, descriptor="hwks", correspondence="zoomout", *, preset=None,
+               k: int | None = None, descriptor_params: dict | None = None,
+               correspondence_params: dict | None = None, weighted: bool = False,
+               cache="default", spectra=None, mesh_options=None, spectrum_options=None,
+               modality: str | None = None, threads="auto", normalize_area: bool | None = None,
+               components: str | None = None) -> SimilarityResult:
     """Similarity ``D_cosine`` of two meshes (paper steps A-E).
+
+    Every pair of a study is reproduced by the same options: ``mesh_options``,
+    ``spectrum_options``, the descriptor (resolved per ``modality`` as a study does) and the
+    correspondence.
 
     Parameters
     ----------
     P, Q : Mesh or path
     descriptor : str or Descriptor
         Any registered descriptor (``hwks_lab.descriptors.available()``), e.g. ``"hwks"``.
-    correspondence : str, Correspondence or "identity"
-        Any registered correspondence, or ``"identity"`` for meshes sharing a topology.
+    correspondence : str or Correspondence
+        Any registered correspondence (``"identity"`` for meshes sharing a topology).
     preset : str, optional
         Descriptor preset, e.g. ``"face"`` or ``"skull"`` for HWKS.
-    k : int
-        Eigenpairs per mesh (default 300).
+    modality : str, optional
+        ``"skull"`` or ``"face"``: the preset of that name when the descriptor has one
+        (:func:`hwks_lab.descriptors.for_modality`), as in a study.
+    k : int, optional
+        Eigenpairs per mesh (overrides ``spectrum_options.k``; default 300).
     weighted : bool
         Area-weighted z-score (default False: plain mean and std over vertices).
     spectra : (Spectrum, Spectrum), optional
         Precomputed spectra of P and Q.
+    mesh_options : hwks_lab.mesh.MeshOptions, optional
+        How paths are read (clean-up, components, area normalisation).
+    spectrum_options : hwks_lab.spectral.SpectrumOptions, optional
+        Laplacian, mass, solver and k.
+    threads : "auto", int or None
+        BLAS threads of the solves (default: ``HWKS_LAB_THREADS``, else every core).
+    normalize_area, components : optional
+        Shorthands that override the same fields of ``mesh_options``.
 
     Returns
     -------
     SimilarityResult
         ``similarity(P, Q) == similarity(Q, P)``; identical inputs give exactly 1.
     """
-    from .spectral import compute_spectrum
+    from dataclasses import replace
 
+    from . import descriptors
+    from .mesh.options import MeshOptions
+    from .spectral.options import SpectrumOptions
+
+    mesh_options = mesh_options or MeshOptions()
+    overrides = {n: v for n, v in (("normalize_area", normalize_area),
+                                   ("components", components)) if v is not None}
+    mesh_options = replace(mesh_options, **overrides) if overrides else mesh_options
+    spectrum_options = spectrum_options or SpectrumOptions()
+    if k is not None:
+        spectrum_options = spectrum_options.with_k(k)
+    plugin = descriptors.for_modality(descriptor, modality, preset, **(descriptor_params or {}))
     timings = {}
     t0 = time.perf_counter()
-    mp = as_mesh(P, normalize_area=normalize_area, components=components)
-    mq = as_mesh(Q, normalize_area=normalize_area, components=components)
+    mp, mq = mesh_options.load(P), mesh_options.load(Q)
     timings["load"] = time.perf_counter() - t0
-    # canonical order, so that the result is exactly symmetric
-    swapped = mp.content_hash() > mq.content_hash()
-    a, b = (mq, mp) if swapped else (mp, mq)
     t0 = time.perf_counter()
-    if spectra is not None:
-        sa, sb = (spectra[1], spectra[0]) if swapped else spectra
-    else:
-        sa = compute_spectrum(a, k, cache=cache)
-        sb = compute_spectrum(b, k, cache=cache)
+    sp, sq = spectra if spectra is not None else (
+        spectrum_options.compute(mp, cache, threads), spectrum_options.compute(mq, cache, threads))
     timings["spectra"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    pm = point_map(a, sa, b, sb, correspondence, cache=cache, **(correspondence_params or {}))
+    from . import correspondence as corr
+
+    corr_plugin = corr.get(correspondence, **(correspondence_params or {}))
+    a, b, _ = canonical(PairSide(mp, sp), PairSide(mq, sq))
+    pm = canonical_map(a, b, corr_plugin, cache)
     timings["correspondence"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    from . import descriptors
-
-    plugin = descriptors.get(descriptor, preset=preset, **(descriptor_params or {})) \
-        if isinstance(descriptor, str) else descriptor
-    Fa = np.asarray(plugin.compute(sa), dtype=np.float64)
-    Fb = np.asarray(plugin.compute(sb), dtype=np.float64)
+    p = PairSide(mp, sp, {"F": descriptor_field(plugin, sp)})
+    q = PairSide(mq, sq, {"F": descriptor_field(plugin, sq)})
     timings["descriptors"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    d, d_ab, d_ba = field_distance(Fa, Fb, pm.p2p_ab, pm.p2p_ba,
-                                   sa.mass if weighted else None, sb.mass if weighted else None,
-                                   names=(a.name, b.name))
+    pm_pq = pm if a.mesh is mp else pm.reversed()
+    d, d_pq, d_qp = compare_pair(p, q, weighted=weighted, pair_map=pm_pq).distances["F"]
     timings["similarity"] = time.perf_counter() - t0
-    d_pq, d_qp = (d_ba, d_ab) if swapped else (d_ab, d_ba)
-    corr_name = pm.info.get("method", str(correspondence))
     return SimilarityResult(
         distance=d, similarity=d_cosine(d), points=int(len(pm.p2p_ab) + len(pm.p2p_ba)),
         distance_pq=d_pq, distance_qp=d_qp, p=mp.name, q=mq.name, descriptor=repr(plugin),
-        correspondence=corr_name, k=int(min(sa.k, sb.k)), weighted=weighted, seconds=timings,
+        correspondence=pm.info.get("method", str(correspondence)),
+        k=int(min(sp.k, sq.k)), weighted=weighted, seconds=timings,
         info={"correspondence_info": {kk: v for kk, v in pm.info.items() if kk != "params"},
               "correspondence_params": pm.info.get("params", {}),
-              "spectra_from_cache": [sa.info.get("from_cache", False), sb.info.get("from_cache", False)]},
+              "spectra_from_cache": [sp.info.get("from_cache", False),
+                                     sq.info.get("from_cache", False)]},
     )

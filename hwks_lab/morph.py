@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .measure import (as_mesh, d_cosine, field_distance, point_map,
+from .measure import (PairSide, as_mesh, compare_pair, d_cosine, descriptor_field, point_map,
                       same_topology, theoretical_similarity)
 
 DEFAULT_METHODS = ("hks", "wks", "hwks")
@@ -111,52 +111,61 @@ def morph_sequence(S1, S2, steps: int = 4, correspondence="zoomout", k: int = 10
 
 
 def morph_curves(sequence: MorphSequence, methods=DEFAULT_METHODS, modality: str = "face",
-                 preset: str | None = None, k: int = 300, correspondence="identity",
-                 descriptor_params: dict | None = None, cache="default", weighted: bool = False):
+                 preset: str | None = None, k: int | None = None, correspondence="identity",
+                 descriptor_params: dict | None = None, cache="default", weighted: bool = False,
+                 spectrum_options=None):
     """Tidy DataFrame of the similarity of S_1 to M_1..M_steps and S_2.
 
     Columns: ``step`` (0 = S_1 .. steps+1 = S_2), ``modality``, ``method`` (``theoretical``
-    and each descriptor), ``similarity``, ``distance``. ``preset`` defaults to ``modality``
-    for descriptors that have such a preset (HWKS: face H=80 L=30, skull H=60 L=10).
+    and each descriptor), ``similarity``, ``distance``. Each descriptor is resolved by
+    :func:`hwks_lab.descriptors.for_modality` (``preset``, else the preset named like
+    ``modality`` when the plugin has one: HWKS face H=80 L=30, skull H=60 L=10); each pair
+    goes through :func:`hwks_lab.measure.compare_pair`, in canonical order like every pair.
+    ``k`` overrides ``spectrum_options.k`` (default 300).
     """
     import pandas as pd
 
-    from . import descriptors
-    from .spectral import compute_spectrum
+    from .spectral.options import SpectrumOptions
 
+    spectrum_options = spectrum_options or SpectrumOptions()
+    if k is not None:
+        spectrum_options = spectrum_options.with_k(k)
     meshes = sequence.meshes()
     # S_2 pulled back through a many-to-one map has collapsed (zero-area) triangles, on which
     # the cotangent Laplacian is undefined: the descriptor curve's last point compares S_1
     # with S_2 itself through the same map (the theoretical one uses the pulled-back points)
     through = sequence.mode == "through correspondence" and sequence.original_end is not None
     spectral_meshes = meshes[:-1] + [sequence.original_end] if through else meshes
-    spectra = [compute_spectrum(m, k, cache=cache) for m in spectral_meshes]
+    spectra = [spectrum_options.compute(m, cache) for m in spectral_meshes]
     rows = []
     start = meshes[0]
     for step, m in enumerate(meshes):
         th = 1.0 if step == 0 else theoretical_similarity(start.vertices, m.vertices)
         rows.append({"step": step, "modality": modality, "method": "theoretical",
                      "similarity": th, "distance": 1.0 / th - 1.0})
-    for method in methods:
-        cls = descriptors.get_class(method) if isinstance(method, str) else type(method)
-        pre = preset if preset is not None else (modality if modality in getattr(cls, "presets", {}) else None)
-        params = dict((descriptor_params or {}).get(method, {})) if isinstance(method, str) else {}
-        plugin = descriptors.get(method, preset=pre, **params) if isinstance(method, str) else method
-        fields = [np.asarray(plugin.compute(s), dtype=np.float64) for s in spectra]
-        name = plugin.name
-        for step, m in enumerate(meshes):
-            if step == 0:
-                d = 0.0
-            else:
-                pm = (sequence.end_map if through and step == len(meshes) - 1 else
-                      point_map(start, spectra[0], m, spectra[step], correspondence, cache=cache))
-                d, _, _ = field_distance(fields[0], fields[step], pm.p2p_ab, pm.p2p_ba,
-                                         spectra[0].mass if weighted else None,
-                                         spectra[step].mass if weighted else None,
-                                         names=(start.name, spectral_meshes[step].name))
-            rows.append({"step": step, "modality": modality, "method": name,
+    plugins = [_curve_descriptor(method, modality, preset, descriptor_params)
+               for method in methods]
+    sides = [PairSide(mesh, spec, {i: descriptor_field(p, spec) for i, p in enumerate(plugins)})
+             for mesh, spec in zip(spectral_meshes, spectra)]
+    last = len(meshes) - 1
+    distances = [None] + [compare_pair(sides[0], sides[step], correspondence, cache=cache,
+                                       weighted=weighted,
+                                       pair_map=sequence.end_map if through and step == last
+                                       else None).distances
+                          for step in range(1, len(meshes))]
+    for i, plugin in enumerate(plugins):
+        for step in range(len(meshes)):
+            d = 0.0 if step == 0 else distances[step][i][0]
+            rows.append({"step": step, "modality": modality, "method": plugin.name,
                          "similarity": d_cosine(d), "distance": d})
     return pd.DataFrame(rows)
+
+
+def _curve_descriptor(method, modality, preset, descriptor_params):
+    from . import descriptors
+
+    params = dict((descriptor_params or {}).get(method, {})) if isinstance(method, str) else {}
+    return descriptors.for_modality(method, modality, preset, **params)
 
 
 def monotonicity(curves):

@@ -54,36 +54,79 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def add_mesh_options(p: argparse.ArgumentParser) -> None:
-    """Clean-up options shared by every verb that reads meshes."""
-    p.add_argument("--no-cleanup", action="store_true", help="use the mesh exactly as read")
-    p.add_argument("--components", choices=["largest", "all"], default="largest",
+    """The mesh option group (:class:`hwks_lab.mesh.MeshOptions`) of every verb that reads
+    meshes."""
+    from ..mesh.options import COMPONENTS, MeshOptions
+
+    d = MeshOptions()
+    g = p.add_argument_group("mesh options")
+    g.add_argument("--no-cleanup", action="store_true", help="use the mesh exactly as read")
+    g.add_argument("--components", choices=list(COMPONENTS), default=d.components,
                    help="keep the largest connected component (default) or all of them")
-    p.add_argument("--normalize-area", action="store_true",
+    g.add_argument("--normalize-area", action="store_true",
                    help="scale to unit total area (results then do not depend on units)")
 
 
-def add_spectrum_options(p: argparse.ArgumentParser, k_default: int = 300) -> None:
-    p.add_argument("-k", type=int, default=k_default, help=f"eigenpairs (default {k_default})")
-    p.add_argument("--laplacian", choices=["cotangent", "robust"], default="cotangent")
-    p.add_argument("--mass", choices=["barycentric", "voronoi"], default="barycentric")
-    p.add_argument("--solver", choices=["auto", "lanczos", "eigsh", "dense"], default="auto")
-    p.add_argument("--cache", default="default",
-                   help="spectrum cache folder ('default': $HWKS_LAB_CACHE or ~/.cache/hwks_lab)")
-    p.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
+def add_spectrum_options(p: argparse.ArgumentParser, k_default="default",
+                         k_help: str | None = None) -> None:
+    """The spectrum option group (:class:`hwks_lab.spectral.SpectrumOptions`), the cache
+    and the BLAS threads, for every verb that solves. ``k_default=None``: the verb chooses
+    k itself (``k_help`` says how)."""
+    from ..spectral.options import (DEFAULT_K, LAPLACIAN_KINDS, MASS_KINDS, SOLVER_NAMES,
+                                    SpectrumOptions)
+
+    d = SpectrumOptions()
+    k_default = DEFAULT_K if k_default == "default" else k_default
+    g = p.add_argument_group("spectrum options")
+    g.add_argument("-k", type=int, default=k_default,
+                   help=k_help or f"eigenpairs per mesh (default {k_default})")
+    g.add_argument("--laplacian", choices=list(LAPLACIAN_KINDS), default=d.laplacian)
+    g.add_argument("--mass", choices=list(MASS_KINDS), default=d.mass)
+    g.add_argument("--solver", choices=list(SOLVER_NAMES), default=d.solver)
+    g.add_argument("--threads", type=int, default=None,
+                   help="BLAS threads of each solve (default $HWKS_LAB_THREADS, else every "
+                        "core; a study's W workers get cores / W each)")
+    g.add_argument("--cache", default="default",
+                   help="cache folder ('default': $HWKS_LAB_CACHE or ~/.cache/hwks_lab)")
+    g.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
+
+
+def mesh_options_from_args(args):
+    """The :class:`~hwks_lab.mesh.MeshOptions` of parsed arguments."""
+    from ..mesh.options import MeshOptions
+
+    return MeshOptions(cleanup=not args.no_cleanup, components=args.components,
+                       normalize_area=args.normalize_area)
+
+
+def spectrum_options_from_args(args, k=None):
+    """The :class:`~hwks_lab.spectral.SpectrumOptions` of parsed arguments (``k`` when the
+    verb chose it)."""
+    from ..spectral.options import SpectrumOptions
+
+    return SpectrumOptions(k=args.k if k is None else k, laplacian=args.laplacian,
+                           mass=args.mass, solver=args.solver)
+
+
+def cache_from_args(args):
+    """The cache argument of the API: False with ``--no-cache``, else ``--cache``."""
+    return False if args.no_cache else args.cache
+
+
+def threads_from_args(args):
+    """``--threads`` checked, or ``"auto"`` (the thread policy) when not given."""
+    from .._threads import check_threads
+
+    return "auto" if args.threads is None else check_threads(args.threads, "--threads")
 
 
 def mesh_from_args(path, args):
-    from ..mesh import load_mesh
-
-    return load_mesh(path, cleanup=not args.no_cleanup, components=args.components,
-                     normalize_area=args.normalize_area)
+    return mesh_options_from_args(args).load(path)
 
 
-def spectrum_from_args(mesh, args):
-    from ..spectral import compute_spectrum
-
-    return compute_spectrum(mesh, args.k, laplacian_type=args.laplacian, mass=args.mass,
-                            solver=args.solver, cache=False if args.no_cache else args.cache)
+def spectrum_from_args(mesh, args, k=None):
+    return spectrum_options_from_args(args, k).compute(mesh, cache_from_args(args),
+                                                       threads=threads_from_args(args))
 
 
 def parse_params(items) -> dict:

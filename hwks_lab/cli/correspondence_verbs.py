@@ -22,12 +22,9 @@ def register(sub) -> None:
                    help="write B coloured by the transferred coordinates of A")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--list", action="store_true", help="list the installed methods and exit")
-    add_spectrum_options(p)
+    add_spectrum_options(p, k_default=None,
+                         k_help="eigenpairs (default: what the method needs, k_final for zoomout)")
     add_mesh_options(p)
-    for action in p._actions:  # the shared -k option; here its default depends on the method
-        if action.dest == "k":
-            action.default = None
-            action.help = "eigenpairs (default: what the method needs, k_final for zoomout)"
     p.set_defaults(func=cmd_correspond)
 
 

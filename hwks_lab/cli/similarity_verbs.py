@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from . import add_mesh_options, parse_params, print_json
+from . import (add_mesh_options, add_spectrum_options, cache_from_args, mesh_options_from_args,
+               parse_params, print_json, spectrum_options_from_args, threads_from_args)
 
 
 def register(sub) -> None:
@@ -11,15 +12,16 @@ def register(sub) -> None:
     p.add_argument("b")
     p.add_argument("--descriptor", default="hwks", help="any registered descriptor (default hwks)")
     p.add_argument("--preset", help="descriptor preset, e.g. face or skull")
+    p.add_argument("--modality", choices=["skull", "face"],
+                   help="use the descriptor's preset of that name when it has one, as a study does")
     p.add_argument("--param", action="append", metavar="NAME=VALUE", help="descriptor parameter")
     p.add_argument("--correspondence", default="zoomout",
                    help="any registered correspondence, or identity (default zoomout)")
     p.add_argument("--corr-param", action="append", metavar="NAME=VALUE",
                    help="correspondence parameter")
-    p.add_argument("-k", type=int, default=300, help="eigenpairs per mesh (default 300)")
     p.add_argument("--weighted", action="store_true", help="area-weighted z-score")
-    p.add_argument("--no-cache", action="store_true")
     p.add_argument("--json", action="store_true")
+    add_spectrum_options(p)
     add_mesh_options(p)
     p.set_defaults(func=cmd_similarity)
 
@@ -37,24 +39,23 @@ def register(sub) -> None:
     p.add_argument("--align", choices=["rigid", "similarity", "none"], default="rigid",
                    help="move S2 onto S1 before blending when it is pulled through a "
                         "correspondence (default rigid)")
-    p.add_argument("-k", type=int, default=300)
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--no-cache", action="store_true")
     p.add_argument("--json", action="store_true")
+    add_spectrum_options(p)
+    add_mesh_options(p)
     p.set_defaults(func=cmd_morph)
 
 
 def cmd_similarity(args) -> int:
     from ..measure import similarity
-    from ..mesh import load_mesh
 
-    kw = dict(cleanup=not args.no_cleanup, components=args.components,
-              normalize_area=args.normalize_area)
-    res = similarity(load_mesh(args.a, **kw), load_mesh(args.b, **kw), args.descriptor,
-                     args.correspondence, preset=args.preset, k=args.k,
-                     descriptor_params=parse_params(args.param),
+    res = similarity(args.a, args.b, args.descriptor, args.correspondence, preset=args.preset,
+                     modality=args.modality, descriptor_params=parse_params(args.param),
                      correspondence_params=parse_params(args.corr_param),
-                     weighted=args.weighted, cache=False if args.no_cache else "default")
+                     weighted=args.weighted, cache=cache_from_args(args),
+                     mesh_options=mesh_options_from_args(args),
+                     spectrum_options=spectrum_options_from_args(args),
+                     threads=threads_from_args(args))
     out = res.to_dict()
     out["seconds_total"] = sum(res.seconds.values())
     if args.json:
@@ -93,16 +94,20 @@ def cmd_morph(args) -> int:
     if len({m for m, _, _ in pairs}) < len(pairs):
         raise ValueError("give each modality once")
     out = Path(args.out)
-    cache = False if args.no_cache else "default"
+    cache = cache_from_args(args)
+    mesh_options = mesh_options_from_args(args)
+    spectrum_options = spectrum_options_from_args(args)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     tables, summary = [], []
     for modality, s1, s2 in tqdm(pairs, desc="morphs", disable=len(pairs) < 2):
-        seq = morph.morph_sequence(s1, s2, steps=args.steps, correspondence=args.correspondence,
-                                   cache=cache, align=args.align)
+        seq = morph.morph_sequence(mesh_options.load(s1), mesh_options.load(s2), steps=args.steps,
+                                   correspondence=args.correspondence, cache=cache,
+                                   align=args.align)
         folder = out if len(pairs) == 1 else out / modality
         for i, m in enumerate(seq.morphs, 1):
             write_ply(folder / f"M{i}.ply", m.vertices, m.faces)
-        curves = morph.morph_curves(seq, methods, modality=modality, k=args.k, cache=cache)
+        curves = morph.morph_curves(seq, methods, modality=modality, cache=cache,
+                                    spectrum_options=spectrum_options)
         tables.append(curves)
         summary.append({"modality": modality, "s1": s1, "s2": s2, "mode": seq.mode,
                         "folder": str(folder), "alignment": seq.info.get("alignment")})

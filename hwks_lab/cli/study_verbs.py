@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from . import add_mesh_options, add_spectrum_options, print_json
+from . import (add_mesh_options, add_spectrum_options, mesh_options_from_args, print_json,
+               spectrum_options_from_args)
 
 
 def register(sub) -> None:
@@ -10,9 +11,15 @@ def register(sub) -> None:
                                      "with heatmaps, rankings and a Mantel test")
     p.add_argument("manifest", help="CSV with columns subject, group, skull, face, expression")
     p.add_argument("--out", required=True, help="folder for the matrices, figures and index.html")
-    p.add_argument("--descriptor", default="hwks", help="registered descriptor (default hwks)")
-    p.add_argument("--skull-preset", default="skull", help="descriptor preset for skulls")
-    p.add_argument("--face-preset", default="face", help="descriptor preset for faces")
+    p.add_argument("--descriptor", default="hwks",
+                   help="registered descriptor, or several separated by commas (e.g. "
+                        "hwks,hks,wks,gps: every spectrum and map is computed once, each "
+                        "descriptor's results go to OUT/<descriptor>/; default hwks)")
+    p.add_argument("--skull-preset", default=None,
+                   help="descriptor preset for skulls (default: 'skull' when the descriptor "
+                        "has it)")
+    p.add_argument("--face-preset", default=None,
+                   help="descriptor preset for faces (default: 'face' when the descriptor has it)")
     p.add_argument("--correspondence", default="zoomout",
                    help="zoomout (default), nearest, any registered one, or identity "
                         "(meshes that share a topology)")
@@ -48,15 +55,14 @@ def cmd_study(args) -> int:
                         "that an interrupted study resumes): drop --no-cache")
     if args.permutations < 1:
         raise HwksError(f"--permutations must be positive, got {args.permutations}")
-    res = run_study(args.manifest, args.out, descriptor=args.descriptor,
-                    presets={"skull": args.skull_preset, "face": args.face_preset}, k=args.k,
+    presets = {m: p for m, p in (("skull", args.skull_preset), ("face", args.face_preset)) if p}
+    res = run_study(args.manifest, args.out, descriptor=args.descriptor, presets=presets,
                     correspondence=args.correspondence, scheduler=args.scheduler,
                     resume=args.resume, permutations=args.permutations, seed=args.seed,
                     progress=not args.no_progress, cache=args.cache, workers=args.workers,
                     weighted=args.weighted, force=args.force, resamples=args.resamples,
-                    top=args.top, laplacian=args.laplacian, mass=args.mass, solver=args.solver,
-                    cleanup=not args.no_cleanup, components=args.components,
-                    normalize_area=args.normalize_area)
+                    top=args.top, mesh_options=mesh_options_from_args(args),
+                    spectrum_options=spectrum_options_from_args(args), threads=args.threads)
     if args.json:
         print_json({"out": str(res.out), "files": res.files, "cache": res.cache,
                     "seconds": res.seconds, "relationship": res.relationship})

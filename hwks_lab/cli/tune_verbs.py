@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from . import print_json
+from . import (add_mesh_options, add_spectrum_options, cache_from_args, mesh_options_from_args,
+               print_json, spectrum_options_from_args)
 
 
 def register(sub) -> None:
@@ -16,12 +17,12 @@ def register(sub) -> None:
     p.add_argument("--grid", help='JSON list of settings, e.g. \'[{"H": 80, "L": 30}, {"H": 60, "L": 10}]\'')
     p.add_argument("--folds", type=int, help="number of subject folds (default: one per subject up to 10)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("-k", type=int, default=300)
     p.add_argument("--correspondence", default="zoomout")
     p.add_argument("--scheduler", default="serial")
-    p.add_argument("--no-cache", action="store_true")
     p.add_argument("--out", required=True)
     p.add_argument("--json", action="store_true")
+    add_spectrum_options(p)
+    add_mesh_options(p)
     p.set_defaults(func=cmd_tune)
 
 
@@ -34,8 +35,10 @@ def cmd_tune(args) -> int:
     if grid is not None and not (isinstance(grid, list) and all(isinstance(g, dict) for g in grid)):
         raise ValueError("--grid must be a JSON list of objects")
     res = tune(args.manifest, args.descriptor, args.modality, grid=grid, criterion=args.criterion,
-               k=args.k, correspondence=args.correspondence, folds=args.folds, seed=args.seed,
-               scheduler=args.scheduler, cache=False if args.no_cache else "default")
+               correspondence=args.correspondence, folds=args.folds, seed=args.seed,
+               scheduler=args.scheduler, cache=cache_from_args(args),
+               mesh_options=mesh_options_from_args(args),
+               spectrum_options=spectrum_options_from_args(args), threads=args.threads)
     files = write_tune(res, args.out)
     c = res.choice
     if args.json:

@@ -1,14 +1,14 @@
 """Stage 4 of the pipeline: vertex-to-vertex correspondences between two meshes.
 
 A registry in the manner of xarray's backends: the built-in methods (``zoomout``,
-``nearest``) plus third-party plugins from the entry-point group
+``nearest``, ``identity`` for meshes that share a topology) plus third-party plugins from the entry-point group
 ``hwks_lab.correspondences`` and classes added at run time with :func:`register`.
 
 Examples
 --------
 >>> from hwks_lab import correspondence as corr
 >>> corr.available()                                         # doctest: +SKIP
-['zoomout', 'nearest']
+['zoomout', 'nearest', 'identity']
 >>> pm = corr.match(mesh_a, mesh_b)                          # doctest: +SKIP
 >>> pm.p2p_ab.shape, pm.info["init"]                         # doctest: +SKIP
 ((7118,), 'auto: aligned nearest point')
@@ -24,10 +24,11 @@ __all__ = ["Correspondence", "PointMap", "available", "get", "get_class", "class
 
 
 def _builtins():
+    from .identity import Identity
     from .nearest import NearestPoint
     from .zoomout import ZoomOut
 
-    return [ZoomOut, NearestPoint]
+    return [ZoomOut, NearestPoint, Identity]
 
 
 REGISTRY = Registry("hwks_lab.correspondences", "correspondence", _builtins)

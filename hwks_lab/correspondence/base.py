@@ -42,3 +42,5 @@ class Correspondence(Plugin):
 
     #: True when ``match`` needs the spectra (the caller computes them first)
     needs_spectra: bool = True
+    #: False for methods cheaper than a cache read (identity): their maps are not stored
+    cached: bool = True

@@ -65,6 +65,47 @@ def get(name, preset: str | None = None, **params) -> Descriptor:
                           f"parameters: {cls._param_names()}") from None
 
 
+def for_modality(descriptor, modality: str | None = None, preset: str | None = None,
+                 **params) -> Descriptor:
+    """The descriptor a study, a sweep or a morph uses on one modality (the one resolution).
+
+    ``descriptor`` is a registered name or an instance. A name is built with ``preset`` when
+    given, else with the preset named like ``modality`` when the plugin has one (HWKS:
+    ``"skull"`` and ``"face"``), else with its defaults; ``params`` override either. An
+    instance is used as it is (with ``preset`` and ``params`` applied when given).
+
+    Examples
+    --------
+    >>> for_modality("hwks", "skull")
+    HWKS(H=60, L=10, energies=100, variance=None, grid='paper', log=False)
+    >>> for_modality("hks", "skull")
+    HKS(times=100, time_index=None, scaled=False)
+    """
+    if isinstance(descriptor, Descriptor):
+        return get(descriptor, preset, **params)
+    if not isinstance(descriptor, str):
+        raise PluginError(f"descriptor must be a registered name or a Descriptor, got "
+                          f"{type(descriptor).__name__}")
+    cls = REGISTRY.get_class(descriptor)
+    if preset is None and modality is not None and modality in getattr(cls, "presets", {}):
+        preset = modality
+    return get(descriptor, preset, **params)
+
+
+def parse_names(text) -> list[str]:
+    """``"hwks,hks"`` (or a list) -> ``["hwks", "hks"]``: registered names, each once."""
+    names = [n.strip() for n in (text.split(",") if isinstance(text, str) else text)]
+    names = [n for n in names if n]
+    if not names:
+        raise PluginError(f"no descriptor named in {text!r}")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise PluginError(f"descriptor(s) named twice: {', '.join(dup)}")
+    for n in names:
+        REGISTRY.get_class(n)  # an unknown name fails here, listing what is installed
+    return names
+
+
 def register(cls: type, name: str | None = None) -> type:
     """Add a descriptor class at run time (for notebooks); built-ins cannot be overridden.
 
@@ -98,5 +139,5 @@ def compute(spectrum, name="hwks", preset: str | None = None, **params) -> np.nd
     return values
 
 
-__all__ = ["Descriptor", "available", "get", "get_class", "register", "unregister", "refresh",
-           "compute", "REGISTRY", "GROUP"]
+__all__ = ["Descriptor", "available", "get", "get_class", "for_modality", "parse_names",
+           "register", "unregister", "refresh", "compute", "REGISTRY", "GROUP"]

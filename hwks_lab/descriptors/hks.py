@@ -86,6 +86,14 @@ class HKS(Descriptor):
     def dim(self, spectrum) -> int:
         return len(self.resolve(spectrum)["times"])
 
+    def spectral_filters(self, spectrum, at=None) -> dict:
+        """The heat filters ``exp(-lambda t)`` of (at most six of) the times."""
+        from .base import eigenvalues_at, pick
+
+        lam = eigenvalues_at(spectrum, at)
+        t = np.asarray(self.resolve(spectrum)["times"], dtype=np.float64).reshape(-1)
+        return {f"t = {t[i]:.3g}": np.exp(-lam * t[i]) for i in pick(t)}
+
     def compute(self, spectrum) -> np.ndarray:
         evals, evecs = nonzero_pairs(spectrum)
         return hks(evals, evecs, self.resolve(spectrum)["times"], scaled=self.scaled)

@@ -143,3 +143,60 @@ class HWKS(Descriptor):
         e_h, e_l, sigma = hwks_levels(evals, self.H, self.L, self.energies, self.grid,
                                       self.variance)
         return hwks(evals, evecs, e_h, e_l, sigma, log=self.log)[:, None]  # (n, 1)
+
+    def spectral_filters(self, spectrum, at=None) -> dict:
+        """The two band-pass filters, at the high and the low energy level."""
+        from .base import band_pass, eigenvalues_at
+
+        r = self.resolve(spectrum)
+        return band_pass({f"e_high = {r['e_high']:.3g}": r["e_high"],
+                          f"e_low = {r['e_low']:.3g}": r["e_low"]}, r["sigma"],
+                         eigenvalues_at(spectrum, at))
+
+    @classmethod
+    def default_grid(cls, n_energies: int = 100) -> list[dict]:
+        """Every (H, L) with H and L in 10, 20, ..., 90 and H != L (72 settings; the
+        paper's defaults lie on it)."""
+        levels = list(range(10, n_energies, 10))
+        return [{"H": h, "L": l} for h in levels for l in levels if h != l]
+
+    def sweep(self, grid) -> list:
+        """Settings that share one table of ``log WKS`` at every energy per spectrum
+        (:class:`TabulatedHWKS`): a setting then only picks two columns."""
+        table = {}
+        base = TabulatedHWKS(**self.get_params())
+        out = []
+        for params in grid:
+            plugin = base.set_params(**params)
+            plugin.table = table
+            out.append((dict(params), plugin))
+        return out
+
+
+class TabulatedHWKS(HWKS):
+    """HWKS for sweeps over (H, L): ``log WKS`` at every energy of the grid is computed once
+    per spectrum, and each setting only picks two columns (``log H_e + log WKS(e_H) -
+    log WKS(e_L)``, the same log-domain formula as :class:`HWKS`). The table is shared
+    between the copies :meth:`HWKS.sweep` makes; it is keyed by spectrum."""
+
+    name = "hwks"
+
+    @property
+    def table(self) -> dict:
+        return self.__dict__.setdefault("_table", {})
+
+    @table.setter
+    def table(self, value: dict) -> None:
+        self.__dict__["_table"] = value
+
+    def compute(self, spectrum) -> np.ndarray:
+        table = self.table
+        key = (id(spectrum), self.energies, self.grid, self.variance)
+        if key not in table:
+            evals, evecs = nonzero_pairs(spectrum)
+            e, sigma = energy_grid(evals, self.energies, grid=self.grid, variance=self.variance)
+            table[key] = (spectrum, evals, e, sigma, log_wks_levels(evals, evecs, e, sigma))
+        _, evals, e, sigma, lw = table[key]
+        e_h, e_l = float(e[self.H - 1]), float(e[self.L - 1])
+        out = log_hwks_factor(evals, e_h, e_l, sigma) + lw[:, self.H - 1] - lw[:, self.L - 1]
+        return (out if self.log else np.exp(out))[:, None]

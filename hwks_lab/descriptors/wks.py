@@ -121,6 +121,15 @@ class WKS(Descriptor):
     def dim(self, spectrum) -> int:
         return len(self.resolve(spectrum)["energies"])
 
+    def spectral_filters(self, spectrum, at=None) -> dict:
+        """The band-pass filters of (at most six of) the energies."""
+        from .base import band_pass, eigenvalues_at, pick
+
+        r = self.resolve(spectrum)
+        es = np.asarray(r["energies"], dtype=np.float64).reshape(-1)
+        return band_pass({f"e = {es[i]:.3g}": es[i] for i in pick(es)}, r["sigma"],
+                         eigenvalues_at(spectrum, at))
+
     def compute(self, spectrum) -> np.ndarray:
         evals, evecs = nonzero_pairs(spectrum)
         r = self.resolve(spectrum)

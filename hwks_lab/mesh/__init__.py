@@ -10,12 +10,13 @@ from ..errors import MeshError
 from .cleanup import CleanupReport, clean, validate
 from .core import Mesh
 from .io import FORMATS, read_raw, write_mesh, write_obj, write_off, write_ply
+from .options import MeshOptions
 from .topology import topology_summary
 
 __all__ = [
     "Mesh", "MeshError", "CleanupReport", "load_mesh", "from_arrays", "clean", "validate",
     "read_raw", "write_mesh", "write_ply", "write_obj", "write_off", "topology_summary",
-    "FORMATS", "info",
+    "FORMATS", "info", "MeshOptions",
 ]
 
 

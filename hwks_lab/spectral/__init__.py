@@ -10,21 +10,22 @@ from ..cache import ArrayCache, make_key, resolve
 from ..errors import SpectrumError
 from .eigensolvers import SOLVERS, eigenpairs, relative_residuals, zero_tolerance
 from .laplacian import LAPLACIANS, MASSES, cotangent_stiffness, laplacian, lumped_mass
+from .options import DEFAULT_K, SpectrumOptions
 from .spectrum import Spectrum
 
 __all__ = [
     "Spectrum", "compute_spectrum", "laplacian", "cotangent_stiffness", "lumped_mass",
     "eigenpairs", "relative_residuals", "SOLVERS", "LAPLACIANS", "MASSES", "SpectrumError",
+    "SpectrumOptions", "DEFAULT_K",
 ]
 
 #: bumped when a change alters computed spectra, so that old cache entries are not reused
 CACHE_VERSION = 1
-DEFAULT_K = 300
 
 
 def compute_spectrum(mesh, k: int = DEFAULT_K, *, laplacian_type: str = "cotangent",
                      mass: str = "barycentric", solver: str = "auto", cache="default",
-                     threads: int | None = 1, **solver_kwargs) -> Spectrum:
+                     threads="auto", **solver_kwargs) -> Spectrum:
     """The ``k`` smallest eigenpairs of ``W phi = lambda M phi`` on ``mesh`` (SPEC section 2).
 
     Parameters
@@ -39,8 +40,10 @@ def compute_spectrum(mesh, k: int = DEFAULT_K, *, laplacian_type: str = "cotange
     cache : "default", path, ArrayCache, or False
         Content-addressed cache (key: the mesh's vertices and faces and these parameters);
         a second call on the same mesh costs a file read.
-    threads : int or None
-        BLAS threads during the solve (1 by default: see PERF-NOTES; None leaves them).
+    threads : "auto", int or None
+        BLAS threads during the solve. ``"auto"`` (default): ``HWKS_LAB_THREADS`` when set,
+        else every core (:func:`hwks_lab._threads.solve_threads`); None leaves them as they
+        are. The result does not depend on it beyond rounding.
 
     Returns
     -------
@@ -68,7 +71,10 @@ def compute_spectrum(mesh, k: int = DEFAULT_K, *, laplacian_type: str = "cotange
     t0 = time.perf_counter()
     W, M = laplacian(mesh.vertices, mesh.faces, kind=laplacian_type, mass=mass, source=source)
     t_lap = time.perf_counter() - t0
-    evals, evecs, info = eigenpairs(W, M, int(k), solver=solver, threads=threads, source=source,
+    from .._threads import solve_threads
+
+    evals, evecs, info = eigenpairs(W, M, int(k), solver=solver, threads=solve_threads(threads),
+                                    source=source,
                                     **solver_kwargs)
     ztol = zero_tolerance(evals)
     info = {**info, "laplacian": laplacian_type, "mass_type": mass, "k": int(k),

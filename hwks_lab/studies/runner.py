@@ -27,10 +27,10 @@ import numpy as np
 
 from .._atomic import write_text
 from ..errors import HwksError
-from .engine import (MeshOptions, _bar, open_scheduler, plan_modality, resolve_cache,
-                     resolve_correspondence)
+from .engine import plan_modality
+from .scheduling import open_scheduler, progress_bar
+from .tasks import resolve_cache, resolve_correspondence
 
-DEFAULT_PRESETS = {"skull": "skull", "face": "face"}
 MARKER = "study.json"
 
 
@@ -50,6 +50,9 @@ class StudyResult:
         ``tasks`` (spectra and pairs), ``statistics``, ``report``, ``total``.
     out : Path or None
     files : list of str, relative to ``out``
+    descriptors : dict
+        Several descriptors only: ``name -> {"matrices", "relationship", "cache", "top1",
+        "seconds"}`` (``matrices`` and ``relationship`` above are the first one's).
     """
 
     matrices: dict
@@ -60,6 +63,7 @@ class StudyResult:
     out: Path | None = None
     files: list = field(default_factory=list)
     params: dict = field(default_factory=dict)
+    descriptors: dict = field(default_factory=dict)
 
     def summary(self) -> str:
         lines = [f"study of {len(self.manifest)} rows ({', '.join(self.matrices)}) "
@@ -81,11 +85,12 @@ class StudyResult:
         return "\n".join(lines)
 
 
-def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int = 300,
+def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None = None,
               correspondence="zoomout", scheduler="processes", resume: bool = True,
               permutations: int = 999, seed: int = 0, progress=True, *, cache="default",
               workers: int | None = None, weighted: bool = False, force: bool = False,
-              resamples: int = 999, top: int = 5, **mesh_options) -> StudyResult:
+              resamples: int = 999, top: int = 5, mesh_options=None, spectrum_options=None,
+              threads: int | None = None, **fields) -> StudyResult:
     """Compare every row of a manifest with every other, per modality, and relate them.
 
     Parameters
@@ -93,14 +98,17 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int = 300,
     manifest : Manifest or path
     out : path, optional
         Folder for the outputs (nothing is written when None).
-    descriptor : str, Descriptor, or dict
-        A registered name (built with ``presets[modality]``), a Descriptor instance (used
-        as is for both modalities), or ``{"skull": ..., "face": ...}``.
+    descriptor : str, list of str, Descriptor, or dict
+        A registered name, several (``"hwks,hks,wks,gps"`` or a list: each spectrum and each
+        map is computed once and every descriptor's matrices from them), a Descriptor
+        instance (used as is for both modalities), or ``{"skull": ..., "face": ...}``.
+        Names are resolved per modality by :func:`hwks_lab.descriptors.for_modality`.
     presets : dict
-        ``modality -> preset`` of a named descriptor (default HWKS's "skull" and "face").
-    k : int
-        Eigenpairs per mesh.
-    correspondence : str, Correspondence or "identity"
+        ``modality -> preset`` of named descriptors (default: the preset named like the
+        modality when the plugin has one, as HWKS's "skull" and "face").
+    k : int, optional
+        Eigenpairs per mesh (overrides ``spectrum_options.k``; default 300).
+    correspondence : str or Correspondence
     scheduler : "serial", "threads", "processes" (default), "tcp://HOST:PORT" or a Client
     resume : bool
         Read what the cache already holds (default). False recomputes everything (and still
@@ -114,15 +122,27 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int = 300,
     cache : "default", path or ArrayCache
         The shared cache (spectra, point maps, pair results); workers of a remote cluster
         must see the same folder.
+    workers : int, optional
+        Worker processes or threads (default: every core).
     force : bool
         Write into an ``out`` folder that holds other files (they are left alone).
-    mesh_options : laplacian, mass, solver, cleanup, components, normalize_area
+    mesh_options, spectrum_options : option objects (hwks_lab.mesh, hwks_lab.spectral)
+    threads : int, optional
+        BLAS threads of each solve (default ``HWKS_LAB_THREADS``, else
+        ``max(1, cores // workers)``).
+    fields : laplacian, mass, solver, cleanup, components, normalize_area (override the
+        option objects' fields)
 
     Returns
     -------
     StudyResult
+        With several descriptors, ``matrices`` and ``relationship`` are the first one's and
+        ``descriptors`` holds every descriptor's.
     """
+    from .._threads import solve_threads
     from .manifest import read_manifest
+    from .scheduling import worker_count
+    from .tasks import study_options
 
     t_start = time.perf_counter()
     manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
@@ -134,46 +154,29 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int = 300,
     if cache is False or cache is None:
         raise HwksError("a study needs its cache (it is how pairs travel and how a study "
                         "resumes): give a cache folder")
+    n_threads = solve_threads("auto" if threads is None else threads,
+                              worker_count(scheduler, workers))
+    options = study_options(k, mesh_options, spectrum_options, n_threads, **fields)
+    specs = study_descriptors(descriptor, manifest.modalities, presets)
     store = resolve_cache(cache, resume)
-    presets = {**DEFAULT_PRESETS, **(presets or {})}
-    options = MeshOptions(k=int(k), **mesh_options)
     corr = resolve_correspondence(correspondence)
-    plans = {}
-    for m in manifest.modalities:
-        plugin = _descriptor_for(descriptor, m, presets)
-        plans[m] = plan_modality(manifest, m, plugin, options, corr, store, weighted)
-    delayeds = {name: d for plan in plans.values() for name, d in plan.delayeds.items()}
-    bar = _bar(len(delayeds), "study: spectra and pairs", progress)
-    t0 = time.perf_counter()
-    results = {}
-    if delayeds:
-        with open_scheduler(scheduler, workers) as runner:
-            if hasattr(bar, "set_postfix_str"):
-                bar.set_postfix_str(runner.describe(), refresh=False)
-            results = runner.run(delayeds, None if bar is None else (lambda n, v: bar.update(1)))
-    if bar is not None and progress is True:
-        bar.close()
-    t_tasks = time.perf_counter() - t0
-    matrices, cache_use = {}, {}
-    for m, plan in plans.items():
-        matrices[m], cache_use[m] = _assemble(manifest, plan, results)
-    t0 = time.perf_counter()
-    rel = None
-    if len(matrices) == 2:
-        from .stats import relationship
-
-        rel = relationship(matrices["skull"].to_numpy(), matrices["face"].to_numpy(),
-                           manifest.subjects, permutations, seed, resamples)
-        rel["per_group"] = _per_group(manifest, matrices, permutations, seed, resamples)
-    t_stats = time.perf_counter() - t0
-    params = {"descriptor": {m: repr(p.descriptor) for m, p in plans.items()},
-              "correspondence": repr(corr) if corr != "identity" else "identity",
-              "k": int(k), "weighted": weighted, "permutations": permutations, "seed": seed,
-              "resamples": resamples, "scheduler": str(scheduler), "resume": resume,
-              "cache": str(store.root), "mesh_options": options.key_params(),
+    plans = {m: plan_modality(manifest, m, {n: per[m] for n, per in specs.items()}, options,
+                              corr, store, weighted) for m in manifest.modalities}
+    results, t_tasks = _run_tasks(plans, scheduler, workers, progress)
+    per_descriptor = {name: _descriptor_result(manifest, plans, results, name, permutations,
+                                               seed, resamples) for name in specs}
+    first = per_descriptor[next(iter(specs))]
+    params = {"descriptor": {m: repr(specs[next(iter(specs))][m]) for m in plans},
+              "descriptors": {n: {m: repr(p) for m, p in per.items()} for n, per in specs.items()},
+              "correspondence": repr(corr), "k": options.k, "weighted": weighted,
+              "permutations": permutations, "seed": seed, "resamples": resamples,
+              "scheduler": str(scheduler), "resume": resume, "cache": str(store.root),
+              "mesh_options": options.key_params(), "threads_per_solve": n_threads,
               "manifest": str(manifest.path)}
-    result = StudyResult(matrices, rel, cache_use,
-                         {"tasks": t_tasks, "statistics": t_stats}, manifest, out, [], params)
+    result = StudyResult(first["matrices"], first["relationship"], first["cache"],
+                         {"tasks": t_tasks, "statistics": first["seconds_statistics"]},
+                         manifest, out, [], params,
+                         per_descriptor if len(specs) > 1 else {})
     if out is not None:
         t0 = time.perf_counter()
         _write_marker(result)  # first, so that a study killed while writing can write again
@@ -185,30 +188,80 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int = 300,
     return result
 
 
-def _descriptor_for(descriptor, modality, presets):
-    from .engine import _descriptor
+def study_descriptors(descriptor, modalities, presets=None) -> dict:
+    """``{name: {modality: Descriptor}}`` of a study, in the order given.
 
+    ``descriptor``: a name, several (comma-separated or a list), a Descriptor instance, or
+    ``{modality: name or Descriptor}``; each name is resolved per modality by
+    :func:`hwks_lab.descriptors.for_modality` (``presets[modality]`` when given).
+    """
+    from .. import descriptors
+
+    presets = presets or {}
     if isinstance(descriptor, dict):
-        descriptor = descriptor[modality]
-    if isinstance(descriptor, str):
-        return _descriptor(descriptor, presets.get(modality))
-    return _descriptor(descriptor)
+        per = {m: descriptors.for_modality(descriptor[m], m, presets.get(m)) for m in modalities}
+        return {next(iter(per.values())).name: per}
+    if isinstance(descriptor, descriptors.Descriptor):
+        return {descriptor.name: {m: descriptor for m in modalities}}
+    return {name: {m: descriptors.for_modality(name, m, presets.get(m)) for m in modalities}
+            for name in descriptors.parse_names(descriptor)}
 
 
-def _assemble(manifest, plan, results):
+def _run_tasks(plans, scheduler, workers, progress):
+    """Every task of every modality on one scheduler, under one progress bar."""
+    delayeds = {name: d for plan in plans.values() for name, d in plan.delayeds.items()}
+    bar = progress_bar(len(delayeds), "study: spectra and pairs", progress)
+    t0 = time.perf_counter()
+    results = {}
+    if delayeds:
+        with open_scheduler(scheduler, workers) as runner:
+            if hasattr(bar, "set_postfix_str"):
+                bar.set_postfix_str(runner.describe(), refresh=False)
+            results = runner.run(delayeds, None if bar is None else (lambda n, v: bar.update(1)))
+    if bar is not None and progress is True:
+        bar.close()
+    return results, time.perf_counter() - t0
+
+
+def _descriptor_result(manifest, plans, results, name, permutations, seed, resamples) -> dict:
+    """One descriptor's matrices, cache use, relationship, retrieval and seconds."""
+    from .tune import retrieval
+
+    matrices, cache_use = {}, {}
+    for m, plan in plans.items():
+        matrices[m], cache_use[m] = _assemble(manifest, plan, results, name)
+    t0 = time.perf_counter()
+    rel = None
+    if len(matrices) == 2:
+        from .stats import relationship
+
+        rel = relationship(matrices["skull"].to_numpy(), matrices["face"].to_numpy(),
+                           manifest.subjects, permutations, seed, resamples)
+        rel["per_group"] = _per_group(manifest, matrices, permutations, seed, resamples)
+    t_stats = time.perf_counter() - t0
+    top1 = {m: retrieval(S.to_numpy(), manifest.subjects)["top1"] for m, S in matrices.items()}
+    seconds = t_stats + sum(c["descriptor_seconds"] for c in cache_use.values())
+    return {"matrices": matrices, "relationship": rel, "cache": cache_use, "top1": top1,
+            "seconds": seconds, "seconds_statistics": t_stats}
+
+
+def _assemble(manifest, plan, results, name):
     import pandas as pd
 
     from ..measure import d_cosine
 
     n_u = len(plan.uniq)
     D = np.zeros((n_u, n_u))
+    cached = 0
+    for (u, v), hits in plan.cached.items():
+        if name in hits:
+            D[u, v] = D[v, u] = hits[name][0]
+            cached += 1
+    pairs = [(n, v) for n, v in results.items() if n[0] == plan.modality and n[1] == "pair"]
     computed = 0
-    for (u, v), (d, _, _) in plan.cached.items():
-        D[u, v] = D[v, u] = d
-    for name, value in results.items():
-        if name[0] == plan.modality and name[1] == "pair":
-            u, v = name[2], name[3]
-            D[u, v] = D[v, u] = value["distances"][0]
+    for n, value in pairs:
+        if name in value["distances"]:
+            D[n[2], n[3]] = D[n[3], n[2]] = value["distances"][name][0]
             computed += 1
     meshes = [v for n, v in results.items() if n[0] == plan.modality and n[1] == "mesh"]
     rows = np.asarray(plan.row_of)
@@ -216,15 +269,15 @@ def _assemble(manifest, plan, results):
     np.fill_diagonal(S, 1.0)
     frame = pd.DataFrame(S, index=pd.Index(manifest.labels, name="subject"),
                          columns=list(manifest.labels))
-    use = {"pairs": plan.n_pairs, "pairs_from_cache": len(plan.cached), "pairs_computed": computed,
+    use = {"pairs": plan.n_pairs, "pairs_from_cache": cached, "pairs_computed": computed,
            "meshes": n_u, "meshes_read": len(meshes), "meshes_not_read": n_u - len(meshes),
            "spectra_from_cache": sum(m["spectrum_from_cache"] for m in meshes),
            "spectra_computed": sum(not m["spectrum_from_cache"] for m in meshes),
-           "maps_from_cache": sum(v["map_from_cache"] for n, v in results.items()
-                                  if n[0] == plan.modality and n[1] == "pair"),
+           "maps_from_cache": sum(v["map_from_cache"] for _, v in pairs),
            "mesh_seconds": sum(m["seconds"] for m in meshes),
-           "pair_seconds": sum(v["seconds"] for n, v in results.items()
-                               if n[0] == plan.modality and n[1] == "pair")}
+           "pair_seconds": sum(v["seconds"] for _, v in pairs),
+           "descriptor_seconds": sum(m["descriptor_seconds"].get(name, 0.0) for m in meshes)
+           + sum(v["descriptor_seconds"].get(name, 0.0) for _, v in pairs)}
     return frame, use
 
 
@@ -259,8 +312,10 @@ def _study_files(out: Path) -> set[str] | None:
 
 
 def _is_study_name(rel: str) -> bool:
-    return bool(re.fullmatch(r"(skull|face)_similarity\.csv|relationship\.json|rankings\.csv|"
-                             r"index\.html|figures/[A-Za-z0-9_.-]+\.png", rel))
+    # with several descriptors, each one's files are in a folder named after it
+    return bool(re.fullmatch(r"([A-Za-z0-9_.-]+/)?((skull|face)_similarity\.csv|relationship\.json|"
+                             r"rankings\.csv|index\.html|figures/[A-Za-z0-9_.-]+\.png)|"
+                             r"descriptors\.csv", rel))
 
 
 def check_out_folder(out: Path, force: bool = False) -> None:
@@ -283,20 +338,10 @@ def check_out_folder(out: Path, force: bool = False) -> None:
 
 
 def write_outputs(result: StudyResult, top: int = 5) -> list[str]:
-    """Matrices, relationship, rankings, figures and index.html into ``result.out``."""
-    from .report import write_report
+    """Every output file into ``result.out`` (:mod:`hwks_lab.studies.outputs`)."""
+    from .outputs import write_several, write_single
 
-    out = result.out
-    out.mkdir(parents=True, exist_ok=True)
-    files = []
-    for m, S in result.matrices.items():
-        write_text(out / f"{m}_similarity.csv", S.to_csv(float_format="%.17g"))
-        files.append(f"{m}_similarity.csv")
-    if result.relationship is not None:
-        write_text(out / "relationship.json", json.dumps(result.relationship, indent=2,
-                                                          default=str) + "\n")
-        files.append("relationship.json")
-    files += write_report(result, top=top)
+    files = write_several(result, top) if result.descriptors else write_single(result, top)
     result.files = files
     return files
 

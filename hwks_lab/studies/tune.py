@@ -19,11 +19,12 @@ H=60, L=10). Here the same step is a tool:
 
 from __future__ import annotations
 
-import itertools
 import json
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from ..descriptors.hwks import TabulatedHWKS  # noqa: F401  (its home moved to descriptors)
 
 #: criterion -> (True if larger is better)
 CRITERIA = {
@@ -128,23 +129,11 @@ def score(S, subjects, rows=None, sequence=None, step=None) -> dict:
 # ---------------------------------------------------------------------------------------
 # grids
 # ---------------------------------------------------------------------------------------
-def default_grid(descriptor_cls, n_energies: int = 100) -> list[dict]:
-    """The settings a sweep visits for a plugin class.
-
-    HWKS: every (H, L) with H and L in 10, 20, ..., 90 and H != L (72 settings; the paper's
-    defaults lie on it).
-    Other plugins: each ``tunable`` parameter over ``descriptor_cls.tune_values[name]`` when
-    the plugin declares it.
-    """
-    if getattr(descriptor_cls, "name", "") == "hwks":
-        levels = list(range(10, n_energies, 10))
-        return [{"H": h, "L": l} for h in levels for l in levels if h != l]
-    values = getattr(descriptor_cls, "tune_values", {})
-    names = [n for n in getattr(descriptor_cls, "tunable", {}) if n in values]
-    if not names:
-        raise ValueError(f"descriptor {descriptor_cls.name!r} declares no tunable parameter values "
-                         "(class attribute tune_values); pass grid= explicitly")
-    return [dict(zip(names, combo)) for combo in itertools.product(*(values[n] for n in names))]
+def default_grid(descriptor_cls) -> list[dict]:
+    """The settings a sweep visits for a plugin class: its ``default_grid()`` (HWKS: every
+    (H, L) in 10, 20, ..., 90 with H != L; others: their ``tunable`` parameters over
+    ``tune_values``)."""
+    return descriptor_cls.default_grid()
 
 
 # ---------------------------------------------------------------------------------------
@@ -162,55 +151,16 @@ def setting_key(params: dict) -> str:
 
 
 def sweep_matrices(matrix_for, base_plugin, grid, progress=True) -> dict:
-    """{setting key: similarity matrix (ndarray)} for every setting of ``grid``."""
+    """{setting key: similarity matrix (ndarray)} for every setting of ``grid``.
+
+    The settings come from the descriptor's own ``sweep(grid)`` (a plugin may share work
+    between settings there, as HWKS does)."""
     from tqdm.auto import tqdm
 
     out = {}
-    for params in tqdm(grid, desc="settings", disable=not progress):
-        plugin = base_plugin.set_params(**params)
-        if isinstance(base_plugin, TabulatedHWKS):
-            plugin.table = base_plugin.table
+    for params, plugin in tqdm(base_plugin.sweep(grid), desc="settings", disable=not progress):
         out[setting_key(params)] = np.asarray(matrix_for(plugin))
     return out
-
-
-def _hwks_base():
-    from ..descriptors.hwks import HWKS
-
-    return HWKS
-
-
-class TabulatedHWKS(_hwks_base()):
-    """HWKS for sweeps over (H, L): ``log WKS`` at every energy of the grid is computed once
-    per spectrum, and each setting only picks two columns (``log H_e + log WKS(e_H) -
-    log WKS(e_L)``, the same log-domain formula as :class:`~hwks_lab.descriptors.hwks.HWKS`).
-    The table is shared between the copies ``set_params`` makes; it is keyed by spectrum."""
-
-    name = "hwks"
-
-    @property
-    def table(self) -> dict:
-        return self.__dict__.setdefault("_table", {})
-
-    @table.setter
-    def table(self, value: dict) -> None:
-        self.__dict__["_table"] = value
-
-    def compute(self, spectrum) -> np.ndarray:
-        from ..descriptors.grids import energy_grid
-        from ..descriptors.hwks import log_hwks_factor, log_wks_levels
-        from ..descriptors.kernels import nonzero_pairs
-
-        table = self.table
-        key = (id(spectrum), self.energies, self.grid, self.variance)
-        if key not in table:
-            evals, evecs = nonzero_pairs(spectrum)
-            e, sigma = energy_grid(evals, self.energies, grid=self.grid, variance=self.variance)
-            table[key] = (spectrum, evals, e, sigma, log_wks_levels(evals, evecs, e, sigma))
-        _, evals, e, sigma, lw = table[key]
-        e_h, e_l = float(e[self.H - 1]), float(e[self.L - 1])
-        out = log_hwks_factor(evals, e_h, e_l, sigma) + lw[:, self.H - 1] - lw[:, self.L - 1]
-        return (out if self.log else np.exp(out))[:, None]
 
 
 def cross_validate(matrices: dict, subjects, criterion: str = "top1", folds: int | None = None,
@@ -320,9 +270,10 @@ def _morph_columns(manifest_path, n_rows):
 
 
 def tune(manifest, descriptor: str = "hwks", modality: str = "face", grid=None,
-         criterion: str = "top1", k: int = 300, correspondence="zoomout", folds=None, seed=0,
-         scheduler="serial", cache="default", progress=True, weighted=False,
-         prepared=None, **mesh_options) -> TuneResult:
+         criterion: str = "top1", k: int | None = None, correspondence="zoomout", folds=None,
+         seed=0, scheduler="serial", cache="default", progress=True, weighted=False,
+         prepared=None, *, mesh_options=None, spectrum_options=None, threads=None,
+         **fields) -> TuneResult:
     """Sweep a descriptor's parameters on a cohort and choose them by cross-validation.
 
     Returns a :class:`TuneResult` with the tidy ``sweep`` table (one row per setting and
@@ -342,7 +293,9 @@ def tune(manifest, descriptor: str = "hwks", modality: str = "face", grid=None,
         manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
         prepared = prepare_modality(manifest, modality, k=k, correspondence=correspondence,
                                     scheduler=scheduler, cache=cache, progress=progress,
-                                    **mesh_options)
+                                    mesh_options=mesh_options,
+                                    spectrum_options=spectrum_options, threads=threads,
+                                    **fields)
         manifest_path = manifest.path
     else:
         manifest_path = getattr(manifest, "path", manifest)
@@ -350,11 +303,8 @@ def tune(manifest, descriptor: str = "hwks", modality: str = "face", grid=None,
     subjects = np.asarray(prepared.subjects)
     sequence, step = (_morph_columns(manifest_path, len(subjects)) if manifest_path is not None
                       else (None, None))
-    cls = descriptors.get_class(descriptor)
-    preset = modality if modality in getattr(cls, "presets", {}) else None
-    base = descriptors.get(descriptor, preset=preset)
-    if cls.name == "hwks" and type(base).__name__ == "HWKS":
-        base = TabulatedHWKS(**base.get_params())  # one log-WKS table per spectrum
+    base = descriptors.for_modality(descriptor, modality)
+    cls = type(base)
     grid = list(grid) if grid is not None else default_grid(cls)
     defaults = PAPER_DEFAULTS.get(modality, {}) if cls.name == "hwks" else {}
     if defaults and setting_key(defaults) not in {setting_key(g) for g in grid}:

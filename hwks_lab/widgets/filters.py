@@ -1,13 +1,11 @@
 """Spectral filters: which eigenvalues a descriptor's parameters weigh (for teaching plots).
 
 Every descriptor here is a filtered sum ``sum_k w_k phi_k(x)^2``; the filter ``w_k`` is what a
-parameter changes. :func:`spectral_filters` finds it, in this order:
-
-1. the plugin's own ``spectral_filters(spectrum)`` method, if it has one;
-2. the grid the plugin resolves on the spectrum (``resolve(spectrum)``): heat times give
-   ``exp(-lambda_k t)``, energies give ``exp(-(e - log lambda_k)^2 / (2 sigma^2))``;
-3. otherwise a probe: the descriptor computed on a spectrum whose k-th "vertex" carries only
-   the k-th eigenfunction (``phi_k(x_j)^2 = delta_jk``), i.e. its response to each eigenpair.
+parameter changes. :func:`spectral_filters` takes it from the descriptor's own
+``spectral_filters(spectrum, at=None)`` method (HKS: ``exp(-lambda_k t)``; WKS and HWKS:
+``exp(-(e - log lambda_k)^2 / (2 sigma^2))``); for a plugin that has none (the method
+returns None), a probe: the descriptor computed on a spectrum whose k-th "vertex" carries
+only the k-th eigenfunction (``phi_k(x_j)^2 = delta_jk``), i.e. its response to each eigenpair.
 """
 
 from __future__ import annotations
@@ -18,55 +16,25 @@ import numpy as np
 MAX_CURVES = 6
 
 
-def _pick(values, n=MAX_CURVES):
-    values = np.asarray(values).reshape(-1)
-    if values.size <= n:
-        return list(range(values.size))
-    return sorted(set(np.linspace(0, values.size - 1, n).round().astype(int).tolist()))
-
-
 def spectral_filters(descriptor, spectrum, at=None) -> tuple[np.ndarray, dict]:
     """``(evals (K,), {label: weights (K,)})`` for the non-zero eigenvalues of ``spectrum``.
 
-    Heat and band-pass weights are shown as they are (at most 1); a plugin's own filters and
-    the probe are scaled to a largest value of 1 per curve (only their shape matters there).
-    ``at`` (an array of eigenvalues) evaluates the filters there instead, for smooth curves;
-    the probe (rule 3) exists only at the spectrum's own eigenvalues and ignores it.
+    The filters are the descriptor's own (:meth:`~hwks_lab.descriptors.Descriptor.
+    spectral_filters`: heat and band-pass weights, shown as they are, at most 1), evaluated
+    at ``at`` (an array of eigenvalues) when given, for smooth curves. A plugin without a
+    closed form is probed instead, scaled to a largest value of 1 per curve (only its shape
+    matters); the probe exists only at the spectrum's own eigenvalues and ignores ``at``.
     """
-    # not spectrum.nonzero(): that copies the (n, K) eigenvectors, 0.8 s at 100k x 300
-    evals = np.asarray(spectrum.eigenvalues, dtype=np.float64)
-    evals = evals[evals > spectrum.zero_tol]
+    from ..descriptors.base import eigenvalues_at
+
+    evals = eigenvalues_at(spectrum)
     own = getattr(descriptor, "spectral_filters", None)
-    if callable(own):
-        return evals, {k: _unit(v) for k, v in own(spectrum).items()}
-    lam = evals if at is None else np.asarray(at, dtype=np.float64)
-    resolved = {}
-    if callable(getattr(descriptor, "resolve", None)):
-        try:
-            resolved = dict(descriptor.resolve(spectrum))
-        except Exception:  # a plugin whose resolve needs more: use the probe
-            resolved = {}
-    curves = {}
-    if "times" in resolved:
-        t = np.asarray(resolved["times"], dtype=np.float64).reshape(-1)
-        for i in _pick(t):
-            curves[f"t = {t[i]:.3g}"] = np.exp(-lam * t[i])
-    sigma = resolved.get("sigma")
-    if sigma is not None:
-        log_ev = np.log(lam)
-        named = {k: v for k, v in resolved.items()
-                 if k != "energies" and (k.startswith("e_") or k.startswith("energy"))
-                 and np.ndim(v) == 0}
-        if named:
-            for key, e in named.items():
-                curves[f"{key} = {float(e):.3g}"] = np.exp(-(float(e) - log_ev) ** 2 / (2 * sigma**2))
-        elif "energies" in resolved:
-            es = np.asarray(resolved["energies"], dtype=np.float64).reshape(-1)
-            for i in _pick(es):
-                curves[f"e = {es[i]:.3g}"] = np.exp(-(es[i] - log_ev) ** 2 / (2 * sigma**2))
-    if not curves and at is None:
+    curves = own(spectrum, at=at) if callable(own) else None
+    if curves:
+        return evals, curves
+    if at is None:
         return evals, {k: _unit(v) for k, v in _probe(descriptor, spectrum, evals).items()}
-    return evals, curves  # heat and band-pass filters peak at 1 (or below) as they are
+    return evals, {}
 
 
 def _probe(descriptor, spectrum, evals) -> dict:
@@ -79,7 +47,9 @@ def _probe(descriptor, spectrum, evals) -> dict:
     except Exception:
         return {}
     resp = resp.reshape(K, -1)
-    return {f"column {j + 1}": np.abs(resp[:, j]) for j in _pick(np.arange(resp.shape[1]))}
+    from ..descriptors.base import pick
+
+    return {f"column {j + 1}": np.abs(resp[:, j]) for j in pick(np.arange(resp.shape[1]), MAX_CURVES)}
 
 
 def _unit(w):

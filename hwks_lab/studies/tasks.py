@@ -1,0 +1,219 @@
+"""The task functions of a study (plain functions of picklable arguments) and their options.
+
+A mesh task reads one file, solves (or reads) its spectrum and computes its descriptor
+fields; a pair task gets the pair's two-way map from the study's map planner and compares
+every descriptor field over it (:func:`hwks_lab.measure.compare_pair`), storing each
+descriptor's result in the shared cache as soon as it is computed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..cache import ArrayCache, make_key, resolve
+from .scheduling import one_blas_thread
+
+#: bumped when a change alters pair results, so that old cache entries are not reused
+PAIR_VERSION = 1
+PAIR_NAMESPACE = "pairs"
+
+
+@dataclass(frozen=True)
+class StudyOptions:
+    """How every mesh of a study becomes a spectrum: the mesh and spectrum option groups,
+    and the BLAS threads of each solve (which do not enter any cache key)."""
+
+    mesh: object = None        # hwks_lab.mesh.MeshOptions
+    spectrum: object = None    # hwks_lab.spectral.SpectrumOptions
+    threads: int | None = 1
+
+    def __post_init__(self):
+        from ..mesh.options import MeshOptions
+        from ..spectral.options import SpectrumOptions
+
+        if self.mesh is None:
+            object.__setattr__(self, "mesh", MeshOptions())
+        if self.spectrum is None:
+            object.__setattr__(self, "spectrum", SpectrumOptions())
+
+    @property
+    def k(self) -> int:
+        return self.spectrum.k
+
+    def key_params(self) -> dict:
+        """The parameters that enter every pair's cache key."""
+        from ..spectral import CACHE_VERSION
+
+        s, m = self.spectrum, self.mesh
+        return {"k": s.k, "laplacian": s.laplacian, "mass": s.mass, "cleanup": m.cleanup,
+                "components": m.components, "normalize_area": m.normalize_area,
+                "spectrum_version": CACHE_VERSION}
+
+
+def study_options(k=None, mesh_options=None, spectrum_options=None, threads=None, *,
+                  laplacian=None, mass=None, solver=None, cleanup=None, components=None,
+                  normalize_area=None) -> StudyOptions:
+    """A :class:`StudyOptions` from option objects and/or single fields (fields win)."""
+    from dataclasses import replace
+
+    from ..mesh.options import MeshOptions
+    from ..spectral.options import SpectrumOptions
+
+    mesh = mesh_options or MeshOptions()
+    spec = spectrum_options or SpectrumOptions()
+    m_kw = {n: v for n, v in (("cleanup", cleanup), ("components", components),
+                              ("normalize_area", normalize_area)) if v is not None}
+    s_kw = {n: v for n, v in (("k", k), ("laplacian", laplacian), ("mass", mass),
+                              ("solver", solver)) if v is not None}
+    return StudyOptions(replace(mesh, **m_kw), replace(spec, **s_kw), threads)
+
+
+class WriteOnlyCache(ArrayCache):
+    """A cache that never returns an entry but still stores new ones (``resume=False``)."""
+
+    def get(self, namespace, key):
+        self.misses += 1
+        return None
+
+
+def resolve_cache(cache, resume: bool = True):
+    """The study's :class:`ArrayCache` (write-only when ``resume`` is False), or None."""
+    store = resolve(cache)
+    if store is not None:
+        store.clean_partials()  # temporary files of writers killed an hour ago or more
+    if store is not None and not resume:
+        store = WriteOnlyCache(store.root)
+    return store
+
+
+def resolve_correspondence(correspondence, **params):
+    """A correspondence plugin from a name or a plugin (``"identity"`` included)."""
+    from .. import correspondence as corr
+
+    return corr.get(correspondence, **params)
+
+
+@dataclass
+class MeshData:
+    """What a mesh task hands to the pair tasks that need it (a :class:`PairSide`)."""
+
+    key: str                    # sha256 of the file's bytes
+    mesh: object                # Mesh
+    spectrum: object            # Spectrum
+    fields: dict = field(default_factory=dict)   # descriptor name -> (n, d) values
+    info: dict = field(default_factory=dict)
+
+
+def mesh_task(path, file_hash, options: StudyOptions, cache, descriptors=None,
+              maps=None) -> MeshData:
+    """Read one mesh, solve (or read) its spectrum, and compute its descriptor fields.
+
+    ``descriptors`` maps names to plugins; ``maps`` is the study's map planner, whose
+    ``prepare_mesh`` hook may add what its pair maps need (nothing, for pairwise maps).
+    """
+    from ..measure import descriptor_field
+
+    t0 = time.perf_counter()
+    with one_blas_thread():
+        mesh = options.mesh.load(path)
+        spec = options.spectrum.compute(mesh, cache if cache is not None else False,
+                                        threads=options.threads)
+        t1 = time.perf_counter()
+        fields, seconds = {}, {}
+        for name, plugin in (descriptors or {}).items():
+            t = time.perf_counter()
+            fields[name] = descriptor_field(plugin, spec, mesh)
+            seconds[name] = time.perf_counter() - t
+    info = {"spectrum_from_cache": bool(spec.info.get("from_cache", False)),
+            "seconds": time.perf_counter() - t0, "spectrum_seconds": t1 - t0,
+            "descriptor_seconds": seconds, "n_vertices": mesh.n_vertices}
+    md = MeshData(file_hash, mesh, spec, fields, info)
+    return md if maps is None else maps.prepare_mesh(md, cache)
+
+
+def mesh_summary(md: MeshData) -> dict:
+    """The small part of a mesh task's result that travels back to the client."""
+    return {"key": md.key, **md.info}
+
+
+class PairwiseMaps:
+    """The map planner of today's studies: one map per pair, computed by a correspondence.
+
+    A planner has two hooks, called inside the tasks: ``prepare_mesh(md, cache)`` at the end
+    of each mesh task (a template planner maps the subject to the template there) and
+    ``pair_map(md_i, md_j, cache)``, the two-way map from row i's mesh to row j's (a
+    template planner composes the two subjects' template maps). ``name`` and ``repr``
+    enter the pair cache keys.
+    """
+
+    name = "pairwise"
+
+    def __init__(self, correspondence):
+        self.correspondence = correspondence
+
+    def __repr__(self) -> str:
+        return repr(self.correspondence)
+
+    def prepare_mesh(self, md: MeshData, cache) -> MeshData:
+        return md
+
+    def pair_map(self, md_i: MeshData, md_j: MeshData, cache):
+        """The canonical map of the pair (:func:`hwks_lab.measure.canonical`), from i to j."""
+        from ..measure import canonical, canonical_map
+
+        a, b, swapped = canonical(md_i, md_j)
+        with one_blas_thread():
+            pm = canonical_map(a, b, self.correspondence, cache if cache is not None else False)
+        return pm.reversed() if swapped else pm
+
+
+def pair_key(hash_i: str, hash_j: str, options: StudyOptions, correspondence, descriptor,
+             weighted: bool) -> str:
+    """Cache key of one pair result: both files' contents (in sorted order) and every parameter."""
+    lo, hi = sorted((hash_i, hash_j))
+    return make_key("study-pair", lo, hi, options.key_params(), repr(correspondence),
+                    repr(descriptor), bool(weighted), PAIR_VERSION)
+
+
+def cached_pair(cache, key: str, hash_i: str, hash_j: str):
+    """``(d, d_ij, d_ji)`` from the cache, oriented from file i to file j, or None."""
+    if cache is None:
+        return None
+    hit = cache.get(PAIR_NAMESPACE, key)
+    if hit is None:
+        return None
+    d, d_lo_hi, d_hi_lo = (float(x) for x in hit[0]["distances"])
+    return (d, d_lo_hi, d_hi_lo) if hash_i <= hash_j else (d, d_hi_lo, d_lo_hi)
+
+
+def pair_task(md_i: MeshData, md_j: MeshData, keys: dict, maps, cache, weighted: bool) -> dict:
+    """Map once, compare every descriptor of ``keys`` (name -> pair cache key), store each.
+
+    The stored distances are ``(d, d_lo_hi, d_hi_lo)`` with the files in the order of their
+    hashes, so that a cached result reads back the right way round whatever order a later
+    manifest lists the two rows in.
+    """
+    from ..measure import compare_pair
+
+    t0 = time.perf_counter()
+    pm = maps.pair_map(md_i, md_j, cache)
+    t_map = time.perf_counter() - t0
+    distances, seconds = {}, {}
+    with one_blas_thread():
+        for name, key in keys.items():
+            t = time.perf_counter()
+            d, d_ij, d_ji = compare_pair(md_i, md_j, weighted=weighted, pair_map=pm,
+                                         names=[name]).distances[name]
+            seconds[name] = time.perf_counter() - t
+            distances[name] = (d, d_ij, d_ji)
+            if cache is not None:
+                stored = [d, d_ij, d_ji] if md_i.key <= md_j.key else [d, d_ji, d_ij]
+                cache.put(PAIR_NAMESPACE, key, {"distances": np.array(stored)},
+                          {"map_seconds": pm.info.get("seconds"),
+                           "seconds": t_map + seconds[name]})
+    return {"distances": distances, "map_from_cache": bool(pm.info.get("from_cache", False)),
+            "seconds": time.perf_counter() - t0, "map_seconds": t_map,
+            "descriptor_seconds": seconds}
