@@ -14,7 +14,12 @@ be read on its own (``os.wait4`` returns the child's resource usage; ``ru_maxrss
 - ``ours``: ``hwks_lab.spectral.eigenpairs(W, M, k, solver="lanczos")``, the whole call
   (factorisation, block Lanczos, M-normalisation, signs, residual check);
 
-both with BLAS threads limited to 1 (threadpoolctl) and at the library default. Both use
+- ``command``: the whole ``hwks-lab spectrum MESH -k K --no-cache --json`` command on the
+  mesh written as a PLY file (interpreter start, reading, clean-up, Laplacian, solve,
+  output), timed from outside; ``threads=1`` passes ``--threads 1``, ``default`` leaves the
+  library's thread policy (every core for a single solve);
+
+each with BLAS threads limited to 1 (threadpoolctl) and at the library default. All use
 the same shift. Seconds are wall-clock seconds of the solve alone (mesh and Laplacian are
 built before the clock starts), the median over ``--repeats`` runs; the ratio is
 eigsh / ours for the same thread setting in the same run; the residual is the largest
@@ -36,7 +41,8 @@ import tempfile
 import time
 from pathlib import Path
 
-CONFIGS = [("ours", "1"), ("eigsh", "1"), ("ours", "default"), ("eigsh", "default")]
+CONFIGS = [("ours", "1"), ("eigsh", "1"), ("ours", "default"), ("eigsh", "default"),
+           ("command", "1"), ("command", "default")]
 
 
 def worker(n: int, k: int, method: str, threads: str, out: str) -> None:
@@ -51,6 +57,9 @@ def worker(n: int, k: int, method: str, threads: str, out: str) -> None:
     from hwks_lab.spectral.eigensolvers import default_shift
 
     mesh = bumpy_torus_with(n)
+    if method == "command":
+        Path(out).write_text(json.dumps(time_command(mesh, k, threads)))
+        return
     W, M = laplacian(mesh.vertices, mesh.faces)
     sigma = default_shift(W, M)
     limit = 1 if threads == "1" else None
@@ -79,6 +88,24 @@ def worker(n: int, k: int, method: str, threads: str, out: str) -> None:
         "basis": info.get("basis"), "factor": info.get("factor"),
     }
     Path(out).write_text(json.dumps(result))
+
+
+def time_command(mesh, k: int, threads: str) -> dict:
+    """Wall seconds of the whole ``hwks-lab spectrum`` command on ``mesh`` (as a PLY file)."""
+    from hwks_lab.mesh import write_ply
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "mesh.ply"
+        write_ply(path, mesh.vertices, mesh.faces)
+        cmd = [sys.executable, "-m", "hwks_lab.cli", "spectrum", str(path), "-k", str(k),
+               "--no-cache", "--json"] + (["--threads", "1"] if threads == "1" else [])
+        t0 = time.perf_counter()
+        done = subprocess.run(cmd, capture_output=True, text=True, check=True)
+        seconds = time.perf_counter() - t0
+    rep = json.loads(done.stdout)
+    return {"n": int(rep["vertices"]), "k": k, "method": "command", "threads": threads,
+            "seconds": seconds, "max_residual": rep["max_residual"], "eigenvalues": rep["eigenvalues"],
+            "blas": [], "basis": None, "factor": None, "solve_seconds": rep["compute_seconds"]}
 
 
 class _null:
@@ -151,6 +178,10 @@ def table(results: dict, sizes: list[int], k: int) -> str:
              "| vertices | threads | plain eigsh (s) | ours (s) | ratio | residual eigsh | residual ours "
              "| peak eigsh (MB) | peak ours (MB) | max rel. eigenvalue diff |",
              "|---|---|---|---|---|---|---|---|---|---|"]
+    fastest = {}
+    for (n, method, threads), r in results.items():
+        if method == "eigsh" and not r.get("timed_out"):
+            fastest[n] = min(fastest.get(n, float("inf")), r["seconds"])
     for n in sizes:
         for threads in ("1", "default"):
             base = results.get((n, "eigsh", threads))
@@ -176,6 +207,19 @@ def table(results: dict, sizes: list[int], k: int) -> str:
             nv = ours.get("n", n)
             lines.append(f"| {nv} | {threads} | {secs(base)} | {secs(ours)} | {ratio} | {res(base)} | "
                          f"{res(ours)} | {base['peak_mb']:.0f} | {ours['peak_mb']:.0f} | {diff} |")
+    cmd_lines = []
+    for n in sizes:
+        for threads in ("1", "default"):
+            c = results.get((n, "command", threads))
+            if c is None or n not in fastest:
+                continue
+            cmd_lines.append(f"| {c.get('n', n)} | {threads} | {fastest[n]:.1f} | "
+                             f"{c['seconds']:.1f} | {fastest[n] / c['seconds']:.1f} | "
+                             f"{c['solve_seconds']:.1f} | {fastest[n] / c['solve_seconds']:.1f} |")
+    if cmd_lines:
+        lines += ["", "whole command against plain eigsh at its faster thread setting:", "",
+                  "| vertices | command threads | eigsh, faster (s) | `hwks-lab spectrum` (s) | "
+                  "ratio | its solve (s) | ratio |", "|---|---|---|---|---|---|---|"] + cmd_lines
     return "\n".join(lines)
 
 

@@ -139,12 +139,7 @@ def solve_lanczos(W, M, k, *, sigma=None, block=8, tol=None, max_basis=None,
     t_factor = time.perf_counter() - t0
     Mc = np.ascontiguousarray(M, dtype=np.float64)[:, None]  # (n, 1)
     b = int(block)
-    m_max = max_basis or max(4 * k, k + 40 * b)
-    m_max = min(m_max, n - b)
-    m_max -= m_max % b
-    if m_max <= k:
-        raise SpectrumError(f"the mesh ({n} vertices) is too small for a Krylov basis of {k} + vectors; "
-                            "use solver='dense'")
+    m_max = _basis_cap(n, k, b, max_basis)
     basis = _ChunkedBasis(n, b, m_max + b)
     T = np.zeros((m_max + b, m_max + b))
     rng = np.random.default_rng(seed)
@@ -163,33 +158,15 @@ def solve_lanczos(W, M, k, *, sigma=None, block=8, tol=None, max_basis=None,
     max_est = max_true = prev_true = np.inf
     last_exact = 0
     while True:
-        Vj = basis.block(j)
-        Y = np.asfortranarray(solve(Mc * Vj))  # (n, b) = Op Vj
+        n_extra_passes += _extend(basis, T, j, b, solve, Mc, rng)
         n_solves += 1
-        # the block Lanczos recurrence (previous and current block), then full
-        # reorthogonalisation over the whole basis, in the M inner product
-        for lo in (j - b, j):
-            if lo >= 0:
-                T[lo:lo + b, j:j + b] += _project_out(basis.block(lo), Y, Mc)
-        n_extra_passes += _reorthogonalize(basis, j + b, Y, Mc, T[:, j:j + b])
-        Q, R = _m_orthonormalize(Y, Mc, basis, j + b, rng)
-        basis.set_block(j + b, Q)
-        T[j + b:j + 2 * b, j:j + b] = R
         j += b
         if progress is not None:
             progress(j, m_max)
         if j >= next_check or j >= m_max:
             n_checks += 1
-            Ts = T[:j, :j]
-            Ts = 0.5 * (Ts + Ts.T)
-            # all eigenpairs, keeping the k largest: LAPACK's divide and conquer is faster
-            # here than its subset driver (0.12 s against 0.16 s at 880 x 880)
-            theta, S = sla.eigh(Ts, driver="evd", check_finite=False)
-            theta, S = theta[j - k:], S[:, j - k:]
-            evals = sigma + 1.0 / theta
-            est = _estimated_residuals(shifted, basis.block(j), T[j:j + b, j - b:j],
-                                       S[j - b:j, :], theta, evals, mean_mass)
-            max_est = float(est.max())
+            theta, S, evals, max_est = _rayleigh_ritz(T, j, k, b, sigma, shifted, basis,
+                                                      mean_mass)
             history.append((j, max_est))
             # the estimate has a rounding floor: when it stalls near the end, or the basis is
             # full, check the exact residuals anyway
@@ -197,13 +174,7 @@ def solve_lanczos(W, M, k, *, sigma=None, block=8, tol=None, max_basis=None,
                        and j - last_exact >= max(4 * b, k // 4))
             if max_est <= gate or stalled or j >= m_max:
                 last_exact = j
-                phi = basis.combine(j, S)  # (n, k) Ritz vectors
-                # purify them (Ericsson-Ruhe): phi <- Op phi / theta, which the Lanczos
-                # relation gives for the cost of one (n, b) x (b, k) product; it removes
-                # what rounding leaves at vertices of tiny mass (slivers of real scans,
-                # where W multiplies it by its largest entries)
-                phi = _dgemm(1.0, basis.block(j), (T[j:j + b, j - b:j] @ S[j - b:j, :]) / theta,
-                             1.0, phi, overwrite_c=1)
+                phi = _ritz_vectors(basis, T, S, theta, j, b)
                 true_res = relative_residuals(W, M, evals, phi)
                 prev_true, max_true = max_true, float(true_res.max())
                 # below the target, or at the rounding floor of W phi - lambda M phi (about
@@ -229,6 +200,58 @@ def solve_lanczos(W, M, k, *, sigma=None, block=8, tol=None, max_basis=None,
             "checks": n_checks, "extra_passes": n_extra_passes, "factor": backend,
             "factor_seconds": t_factor, "residuals": true_res[order]}
     return evals[order], phi[:, order], info
+
+
+def _rayleigh_ritz(T, j: int, k: int, b: int, sigma: float, shifted, basis, mean_mass):
+    """``(theta, S, evals, max_est)``: the k largest Ritz values of the projected matrix
+    ``T[:j, :j]``, its eigenvectors, the eigenvalues ``sigma + 1 / theta`` and the largest
+    estimated residual (:func:`_estimated_residuals`)."""
+    Ts = T[:j, :j]
+    Ts = 0.5 * (Ts + Ts.T)
+    # all eigenpairs, keeping the k largest: LAPACK's divide and conquer is faster
+    # here than its subset driver (0.12 s against 0.16 s at 880 x 880)
+    theta, S = sla.eigh(Ts, driver="evd", check_finite=False)
+    theta, S = theta[j - k:], S[:, j - k:]
+    evals = sigma + 1.0 / theta
+    est = _estimated_residuals(shifted, basis.block(j), T[j:j + b, j - b:j],
+                               S[j - b:j, :], theta, evals, mean_mass)
+    return theta, S, evals, float(est.max())
+
+
+def _ritz_vectors(basis, T, S, theta, j: int, b: int):
+    """The (n, k) Ritz vectors ``V S``, purified (Ericsson-Ruhe): ``phi <- Op phi / theta``,
+    which the Lanczos relation gives for the cost of one (n, b) x (b, k) product; it removes
+    what rounding leaves at vertices of tiny mass (slivers of real scans, where W multiplies
+    it by its largest entries)."""
+    phi = basis.combine(j, S)
+    return _dgemm(1.0, basis.block(j), (T[j:j + b, j - b:j] @ S[j - b:j, :]) / theta,
+                  1.0, phi, overwrite_c=1)
+
+
+def _basis_cap(n: int, k: int, b: int, max_basis=None) -> int:
+    """The largest Krylov basis (a multiple of the block ``b``, below ``n``)."""
+    m_max = max_basis or max(4 * k, k + 40 * b)
+    m_max = min(m_max, n - b)
+    m_max -= m_max % b
+    if m_max <= k:
+        raise SpectrumError(f"the mesh ({n} vertices) is too small for a Krylov basis of {k} + vectors; "
+                            "use solver='dense'")
+    return m_max
+
+
+def _extend(basis, T, j: int, b: int, solve, Mc, rng) -> int:
+    """One block step: ``Y = Op V_j``, the block Lanczos recurrence (previous and current
+    block), full reorthogonalisation over the whole basis in the M inner product, and the
+    new block ``V_{j+b}`` with its ``T`` entries; returns the extra passes it needed."""
+    Y = np.asfortranarray(solve(Mc * basis.block(j)))  # (n, b) = Op Vj
+    for lo in (j - b, j):
+        if lo >= 0:
+            T[lo:lo + b, j:j + b] += _project_out(basis.block(lo), Y, Mc)
+    extra = _reorthogonalize(basis, j + b, Y, Mc, T[:, j:j + b])
+    Q, R = _m_orthonormalize(Y, Mc, basis, j + b, rng)
+    basis.set_block(j + b, Q)
+    T[j + b:j + 2 * b, j:j + b] = R
+    return extra
 
 
 def _project_out(V, Y, Mc):
@@ -379,8 +402,8 @@ class _ChunkedBasis:
 def eigenpairs(W, M, k, *, solver="auto", sigma=None, threads=1, source=None, **solver_kwargs):
     """The k smallest eigenpairs, M-orthonormal, ascending, with deterministic signs.
 
-    ``threads`` limits BLAS threads around the solve (PERF-NOTES: 2 BLAS threads made ARPACK
-    ten times slower on a 2-core machine); ``None`` leaves them as they are.
+    ``threads`` limits BLAS threads around the solve (the dense solver always uses one);
+    ``None`` leaves them as they are. The callers' policy is :func:`hwks_lab._threads.solve_threads`.
     Returns ``(evals (k,), evecs (n, k), info)``; ``info["max_residual"]`` is the largest
     :func:`relative_residuals`.
     """
@@ -395,6 +418,10 @@ def eigenpairs(W, M, k, *, solver="auto", sigma=None, threads=1, source=None, **
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if solver == "auto":
         solver = "dense" if n <= DENSE_MAX else "lanczos"
+    if solver == "dense" and threads is not None:
+        # small problems: a second thread saves little, and one thread makes their bits the
+        # same under every thread setting (a study's pair equals similarity() exactly)
+        threads = 1
     from .._threads import blas_threads
 
     t0 = time.perf_counter()

@@ -41,6 +41,9 @@ class Manifest:
         Per row; ``group`` and ``expression`` are ``""`` where absent.
     meshes : dict
         ``modality -> list of Path`` (absolute), for the modalities the manifest has.
+    extra : dict
+        ``column -> list of str``: the columns the manifest does not interpret (e.g. a morph
+        study's ``sequence`` and ``step``), kept as they are, one value per row.
     """
 
     path: Path
@@ -49,6 +52,8 @@ class Manifest:
     groups: list
     expressions: list
     meshes: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
+    _hashes: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def modalities(self) -> list[str]:
@@ -58,14 +63,17 @@ class Manifest:
         return len(self.labels)
 
     def file_hashes(self, modality: str) -> list[str]:
-        """sha256 of each mesh file's bytes (cheap cache keys, computed before any mesh is read)."""
+        """sha256 of each mesh file's bytes (cheap cache keys, computed before any mesh is read);
+        each file is hashed once per manifest, however often it is listed or asked for."""
         out = []
         for p in self.meshes[modality]:
-            h = hashlib.sha256()
-            with open(p, "rb") as fh:
-                for block in iter(lambda: fh.read(1 << 20), b""):
-                    h.update(block)
-            out.append(h.hexdigest())
+            if p not in self._hashes:
+                h = hashlib.sha256()
+                with open(p, "rb") as fh:
+                    for block in iter(lambda: fh.read(1 << 20), b""):
+                        h.update(block)
+                self._hashes[p] = h.hexdigest()
+            out.append(self._hashes[p])
         return out
 
     def to_frame(self):
@@ -134,9 +142,11 @@ def read_manifest(path) -> Manifest:
                                 f"{seen[label]}")
         seen[label] = line
         labels.append(label)
+    known = {"subject", "group", "expression", *MODALITIES}
+    extra = {c: [r.get(c, "") for _, r in rows] for c in header if c and c not in known}
     return Manifest(path=path, labels=labels, subjects=subjects,
                     groups=[r.get("group", "") for _, r in rows], expressions=expressions,
-                    meshes=meshes)
+                    meshes=meshes, extra=extra)
 
 
 def write_manifest(path, rows: list[dict]) -> Path:

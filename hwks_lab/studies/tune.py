@@ -255,15 +255,17 @@ def tidy_sweep(matrices: dict, subjects, sequence=None, step=None):
 # ---------------------------------------------------------------------------------------
 # the whole job: prepare once, sweep, choose, write
 # ---------------------------------------------------------------------------------------
-def _morph_columns(manifest_path, n_rows):
-    """Optional ``sequence`` and ``step`` columns of the manifest (morph sequences)."""
+def _morph_columns(manifest, n_rows):
+    """Optional ``sequence`` and ``step`` columns of the manifest (morph sequences), from the
+    columns a :class:`~hwks_lab.studies.manifest.Manifest` keeps uninterpreted."""
     import pandas as pd
 
-    table = pd.read_csv(manifest_path, dtype=str, keep_default_na=False)
-    table = table[(table != "").any(axis=1)]
-    if {"sequence", "step"} <= set(table.columns) and len(table) == n_rows:
-        seq = table["sequence"].to_numpy()
-        step = pd.to_numeric(table["step"], errors="coerce").to_numpy()
+    from .manifest import read_manifest
+
+    extra = (manifest if hasattr(manifest, "extra") else read_manifest(manifest)).extra
+    if {"sequence", "step"} <= set(extra) and len(extra["sequence"]) == n_rows:
+        seq = np.asarray(extra["sequence"], dtype=object)
+        step = pd.to_numeric(pd.Series(extra["step"]), errors="coerce").to_numpy()
         if (seq != "").any():
             return seq, step
     return None, None
@@ -296,12 +298,9 @@ def tune(manifest, descriptor: str = "hwks", modality: str = "face", grid=None,
                                     mesh_options=mesh_options,
                                     spectrum_options=spectrum_options, threads=threads,
                                     **fields)
-        manifest_path = manifest.path
-    else:
-        manifest_path = getattr(manifest, "path", manifest)
     t_prepare = time.perf_counter() - t0
     subjects = np.asarray(prepared.subjects)
-    sequence, step = (_morph_columns(manifest_path, len(subjects)) if manifest_path is not None
+    sequence, step = (_morph_columns(manifest, len(subjects)) if manifest is not None
                       else (None, None))
     base = descriptors.for_modality(descriptor, modality)
     cls = type(base)
