@@ -80,6 +80,13 @@ class StudyResult:
                          f"{r['mantel_p']:.4f} ({r['permutations']} permutations), bootstrap "
                          f"{int(100 * r['bootstrap_level'])}% [{r['bootstrap_low']:.3f}, "
                          f"{r['bootstrap_high']:.3f}]")
+        for name, d in self.descriptors.items():
+            rel = d["relationship"] or {}
+            mantel = (f"Mantel r = {rel['mantel_r']:.3f}, p = {rel['mantel_p']:.4f}; "
+                      if rel else "")
+            top1 = ", ".join(f"{m} top-1 {v:.2f}" for m, v in d["top1"].items() if v == v)
+            lines.append(f"  {name}: {mantel}{top1 or 'no repeated subjects'}; "
+                         f"{d['seconds']:.2f} s")
         if self.out is not None:
             lines.append(f"  report: {self.out / 'index.html'}")
         return "\n".join(lines)
