@@ -9,7 +9,9 @@ def register(sub) -> None:
     p = sub.add_parser("info", help="topology report of a mesh file, before and after clean-up")
     p.add_argument("mesh", help="PLY, OBJ, STL or OFF file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--components", choices=["largest", "all"], default="largest")
+    from ..mesh.options import COMPONENTS, MeshOptions
+
+    p.add_argument("--components", choices=list(COMPONENTS), default=MeshOptions().components)
     p.set_defaults(func=cmd_info)
 
     p = sub.add_parser("spectrum", help="k smallest Laplace-Beltrami eigenpairs of a mesh")

@@ -115,7 +115,9 @@ def clean(
     ``file_to_mesh[i]`` is the new index of input vertex ``i`` (-1 if removed; merged
     duplicates point to the kept vertex).
     """
-    if components not in ("largest", "all"):
+    from .options import COMPONENTS
+
+    if components not in COMPONENTS:
         raise ValueError("components must be 'largest' or 'all'")
     validate(vertices, faces, source)
     report = report or CleanupReport()

@@ -30,8 +30,8 @@ from scipy.linalg.blas import dgemm as _dgemm
 
 from ..errors import SpectrumError
 from .factor import factorize
+from .options import SOLVER_NAMES as SOLVERS  # their one home
 
-SOLVERS = ("auto", "lanczos", "eigsh", "dense")
 DENSE_MAX = 1500
 
 

@@ -16,9 +16,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import SpectrumError
-
-LAPLACIANS = ("cotangent", "robust")
-MASSES = ("barycentric", "voronoi")
+from .options import LAPLACIAN_KINDS as LAPLACIANS  # their one home
+from .options import MASS_KINDS as MASSES
 
 
 def _corner_geometry(V: np.ndarray, F: np.ndarray):
