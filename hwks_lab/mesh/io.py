@@ -1,10 +1,11 @@
 """Reading and writing triangle meshes (PLY, OBJ, STL, OFF), keeping the file's vertex order.
 
-PLY and STL are read through open3d. OBJ and OFF are parsed here: open3d's OBJ reader
-reorders and drops vertices (open3d issues 2614 and 5582), and vertex order carries the
-ground-truth correspondence of meshes that share a topology. Polygons are triangulated as
-fans. STL files are triangle soups: their vertices are welded (exactly equal coordinates
-become one vertex, in order of first appearance).
+Every format is parsed by the toolkit itself, strictly (:mod:`hwks_lab.mesh.ply`,
+:mod:`hwks_lab.mesh.readers`): a truncated or damaged file is refused with an error naming
+the file and what is wrong, never read as a different mesh. Vertex order is the file's (it
+carries the ground-truth correspondence of meshes that share a topology). Polygons are
+triangulated as fans. STL files are triangle soups: their vertices are welded (exactly equal
+coordinates become one vertex, in order of first appearance).
 """
 
 from __future__ import annotations
@@ -24,8 +25,12 @@ def read_raw(path) -> tuple[np.ndarray, np.ndarray, dict]:
 
     No clean-up happens here except STL welding (reported in ``notes``). Raises
     :class:`MeshError` naming the file for a missing file, an unknown format, a file that is
-    not a mesh, or a point cloud without faces.
+    not a mesh or is damaged (truncated, counts or types that do not match its header, faces
+    with fewer than 3 corners, indices out of range), or a point cloud without faces.
     """
+    from .ply import read_ply
+    from .readers import read_obj, read_off, read_stl
+
     path = Path(path)
     if not path.exists():
         raise MeshError(path, "no such file")
@@ -34,26 +39,19 @@ def read_raw(path) -> tuple[np.ndarray, np.ndarray, dict]:
     ext = path.suffix.lower()
     if ext not in FORMATS:
         raise MeshError(path, f"unknown mesh format {ext!r}; supported: {', '.join(FORMATS)}")
-    if path.stat().st_size == 0:
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise MeshError(path, f"cannot be read ({exc.strerror or exc})") from None
+    if not data.strip():
         raise MeshError(path, "the file is empty")
     notes: dict = {}
-    try:
-        if ext == ".obj":
-            v, f = _read_obj(path)
-        elif ext == ".off":
-            v, f = _read_off(path)
-        elif ext == ".ply":
-            _sniff(path, b"ply", "PLY")
-            v, f = _read_open3d(path)
-        else:
-            v, f = _read_open3d(path)
-            n_soup = len(v)
-            v, f = weld(v, f)
-            notes["welded_vertices"] = int(n_soup - len(v))
-    except MeshError:
-        raise
-    except (UnicodeDecodeError, ValueError, IndexError) as exc:
-        raise MeshError(path, f"not a readable {ext[1:].upper()} mesh ({exc})") from None
+    reader = {".ply": read_ply, ".obj": read_obj, ".off": read_off, ".stl": read_stl}[ext]
+    v, f = reader(path, data)
+    if ext == ".stl":
+        n_soup = len(v)
+        v, f = weld(v, f)
+        notes["welded_vertices"] = int(n_soup - len(v))
     if len(v) == 0:
         raise MeshError(path, f"no vertices could be read: not a {ext[1:].upper()} mesh, or an empty one")
     if len(f) == 0:
@@ -61,35 +59,44 @@ def read_raw(path) -> tuple[np.ndarray, np.ndarray, dict]:
     return v, f, notes
 
 
-def _sniff(path: Path, magic: bytes, fmt: str) -> None:
-    with open(path, "rb") as fh:
-        head = fh.read(len(magic))
-    if head != magic:
-        raise MeshError(path, f"not a {fmt} file (it does not start with {magic.decode()!r})")
+def fan_faces(path, polys, n_vertices: int, base: int = 0, label: str = "face",
+              checked: bool = False) -> np.ndarray:
+    """Polygons (an (m, k) array or a list of index lists) -> (t, 3) triangles as fans.
 
-
-def _open3d():
-    try:
-        import open3d as o3d
-    except ImportError as exc:  # e.g. libusb-1.0.so.0 missing on a bare Debian
-        raise MeshError(None, f"open3d could not be imported ({exc}); on Debian/Ubuntu run "
-                              "./bootstrap or apt-get install libusb-1.0-0 libgl1 libgomp1") from None
-    return o3d
-
-
-def _read_open3d(path: Path):
-    o3d = _open3d()
-
-    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
-    mesh = o3d.io.read_triangle_mesh(str(path), enable_post_processing=False, print_progress=False)
-    v = np.asarray(mesh.vertices, dtype=np.float64)
-    f = np.asarray(mesh.triangles, dtype=np.int64)
-    if len(v) == 0 and path.suffix.lower() == ".ply":
-        # open3d reads no vertices from a PLY without faces: tell a point cloud apart.
-        pcd = o3d.io.read_point_cloud(str(path))
-        if len(pcd.points):
-            return np.asarray(pcd.points, dtype=np.float64), np.zeros((0, 3), dtype=np.int64)
-    return v, f
+    The one rule of every reader: a face needs at least 3 vertex indices, and each must be
+    in ``[0, n_vertices)`` (``base`` is added back in messages, so that they quote the
+    file's own indices). ``checked=True`` skips the range check (done by the caller).
+    """
+    if isinstance(polys, np.ndarray) and polys.ndim == 2:
+        groups = {polys.shape[1]: (np.arange(len(polys)), polys.astype(np.int64))}
+    else:
+        by_len: dict = {}
+        for i, p in enumerate(polys):
+            by_len.setdefault(len(p), []).append(i)
+        groups = {k: (np.asarray(rows), np.asarray([polys[r] for r in rows], dtype=np.int64)
+                      .reshape(len(rows), k)) for k, rows in by_len.items()}
+    order, tris = [], []
+    for k, (rows, arr) in sorted(groups.items()):
+        if k < 3 and len(rows):
+            raise MeshError(path, f"{label} {int(rows[0])} has {k} vertex "
+                                  f"{'index' if k == 1 else 'indices'}; a face needs at least 3 "
+                                  f"({int(np.sum([len(groups[j][0]) for j in groups if j < 3]))} such faces)")
+        if not checked and len(arr):
+            bad = (arr < 0) | (arr >= n_vertices)
+            if bad.any():
+                r, c = np.argwhere(bad)[0]
+                raise MeshError(path, f"{label} {int(rows[r])} has vertex index "
+                                      f"{int(arr[r, c]) + base}, out of range: the file has "
+                                      f"{n_vertices} vertices (indices {base} to "
+                                      f"{n_vertices - 1 + base}); {int(bad.any(axis=1).sum())} "
+                                      "faces are out of range")
+        for j in range(1, k - 1):
+            tris.append(arr[:, [0, j, j + 1]])
+            order.append(rows * (1 << 20) + j)  # keep file order: face, then fan position
+    if not tris:
+        return np.zeros((0, 3), dtype=np.int64)
+    tri = np.concatenate(tris)
+    return tri[np.argsort(np.concatenate(order), kind="stable")]
 
 
 def weld(vertices: np.ndarray, faces: np.ndarray):
@@ -98,57 +105,6 @@ def weld(vertices: np.ndarray, faces: np.ndarray):
 
     merged, old_to_new = merge_equal_vertices(vertices)
     return merged, old_to_new[faces]
-
-
-def _fan(polys: list[list[int]]) -> np.ndarray:
-    tris = []
-    for p in polys:
-        for i in range(1, len(p) - 1):
-            tris.append((p[0], p[i], p[i + 1]))
-    return np.asarray(tris, dtype=np.int64).reshape(-1, 3)
-
-
-def _read_obj(path: Path):
-    verts: list[tuple[float, float, float]] = []
-    polys: list[list[int]] = []
-    with open(path, "r", encoding="utf-8", errors="strict") as fh:
-        for lineno, line in enumerate(fh, 1):
-            if line.startswith("v "):
-                parts = line.split()
-                if len(parts) < 4:
-                    raise MeshError(path, f"line {lineno}: a vertex needs 3 coordinates")
-                verts.append((float(parts[1]), float(parts[2]), float(parts[3])))
-            elif line.startswith("f "):
-                idx = []
-                for tok in line.split()[1:]:
-                    i = int(tok.split("/")[0])
-                    # OBJ indices are 1-based; negative ones count back from the last vertex
-                    idx.append(i - 1 if i > 0 else len(verts) + i)
-                if len(idx) < 3:
-                    raise MeshError(path, f"line {lineno}: a face needs at least 3 vertices")
-                polys.append(idx)
-    return np.asarray(verts, dtype=np.float64).reshape(-1, 3), _fan(polys)
-
-
-def _read_off(path: Path):
-    with open(path, "r", encoding="utf-8") as fh:
-        tokens_lines = [ln.split("#", 1)[0].split() for ln in fh]
-    lines = [t for t in tokens_lines if t]
-    if not lines or not lines[0][0].upper().endswith("OFF"):
-        raise MeshError(path, "not an OFF file (no OFF header)")
-    head = lines[0][1:] if len(lines[0]) > 1 else None
-    body = lines[1:]
-    if head is None:
-        head, body = body[0], body[1:]
-    nv, nf = int(head[0]), int(head[1])
-    if len(body) < nv + nf:
-        raise MeshError(path, f"header announces {nv} vertices and {nf} faces, file has {len(body)} lines")
-    v = np.asarray([[float(x) for x in ln[:3]] for ln in body[:nv]], dtype=np.float64).reshape(-1, 3)
-    polys = []
-    for ln in body[nv : nv + nf]:
-        k = int(ln[0])
-        polys.append([int(x) for x in ln[1 : 1 + k]])
-    return v, _fan(polys)
 
 
 # ---------------------------------------------------------------------------------------
