@@ -3,7 +3,11 @@
 Entries live in ``ROOT/NAMESPACE/KEY[:2]/KEY.npz``. Each is written atomically (a temporary
 file in the same folder, then ``os.replace``), so several processes or Dask workers can
 write at once and a reader never sees half a file. Each entry stores a sha256 of its own
-arrays: a corrupted entry is detected, reported with a warning, removed and recomputed.
+arrays: a corrupted entry is detected, reported with a warning, removed and recomputed. Each
+entry also stores its own key and the inputs it was computed from (``expect``: mesh hashes,
+parameters), checked on every read: an entry found under a key that is not its own (copied,
+renamed, or written by an older version that did not store its key) is never used; it is
+reported with a warning and recomputed.
 Arrays come back read-only (as in trimesh's cache).
 
 The default root is ``$HWKS_LAB_CACHE``, else ``$XDG_CACHE_HOME/hwks_lab``, else
@@ -61,6 +65,14 @@ def _checksum(arrays: dict) -> str:
     return h.hexdigest()
 
 
+_RESERVED = {"__meta__", "__checksum__", "__key__"}
+
+
+def _norm(value):
+    """A meta value as it reads back from the entry's JSON (tuples become lists...)."""
+    return json.loads(json.dumps(value, default=str))
+
+
 class ArrayCache:
     """``get``/``put`` dictionaries of arrays (plus a JSON ``meta``) under a content key."""
 
@@ -72,8 +84,13 @@ class ArrayCache:
     def path(self, namespace: str, key: str) -> Path:
         return self.root / namespace / key[:2] / f"{key}.npz"
 
-    def get(self, namespace: str, key: str):
-        """``(arrays, meta)`` or ``None`` when absent or corrupted (then it is removed)."""
+    def get(self, namespace: str, key: str, expect: dict | None = None):
+        """``(arrays, meta)`` or ``None`` when absent, corrupted or not this key's entry.
+
+        ``expect``: meta items the entry must hold (the inputs it was computed from, e.g.
+        ``{"mesh_hash": ...}``), checked with the entry's own stored key. An entry that fails
+        a check is reported with a warning, removed and recomputed.
+        """
         p = self.path(namespace, key)
         if not p.exists():
             self.misses += 1
@@ -81,30 +98,45 @@ class ArrayCache:
         try:
             with np.load(p, allow_pickle=False) as z:
                 meta = json.loads(str(z["__meta__"]))
-                arrays = {k: z[k] for k in z.files if k not in ("__meta__", "__checksum__")}
+                arrays = {k: z[k] for k in z.files if k not in _RESERVED}
                 stored = str(z["__checksum__"])
+                own_key = str(z["__key__"]) if "__key__" in z.files else None
             if _checksum(arrays) != stored:
                 raise ValueError("checksum mismatch")
         except Exception as exc:
-            warnings.warn(f"cache entry {p} is corrupted ({type(exc).__name__}: {exc}); "
-                          "it is removed and will be recomputed", RuntimeWarning, stacklevel=2)
-            try:
-                p.unlink()
-            except OSError:
-                pass
-            self.misses += 1
-            return None
+            return self._drop(p, f"is corrupted ({type(exc).__name__}: {exc})")
+        if own_key != key:
+            return self._drop(p, "is not this key's entry (it stores "
+                                 f"{'no key' if own_key is None else 'the key ' + own_key[:12]})")
+        for name, want in (expect or {}).items():
+            if _norm(meta.get(name)) != _norm(want):
+                return self._drop(p, f"was computed from another input ({name} "
+                                     f"{meta.get(name)!r}, expected {want!r})")
         for a in arrays.values():
             a.setflags(write=False)
         self.hits += 1
         return arrays, meta
 
+    def _drop(self, p: Path, why: str):
+        warnings.warn(f"cache entry {p} {why}; it is not used: removed and recomputed",
+                      RuntimeWarning, stacklevel=3)
+        try:
+            p.unlink()
+        except OSError:
+            pass
+        self.misses += 1
+        return None
+
     def put(self, namespace: str, key: str, arrays: dict, meta: dict | None = None) -> Path:
+        """Store ``arrays`` and ``meta`` (give it every input :meth:`get` will ``expect``)."""
         p = self.path(namespace, key)
         arrays = {k: np.asarray(v) for k, v in arrays.items()}
+        bad = _RESERVED & set(arrays)
+        if bad:
+            raise ValueError(f"array names {sorted(bad)} are reserved by the cache")
         buf = io.BytesIO()
         np.savez(buf, __meta__=np.asarray(json.dumps(meta or {}, default=str)),
-                 __checksum__=np.asarray(_checksum(arrays)), **arrays)
+                 __checksum__=np.asarray(_checksum(arrays)), __key__=np.asarray(key), **arrays)
         with atomic_path(p, suffix=".npz") as tmp:
             tmp.write_bytes(buf.getvalue())
         return p

@@ -165,8 +165,10 @@ def point_map(mesh_a, spec_a, mesh_b, spec_b, correspondence="zoomout", cache="d
     store = resolve(cache)
     key = make_key("pointmap", mesh_a.content_hash(), mesh_b.content_hash(), repr(plugin),
                    None if spec_a is None else spec_a.k, None if spec_b is None else spec_b.k)
+    inputs = {"mesh_a": mesh_a.content_hash(), "mesh_b": mesh_b.content_hash(),
+              "plugin": repr(plugin)}
     if store is not None:
-        hit = store.get("pointmaps", key)
+        hit = store.get("pointmaps", key, expect=inputs)
         if hit is not None:
             arrays, meta = hit
             return PointMap(arrays["p2p_ab"], arrays["p2p_ba"], arrays.get("fmap_ab"),
@@ -182,7 +184,7 @@ def point_map(mesh_a, spec_a, mesh_b, spec_b, correspondence="zoomout", cache="d
             arrays["fmap_ab"] = np.asarray(pm.fmap_ab)
         if pm.fmap_ba is not None:
             arrays["fmap_ba"] = np.asarray(pm.fmap_ba)
-        store.put("pointmaps", key, arrays, pm.info)
+        store.put("pointmaps", key, arrays, {**pm.info, **inputs})
     pm.info["from_cache"] = False
     return pm
 

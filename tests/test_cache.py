@@ -153,3 +153,81 @@ def test_stale_partial_files_are_cleaned_but_fresh_ones_stay(tmp_path):
     os.utime(stale, (old, old))
     assert store.clean_partials(3600) == 1
     assert not stale.exists() and fresh.exists() and p.exists()
+
+
+# ---------------------------------------------------------------------------------------
+# an entry found under a key that is not its own is never used
+# ---------------------------------------------------------------------------------------
+def _swap_in(store, namespace, own_key, other_key):
+    """Put the (valid) entry of ``other_key`` where ``own_key``'s entry lives."""
+    src, dst = store.path(namespace, other_key), store.path(namespace, own_key)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    dst.write_bytes(src.read_bytes())
+
+
+def test_a_spectrum_entry_of_another_mesh_under_this_key_is_not_used(store):
+    a, b = icosphere(2), torus(30, 15)
+    compute_spectrum(a, 8, cache=store)
+    truth = compute_spectrum(b, 8, cache=False)
+    (entry_a,) = entries(store)
+    compute_spectrum(b, 8, cache=store)
+    (entry_b,) = [p for p in entries(store) if p != entry_a]
+    key_a, key_b = entry_a.stem, entry_b.stem
+    _swap_in(store, "spectra", key_b, key_a)
+    with pytest.warns(RuntimeWarning, match="not this key's entry"):
+        again = compute_spectrum(b, 8, cache=store)
+    assert again.info["from_cache"] is False
+    assert np.allclose(again.eigenvalues, truth.eigenvalues)
+    assert compute_spectrum(b, 8, cache=store).info["from_cache"] is True
+
+
+def test_an_entry_whose_stored_inputs_differ_is_not_used(store):
+    """Every stored input is checked, not only the key: a mesh hash that does not match."""
+    key = make_key("x")
+    store.put("spectra", key, {"a": np.arange(3)}, {"mesh_hash": "other", "k": 8})
+    with pytest.warns(RuntimeWarning, match="mesh_hash"):
+        assert store.get("spectra", key, expect={"mesh_hash": "mine", "k": 8}) is None
+    store.put("spectra", key, {"a": np.arange(3)}, {"mesh_hash": "mine", "k": 9})
+    with pytest.warns(RuntimeWarning, match="'k'|k 9"):
+        assert store.get("spectra", key, expect={"mesh_hash": "mine", "k": 8}) is None
+    store.put("spectra", key, {"a": np.arange(3)}, {"mesh_hash": "mine", "k": 8})
+    assert store.get("spectra", key, expect={"mesh_hash": "mine", "k": 8}) is not None
+
+
+def test_an_entry_without_its_key_is_not_used(store):
+    import io
+
+    key = make_key("legacy")
+    arrays = {"a": np.arange(3)}
+    buf = io.BytesIO()  # what an entry without a stored key looks like
+    np.savez(buf, __meta__=np.asarray("{}"),
+             __checksum__=np.asarray(cache_module._checksum(arrays)), **arrays)
+    p = store.path("spectra", key)
+    p.parent.mkdir(parents=True)
+    p.write_bytes(buf.getvalue())
+    with pytest.warns(RuntimeWarning, match="no key"):
+        assert store.get("spectra", key) is None
+    assert not p.exists()
+
+
+def test_point_map_and_pair_entries_of_other_meshes_are_not_used(store):
+    from hwks_lab.measure import point_map
+    from hwks_lab.studies.engine import PAIR_NAMESPACE, cached_pair
+
+    a, b, c = icosphere(2), icosphere(2, radius=1.5), torus(30, 15)
+    ka, kb = (make_key(m.content_hash()) for m in (a, b))
+    point_map(a, None, b, None, "nearest", cache=store)
+    point_map(a, None, c, None, "nearest", cache=store)
+    maps = sorted(store.root.glob("pointmaps/*/*.npz"))
+    assert len(maps) == 2
+    _swap_in(store, "pointmaps", maps[0].stem, maps[1].stem)
+    with pytest.warns(RuntimeWarning, match="not this key's entry"):
+        point_map(a, None, b, None, "nearest", cache=store)
+        point_map(a, None, c, None, "nearest", cache=store)
+    # a pair result stored for files (a, b), read back for files (a, c) under a's key
+    key = make_key("pair")
+    store.put(PAIR_NAMESPACE, key, {"distances": np.array([0.1, 0.1, 0.1])},
+              {"file_lo": min(ka, kb), "file_hi": max(ka, kb)})
+    assert cached_pair(store, key, ka, kb) is not None
+    with pytest.warns(RuntimeWarning, match="another input"):
+        assert cached_pair(store, key, ka, make_key(c.content_hash())) is None

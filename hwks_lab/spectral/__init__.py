@@ -59,7 +59,8 @@ def compute_spectrum(mesh, k: int = DEFAULT_K, *, laplacian_type: str = "cotange
     key = make_key("spectrum", mesh.content_hash(), params)
     if store is not None:
         t0 = time.perf_counter()
-        hit = store.get("spectra", key)
+        hit = store.get("spectra", key, expect={"mesh_hash": mesh.content_hash(), "k": int(k),
+                                                "laplacian": laplacian_type, "mass_type": mass})
         if hit is not None:
             arrays, meta = hit
             info = {**meta, "from_cache": True, "read_seconds": time.perf_counter() - t0}

@@ -66,7 +66,7 @@ class MeshOptions:
 class WriteOnlyCache(ArrayCache):
     """A cache that never returns an entry but still stores new ones (``resume=False``)."""
 
-    def get(self, namespace, key):
+    def get(self, namespace, key, expect=None):
         self.misses += 1
         return None
 
@@ -188,7 +188,8 @@ def pair_task(md_i: MeshData, md_j: MeshData, pair_key: str, correspondence, cac
         lo_first = md_i.key <= md_j.key
         stored = [d, d_ij, d_ji] if lo_first else [d, d_ji, d_ij]
         cache.put(PAIR_NAMESPACE, pair_key, {"distances": np.array(stored)},
-                  {"map_seconds": pm.info.get("seconds"), "seconds": seconds})
+                  {"map_seconds": pm.info.get("seconds"), "seconds": seconds,
+                   **_pair_inputs(md_i.key, md_j.key)})
     return {"distances": (d, d_ij, d_ji), "map_from_cache": bool(pm.info.get("from_cache", False)),
             "seconds": seconds}
 
@@ -201,11 +202,17 @@ def pair_key(hash_i: str, hash_j: str, options: MeshOptions, correspondence, des
                     repr(descriptor), bool(weighted), PAIR_VERSION)
 
 
+def _pair_inputs(hash_i: str, hash_j: str) -> dict:
+    """The files a pair entry was computed from, stored in it and checked when it is read."""
+    lo, hi = sorted((hash_i, hash_j))
+    return {"file_lo": lo, "file_hi": hi}
+
+
 def cached_pair(cache, key: str, hash_i: str, hash_j: str):
     """``(d, d_ij, d_ji)`` from the cache, oriented from file i to file j, or None."""
     if cache is None:
         return None
-    hit = cache.get(PAIR_NAMESPACE, key)
+    hit = cache.get(PAIR_NAMESPACE, key, expect=_pair_inputs(hash_i, hash_j))
     if hit is None:
         return None
     d, d_lo_hi, d_hi_lo = (float(x) for x in hit[0]["distances"])
