@@ -320,3 +320,27 @@ def test_spectrum_arrays_are_read_only():
     with pytest.raises(ValueError):
         spec.eigenvalues[0] = 1.0
     assert isinstance(spec.mass, np.ndarray) and not sp.issparse(spec.mass)
+
+
+@pytest.mark.parametrize("solver", ["dense", "lanczos", "eigsh"])
+@pytest.mark.parametrize("n_copies", [1, 2])
+def test_k_equal_to_the_components_reports_only_zero_eigenvalues(solver, n_copies, tmp_path):
+    """k=1 (or k = number of components): every eigenvalue computed is zero, and is called so.
+
+    The truth: a closed surface has exactly one zero eigenvalue per component. The zero
+    tolerance must not be 1e-8 of the largest computed eigenvalue alone (then rounding-level
+    "largest" values make the zero eigenvalue non-zero, with a residual warning near 100).
+    """
+    s = icosphere(3)
+    v = np.vstack([s.vertices * (1 + 0.3 * i) + [4.0 * i, 0, 0] for i in range(n_copies)])
+    f = np.vstack([s.faces + i * s.n_vertices for i in range(n_copies)])
+    mesh = from_arrays(v, f, components="all")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        spec = compute_spectrum(mesh, n_copies, solver=solver, cache=tmp_path)
+        again = compute_spectrum(mesh, n_copies, solver=solver, cache=tmp_path)
+    assert again.info["from_cache"]
+    for sp_ in (spec, again):
+        assert sp_.n_zero == n_copies and sp_.info["n_zero"] == n_copies
+        assert sp_.info["max_residual"] < 1e-8
+        assert sp_.nonzero()[0].size == 0

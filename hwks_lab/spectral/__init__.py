@@ -63,15 +63,19 @@ def compute_spectrum(mesh, k: int = DEFAULT_K, *, laplacian_type: str = "cotange
                                                 "laplacian": laplacian_type, "mass_type": mass})
         if hit is not None:
             arrays, meta = hit
-            info = {**meta, "from_cache": True, "read_seconds": time.perf_counter() - t0}
+            # the tolerance is recomputed, not read: entries of older versions stored one
+            # that called the zero eigenvalue non-zero at k=1
+            ztol = zero_tolerance(arrays["eigenvalues"], float(np.sum(arrays["mass"])))
+            info = {**meta, "zero_tol": ztol, "n_zero": int((arrays["eigenvalues"] <= ztol).sum()),
+                    "from_cache": True, "read_seconds": time.perf_counter() - t0}
             return Spectrum(arrays["eigenvalues"], arrays["eigenvectors"], arrays["mass"],
-                            float(meta["zero_tol"]), info)
+                            ztol, info)
     t0 = time.perf_counter()
     W, M = laplacian(mesh.vertices, mesh.faces, kind=laplacian_type, mass=mass, source=source)
     t_lap = time.perf_counter() - t0
     evals, evecs, info = eigenpairs(W, M, int(k), solver=solver, threads=threads, source=source,
                                     **solver_kwargs)
-    ztol = zero_tolerance(evals)
+    ztol = zero_tolerance(evals, float(np.sum(M)))
     info = {**info, "laplacian": laplacian_type, "mass_type": mass, "k": int(k),
             "laplacian_seconds": t_lap, "seconds": t_lap + info["seconds"],
             "mesh_hash": mesh.content_hash(), "zero_tol": ztol, "n_zero": int((evals <= ztol).sum()),

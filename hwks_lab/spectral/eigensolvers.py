@@ -48,12 +48,12 @@ def relative_residuals(W, M, evals, evecs, *, chunk: int = 64) -> np.ndarray:
     """``|W phi - lambda M phi| / (max(|lambda|, lambda_ref) |M phi|)`` per eigenpair.
 
     ``lambda_ref`` is the smallest eigenvalue above the zero tolerance, so that zero
-    eigenvalues (one per component) are measured on the scale of the first non-zero one.
+    eigenvalues (one per component) are measured on the scale of the first non-zero one
+    (or on :func:`area_scale` when every eigenvalue computed is zero, e.g. ``k=1``).
     Computed ``chunk`` eigenvectors at a time, so that it needs no (n, k) temporaries.
     """
     evals = np.asarray(evals, dtype=np.float64)
-    pos = evals[evals > zero_tolerance(evals)]
-    ref = pos.min() if len(pos) else 1.0
+    ref = _residual_ref(evals, float(np.sum(M)))
     out = np.empty(len(evals))
     for c in range(0, len(evals), chunk):
         X = evecs[:, c:c + chunk]
@@ -65,9 +65,28 @@ def relative_residuals(W, M, evals, evecs, *, chunk: int = 64) -> np.ndarray:
     return out
 
 
-def zero_tolerance(evals: np.ndarray) -> float:
-    """Eigenvalues at or below this count as zero: 1e-8 of the largest one computed."""
-    return 1e-8 * max(float(np.max(np.abs(evals))), 1e-300)
+def area_scale(area: float | None) -> float:
+    """``4 pi / area``: the eigenvalue scale of a surface of this area (the unit sphere's
+    first non-zero eigenvalue is 2 of it). 0 when the area is not known."""
+    return 4.0 * np.pi / float(area) if area else 0.0
+
+
+def zero_tolerance(evals: np.ndarray, area: float | None = None) -> float:
+    """Eigenvalues at or below this count as zero: 1e-8 of the largest one computed, or of
+    :func:`area_scale` where that is larger.
+
+    The area matters when every eigenvalue computed is (near) zero, e.g. ``k=1`` or as many
+    components as k: 1e-8 of a rounding-level "largest" eigenvalue would call the zero
+    eigenvalue non-zero.
+    """
+    return 1e-8 * max(float(np.max(np.abs(evals))), area_scale(area), 1e-300)
+
+
+def _residual_ref(evals: np.ndarray, area: float | None) -> float:
+    """The eigenvalue scale residuals of zero eigenvalues are measured on: the smallest
+    non-zero eigenvalue computed, else the area's scale."""
+    pos = evals[evals > zero_tolerance(evals, area)]
+    return float(pos.min()) if len(pos) else (area_scale(area) or 1.0)
 
 
 def fix_signs(evecs: np.ndarray, M: np.ndarray, *, inplace: bool = False) -> np.ndarray:
@@ -310,8 +329,7 @@ def _estimated_residuals(shifted, Q, R, S_last, theta, evals, mean_mass):
     G = Z.T @ Z  # (b, b)
     C = R @ S_last  # (b, k)
     norms = np.sqrt(np.maximum(np.einsum("ik,ij,jk->k", C, G, C), 0.0)) / np.abs(theta)
-    pos = evals[evals > zero_tolerance(evals)]
-    ref = pos.min() if len(pos) else 1.0
+    ref = _residual_ref(evals, mean_mass * Q.shape[0])
     return norms / (np.maximum(np.abs(evals), ref) * np.sqrt(mean_mass))
 
 
