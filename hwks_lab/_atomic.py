@@ -8,15 +8,27 @@ import tempfile
 from pathlib import Path
 
 
+_PROTECTED: set = set()
+
+
+def protect(paths) -> None:
+    """Files no write of this process may replace (a user's files beside a verb's outputs)."""
+    _PROTECTED.update(os.path.abspath(p) for p in paths)
+
+
 @contextlib.contextmanager
 def atomic_path(path, suffix: str | None = None):
     """Yield a temporary path beside ``path``; on success it is renamed onto ``path``.
 
     The temporary file lives in the same directory so that ``os.replace`` is atomic (also
     when several processes write the same cache entry at once: the last rename wins and
-    every reader sees a complete file).
+    every reader sees a complete file). A path given to :func:`protect` is refused.
     """
     path = Path(path)
+    if _PROTECTED and os.path.abspath(path) in _PROTECTED:
+        from .errors import HwksError
+
+        raise HwksError(f"{path}: refusing to replace a file that the toolkit did not write")
     path.parent.mkdir(parents=True, exist_ok=True)
     suffix = suffix if suffix is not None else "".join(path.suffixes) or ".tmp"
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".part" + suffix, dir=path.parent)

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import _json as strict_json
 from ._atomic import atomic_path
 
 
@@ -70,7 +71,7 @@ _RESERVED = {"__meta__", "__checksum__", "__key__"}
 
 def _norm(value):
     """A meta value as it reads back from the entry's JSON (tuples become lists...)."""
-    return json.loads(json.dumps(value, default=str))
+    return json.loads(strict_json.dumps(value, indent=None))
 
 
 class ArrayCache:
@@ -135,7 +136,7 @@ class ArrayCache:
         if bad:
             raise ValueError(f"array names {sorted(bad)} are reserved by the cache")
         buf = io.BytesIO()
-        np.savez(buf, __meta__=np.asarray(json.dumps(meta or {}, default=str)),
+        np.savez(buf, __meta__=np.asarray(strict_json.dumps(meta or {}, indent=None)),
                  __checksum__=np.asarray(_checksum(arrays)), __key__=np.asarray(key), **arrays)
         with atomic_path(p, suffix=".npz") as tmp:
             tmp.write_bytes(buf.getvalue())

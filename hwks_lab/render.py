@@ -56,6 +56,17 @@ def _colour_range(values: np.ndarray, clip) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
+def check_cmap(name: str, option: str = "--cmap") -> str:
+    """``name`` if it is a matplotlib colormap, else a clear error listing the valid ones."""
+    from matplotlib import colormaps
+
+    if name not in colormaps:
+        names = sorted((c for c in colormaps if not c.endswith("_r")), key=str.lower)
+        raise ValueError(f"{option} {name!r} is not a colormap; valid names (each also with "
+                         f"'_r' for reversed): {', '.join(names)}")
+    return name
+
+
 def render_mesh(mesh, values, ax=None, *, view="auto", cmap: str = "viridis",
                 title: str | None = None, clip=(1, 99), colorbar: bool = True,
                 vmin: float | None = None, vmax: float | None = None, shading: float = 0.6):

@@ -162,7 +162,7 @@ def test_refuses_foreign_folder_and_cleans_its_own(tmp_path):
     foreign = tmp_path / "mine"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("keep me")
-    with pytest.raises(HwksError, match="not written by the sample generator"):
+    with pytest.raises(HwksError, match="no earlier hwks-lab samples run wrote"):
         write_samples(foreign, subjects=3)
     write_samples(foreign, subjects=3, force=True)
     assert (foreign / "notes.txt").read_text() == "keep me"

@@ -177,7 +177,7 @@ def test_out_folder_with_foreign_files_is_refused(cohort, tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     (out / "notes.txt").write_text("mine")
-    with pytest.raises(HwksError, match="no study wrote .*notes.txt"):
+    with pytest.raises(HwksError, match="no earlier hwks-lab study run wrote .*notes.txt"):
         study(cohort, out, cache=ArrayCache(tmp_path / "c"))
     res = study(cohort, out, cache=ArrayCache(tmp_path / "c"), force=True)
     assert (out / "notes.txt").read_text() == "mine" and (out / "index.html").is_file()

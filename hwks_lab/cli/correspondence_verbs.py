@@ -91,12 +91,12 @@ def cmd_correspond(args) -> int:
                 with open(tmp, "wb") as fh:
                     np.save(fh, map_ab)
         else:
-            import json
+            from .. import _json as strict_json
 
             arrays = {"p2p_ab": map_ab, "p2p_ba": map_ba}
             if pm.fmap_ab is not None:
                 arrays.update(fmap_ab=pm.fmap_ab, fmap_ba=pm.fmap_ba)
-            info = json.dumps({**pm.info, "seconds": seconds}, default=str)
+            info = strict_json.dumps({**pm.info, "seconds": seconds}, indent=None)
             with atomic_path(args.out, suffix=".npz") as tmp:
                 with open(tmp, "wb") as fh:
                     np.savez(fh, info=np.array(info), **arrays)

@@ -34,6 +34,8 @@ def register(sub) -> None:
     p.add_argument("skull", help="skull mesh file")
     p.add_argument("face", help="face mesh file")
     p.add_argument("--out", required=True, help="folder for the PNG files")
+    p.add_argument("--force", action="store_true",
+                   help="write into an --out folder that holds other files (left alone)")
     p.add_argument("--view", default="auto", help="auto, front, back, left, right, top, bottom "
                                                   "or ELEV,AZIM in degrees (z up)")
     p.add_argument("--skull-view", help="view of the skull (default: --view)")
@@ -45,14 +47,21 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_gallery)
 
 
+GALLERY_RUN = "gallery.json"
+GALLERY_NAMES = r"[A-Za-z0-9_]+\.png|gallery\.json"
+
+
 def cmd_describe(args) -> int:
     import numpy as np
 
     from .. import descriptors
 
+    from ..render import check_cmap
+
     out_path = Path(args.out) if args.out else None
     if out_path is not None and out_path.suffix.lower() not in OUT_FORMATS:
         raise ValueError(f"--out {args.out}: the file must end in {', '.join(OUT_FORMATS)}")
+    check_cmap(args.cmap)
     desc = descriptors.get(args.descriptor, preset=args.preset, **parse_params(args.param))
     mesh = mesh_from_args(args.mesh, args)
     spec = spectrum_from_args(mesh, args)
@@ -146,21 +155,31 @@ GALLERY = [
 
 def cmd_gallery(args) -> int:
     from .. import descriptors
-    from ..render import render_grid
+    from ..outdir import prepare_out
+    from ..render import check_cmap, render_grid
 
+    check_cmap(args.cmap)
     views = {"skull": _view(args.skull_view or args.view),
              "face": _view(args.face_view or args.view)}
-    out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = prepare_out(args.out, "gallery", GALLERY_RUN, GALLERY_NAMES, force=args.force)
+    from .. import _json as strict_json
+    from .._atomic import atomic_path, write_text
+    from ..outdir import run_record
+
+    def record(pending):
+        names = [GALLERY_RUN] + [Path(p).name for p in written]
+        write_text(out_dir / GALLERY_RUN, strict_json.dumps(run_record("gallery", names, pending)))
+
+    written = []
+    record(True)
     shapes = {}
     for kind, path, preset in (("skull", args.skull, "skull"), ("face", args.face, "face")):
         mesh = mesh_from_args(path, args)
         shapes[kind] = (mesh, spectrum_from_args(mesh, args), preset)
-    written = []
-
     def save(fig, stem):
         p = out_dir / f"{stem}.png"
-        fig.savefig(p)
+        with atomic_path(p, suffix=".png") as tmp:
+            fig.savefig(tmp)
         written.append(str(p))
 
     comparison = {kind: [] for kind in shapes}
@@ -184,6 +203,7 @@ def cmd_gallery(args) -> int:
     save(render_grid(panels, ncols=2, cmap=args.cmap), "hwks")
     rows = comparison["skull"] + comparison["face"]
     save(render_grid(rows, ncols=len(comparison["skull"]), cmap=args.cmap), "comparison")
+    record(False)
     if args.json:
         print_json({"out": str(out_dir), "files": written,
                     "vertices": {k: v[0].n_vertices for k, v in shapes.items()},

@@ -39,9 +39,15 @@ def register(sub) -> None:
                         "correspondence (default rigid)")
     p.add_argument("-k", type=int, default=300)
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--force", action="store_true",
+                   help="write into an --out folder that holds other files (left alone)")
     p.add_argument("--no-cache", action="store_true")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_morph)
+
+
+MORPH_RUN = "morph.json"
+MORPH_NAMES = r"((skull|face)/)?M\d+\.ply|similarity\.(csv|png)|monotonicity\.csv|morph\.json"
 
 
 def cmd_similarity(args) -> int:
@@ -76,8 +82,11 @@ def cmd_morph(args) -> int:
     import pandas as pd
     from tqdm.auto import tqdm
 
+    from .. import _json as strict_json
     from .. import morph
+    from .._atomic import write_text
     from ..mesh import write_ply
+    from ..outdir import prepare_out, run_record
 
     pairs = []
     if args.s1 or args.s2:
@@ -92,7 +101,9 @@ def cmd_morph(args) -> int:
         raise ValueError("morph needs two meshes S1 S2, or --skull S1 S2 and/or --face S1 S2")
     if len({m for m, _, _ in pairs}) < len(pairs):
         raise ValueError("give each modality once")
-    out = Path(args.out)
+    out = prepare_out(args.out, "morph", MORPH_RUN, MORPH_NAMES, force=args.force)
+    record = [MORPH_RUN, "similarity.csv", "similarity.png", "monotonicity.csv"]
+    write_text(out / MORPH_RUN, strict_json.dumps(run_record("morph", record, True)) + "\n")
     cache = False if args.no_cache else "default"
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     tables, summary = [], []
@@ -102,12 +113,12 @@ def cmd_morph(args) -> int:
         folder = out if len(pairs) == 1 else out / modality
         for i, m in enumerate(seq.morphs, 1):
             write_ply(folder / f"M{i}.ply", m.vertices, m.faces)
+            record.append((folder / f"M{i}.ply").relative_to(out).as_posix())
         curves = morph.morph_curves(seq, methods, modality=modality, k=args.k, cache=cache)
         tables.append(curves)
         summary.append({"modality": modality, "s1": s1, "s2": s2, "mode": seq.mode,
                         "folder": str(folder), "alignment": seq.info.get("alignment")})
     table = pd.concat(tables, ignore_index=True)
-    from .._atomic import write_text
 
     write_text(out / "similarity.csv", table.to_csv(index=False))
     morph.plot_curves(table, out / "similarity.png",
@@ -115,6 +126,8 @@ def cmd_morph(args) -> int:
                                        for s in summary))
     mono = morph.monotonicity(table)
     write_text(out / "monotonicity.csv", mono.to_csv(index=False))
+    write_text(out / MORPH_RUN, strict_json.dumps({**run_record("morph", record), "pairs": summary,
+                                                   "steps": args.steps}) + "\n")
     if args.json:
         print_json({"pairs": summary, "steps": args.steps, "out": str(out),
                     "monotonicity": mono.to_dict(orient="records"),

@@ -21,6 +21,8 @@ def register(sub) -> None:
     p.add_argument("--scheduler", default="serial")
     p.add_argument("--no-cache", action="store_true")
     p.add_argument("--out", required=True)
+    p.add_argument("--force", action="store_true",
+                   help="write into an --out folder that holds other files (left alone)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_tune)
 
@@ -28,8 +30,10 @@ def register(sub) -> None:
 def cmd_tune(args) -> int:
     import json
 
-    from ..studies.tune import tune, write_tune
+    from ..outdir import prepare_out
+    from ..studies.tune import TUNE_NAMES, tune, write_tune
 
+    prepare_out(args.out, "tune", "choice.json", TUNE_NAMES, force=args.force)
     grid = json.loads(args.grid) if args.grid else None
     if grid is not None and not (isinstance(grid, list) and all(isinstance(g, dict) for g in grid)):
         raise ValueError("--grid must be a JSON list of objects")

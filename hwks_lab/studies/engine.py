@@ -288,12 +288,21 @@ class Runner:
                 cluster.close()
 
 
+def check_workers(workers) -> None:
+    """``workers`` must be None (every core) or a positive integer."""
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
+                                or workers < 1):
+        raise HwksError(f"--workers must be a positive number of workers, got {workers!r} "
+                        "(leave it out to use every core)")
+
+
 @contextlib.contextmanager
 def open_scheduler(scheduler="serial", workers: int | None = None):
     """A :class:`Runner` for ``"serial"``, ``"threads"``, ``"processes"``, an address or a Client.
 
     ``workers``: threads or worker processes (default: every core of this machine).
     """
+    check_workers(workers)
     if isinstance(scheduler, Runner):
         yield scheduler
         return
@@ -316,17 +325,28 @@ def open_scheduler(scheduler="serial", workers: int | None = None):
 
         from distributed import LocalCluster
 
+        import shutil
+        import tempfile
+
         n = workers or os.cpu_count() or 1
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # distributed's start-up chatter
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=None)
-            client = Client(cluster)
-        runner = Runner("processes", client=client, workers=n, owns=True)
+        # worker scratch (dask-scratch-space) in a folder of this run, removed at the end
+        scratch = tempfile.mkdtemp(prefix="hwks-lab-dask-")
         try:
-            yield runner
+            import dask
+
+            with warnings.catch_warnings(), dask.config.set({"temporary-directory": scratch}):
+                warnings.simplefilter("ignore")  # distributed's start-up chatter
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", dashboard_address=None,
+                                       local_directory=scratch)
+                client = Client(cluster)
+            runner = Runner("processes", client=client, workers=n, owns=True)
+            try:
+                yield runner
+            finally:
+                runner.close()
         finally:
-            runner.close()
+            shutil.rmtree(scratch, ignore_errors=True)
         return
     if isinstance(scheduler, str) and "://" in scheduler:
         try:

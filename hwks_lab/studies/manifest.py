@@ -77,6 +77,21 @@ class Manifest:
         return pd.DataFrame(data, index=pd.Index(self.labels, name="label"))
 
 
+def _clean_row(r: dict) -> dict:
+    # a row with more cells than the header puts the extras in a list under the key None
+    return {(k or "").strip(): (v if isinstance(v, str) else ",".join(v or [])).strip()
+            for k, v in r.items()}
+
+
+def require_subjects(manifest, n: int = 2, what: str = "a study") -> None:
+    """Refuse, before any work, a manifest with fewer than ``n`` distinct subjects."""
+    subjects = sorted(set(manifest.subjects))
+    if len(subjects) < n:
+        raise ManifestError(f"{manifest.path}: {what} needs at least {n} subjects to compare; "
+                            f"the manifest has {len(manifest.subjects)} row(s) of "
+                            f"{len(subjects)} subject(s) ({', '.join(subjects)})")
+
+
 def read_manifest(path) -> Manifest:
     """Read and check a manifest CSV file (see the module docstring for the format).
 
@@ -89,10 +104,20 @@ def read_manifest(path) -> Manifest:
     path = Path(path)
     if not path.is_file():
         raise ManifestError(f"{path}: manifest not found")
-    with open(path, newline="", encoding="utf-8-sig") as fh:
-        reader = csv.DictReader(fh)
-        header = [h.strip() for h in (reader.fieldnames or [])]
-        rows = [{(k or "").strip(): (v or "").strip() for k, v in r.items()} for r in reader]
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            reader = csv.DictReader(fh)
+            header = [h.strip() for h in (reader.fieldnames or [])]
+            rows = [_clean_row(r) for r in reader]
+    except UnicodeDecodeError as exc:
+        raw = path.read_bytes()
+        line = raw[:exc.start].count(b"\n") + 1
+        raise ManifestError(f"{path}, line {line}: not UTF-8 text (byte 0x{raw[exc.start]:02x}); "
+                            "save the manifest as UTF-8") from None
+    except csv.Error as exc:
+        raise ManifestError(f"{path}: not a readable CSV file ({exc})") from None
+    except OSError as exc:
+        raise ManifestError(f"{path}: cannot be read ({exc.strerror or exc})") from None
     if "subject" not in header:
         raise ManifestError(f"{path}: missing column 'subject' (columns: {', '.join(header) or 'none'}; "
                             f"expected subject, group, skull, face, expression)")

@@ -10,21 +10,21 @@ outputs into ``out``: ``skull_similarity.csv``, ``face_similarity.csv``, ``relat
 Every pair result goes to the shared cache as soon as it is computed, so an interrupted study
 run again (``resume=True``, the default) computes only what is missing.
 
-An ``out`` folder that holds files no study wrote is refused unless ``force=True``; every file
-is written atomically.
+An ``out`` folder is checked before any work (:mod:`hwks_lab.outdir`): one that holds files no
+study wrote is refused unless ``force=True``, and even then no such file is replaced; every
+file is written atomically.
 """
 
 from __future__ import annotations
 
-import json
 import os
-import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from .. import _json as strict_json
 from .._atomic import write_text
 from ..errors import HwksError
 from .engine import (MeshOptions, _bar, open_scheduler, plan_modality, resolve_cache,
@@ -115,17 +115,21 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int = 300,
         The shared cache (spectra, point maps, pair results); workers of a remote cluster
         must see the same folder.
     force : bool
-        Write into an ``out`` folder that holds other files (they are left alone).
+        Write into an ``out`` folder that holds files no earlier study wrote (they are left
+        alone; a file with the name of an output is refused, never replaced).
     mesh_options : laplacian, mass, solver, cleanup, components, normalize_area
 
     Returns
     -------
     StudyResult
     """
-    from .manifest import read_manifest
+    from .engine import check_workers
+    from .manifest import read_manifest, require_subjects
 
     t_start = time.perf_counter()
     manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
+    require_subjects(manifest, 2, "a study")
+    check_workers(workers)
     out = None if out is None else Path(out)
     if out is not None:
         check_out_folder(out, force)
@@ -246,40 +250,15 @@ def _per_group(manifest, matrices, permutations, seed, resamples):
 # ---------------------------------------------------------------------------------------
 # the out folder: never overwrite what a user made
 # ---------------------------------------------------------------------------------------
-def _study_files(out: Path) -> set[str] | None:
-    """Files an earlier study wrote into ``out`` (from its marker), or None without one."""
-    marker = out / MARKER
-    if not marker.is_file():
-        return None
-    try:
-        data = json.loads(marker.read_text())
-        return set(data.get("files", [])) | {MARKER}
-    except (OSError, ValueError):
-        return None
-
-
-def _is_study_name(rel: str) -> bool:
-    return bool(re.fullmatch(r"(skull|face)_similarity\.csv|relationship\.json|rankings\.csv|"
-                             r"index\.html|figures/[A-Za-z0-9_.-]+\.png", rel))
+STUDY_NAMES = (r"(skull|face)_similarity\.csv|relationship\.json|rankings\.csv|index\.html|"
+               r"study\.json|figures/[^/]+\.png")
 
 
 def check_out_folder(out: Path, force: bool = False) -> None:
-    """Refuse a folder that holds files no study wrote (unless ``force``)."""
-    if out.exists() and not out.is_dir():
-        raise HwksError(f"{out}: exists and is not a folder")
-    if not out.exists() or force:
-        return
-    present = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()}
-    if not present:
-        return
-    ours = _study_files(out)
-    # a study killed while writing its report leaves files its marker does not list yet
-    ours = set() if ours is None else ours | {p for p in present if _is_study_name(p)}
-    foreign = sorted(present - ours)
-    if foreign:
-        shown = ", ".join(foreign[:5]) + (" ..." if len(foreign) > 5 else "")
-        raise HwksError(f"{out}: the folder holds files that no study wrote ({shown}); choose "
-                        "another --out folder or pass --force (those files are left alone)")
+    """Refuse, before any work, an ``out`` a study cannot or must not write (:mod:`hwks_lab.outdir`)."""
+    from ..outdir import prepare_out
+
+    prepare_out(out, "study", MARKER, STUDY_NAMES, force=force)
 
 
 def write_outputs(result: StudyResult, top: int = 5) -> list[str]:
@@ -293,8 +272,7 @@ def write_outputs(result: StudyResult, top: int = 5) -> list[str]:
         write_text(out / f"{m}_similarity.csv", S.to_csv(float_format="%.17g"))
         files.append(f"{m}_similarity.csv")
     if result.relationship is not None:
-        write_text(out / "relationship.json", json.dumps(result.relationship, indent=2,
-                                                          default=str) + "\n")
+        write_text(out / "relationship.json", strict_json.dumps(result.relationship) + "\n")
         files.append("relationship.json")
     files += write_report(result, top=top)
     result.files = files
@@ -302,9 +280,11 @@ def write_outputs(result: StudyResult, top: int = 5) -> list[str]:
 
 
 def _write_marker(result: StudyResult) -> None:
-    data = {"study": "hwks-lab study", "files": sorted(set(result.files) | {MARKER}),
+    from ..outdir import run_record
+
+    data = {**run_record("study", set(result.files) | {MARKER}, pending=not result.files),
             "params": result.params, "cache": result.cache, "seconds": result.seconds,
             "rows": len(result.manifest), "labels": list(result.manifest.labels),
             "pid": os.getpid()}
-    write_text(result.out / MARKER, json.dumps(data, indent=2, default=str) + "\n")
+    write_text(result.out / MARKER, strict_json.dumps(data) + "\n")
 

@@ -52,8 +52,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import _json as strict_json
 from .._atomic import write_text
-from ..errors import HwksError
 from ..mesh.ct import make_readable
 from ..mesh.io import write_ply
 from ..mesh.shapes import icosphere
@@ -393,25 +393,31 @@ def _is_ours(out: Path) -> dict | None:
     return meta if isinstance(meta, dict) and meta.get("generator") == GENERATOR else None
 
 
+SAMPLE_NAMES = r"(skulls|faces)/[^/]+\.ply|manifest\.csv|README\.md|cohort\.json"
+
+
 def write_samples(out, *, subjects: int = 8, seed: int = 0, relationship="strong",
                   expression_subjects: int = 2, force: bool = False,
                   command: str | None = None) -> dict:
     """Generate a cohort and write it to the folder ``out``; returns ``cohort.json``'s content.
 
-    A non-empty folder is overwritten only when this generator wrote it (its ``cohort.json``
+    A non-empty folder is written only when this generator wrote it (its ``cohort.json``
     says so; files of the earlier cohort that the new one lacks are removed), or with
-    ``force=True`` (nothing else is removed then).
+    ``force=True`` beside files it did not write, which are never replaced nor removed
+    (:func:`hwks_lab.outdir.prepare_out`).
     """
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise HwksError(f"{out}: exists and is not a folder")
+    from ..outdir import prepare_out, run_record
+
+    out = prepare_out(out, "samples", "cohort.json", SAMPLE_NAMES, force=force,
+                      legacy=("generator", GENERATOR))
     previous = _is_ours(out) if out.is_dir() else None
-    if out.is_dir() and any(out.iterdir()) and previous is None and not force:
-        raise HwksError(f"{out}: the folder is not empty and was not written by the sample "
-                        "generator (no cohort.json of it); refusing to overwrite (use --force)")
     cohort = make_cohort(subjects, seed, relationship, expression_subjects)
     if command is None:
         command = _command(out, cohort.params)
+    # first, so that a run killed while writing can write the folder again
+    pending = {"generator": GENERATOR, **run_record("samples", (previous or {}).get("files", []),
+                                                     pending=True)}
+    write_text(out / "cohort.json", strict_json.dumps(pending, indent=1) + "\n")
 
     files, rows = [], []
     for i, sid in enumerate(cohort.subjects):
@@ -434,14 +440,15 @@ def write_samples(out, *, subjects: int = 8, seed: int = 0, relationship="strong
     write_text(out / "manifest.csv", buf.getvalue())
     files += ["manifest.csv", "README.md", "cohort.json"]
 
-    meta = _metadata(cohort, command, sorted(files))
+    meta = {**_metadata(cohort, command, sorted(files)), "written_by": "hwks-lab samples",
+            "pending": False}
     write_text(out / "README.md", _readme(meta))
     if previous:
         for rel in previous.get("files", []):
             p = out / rel
             if rel not in files and ".." not in Path(rel).parts and p.is_file():
                 p.unlink()
-    write_text(out / "cohort.json", json.dumps(meta, indent=1) + "\n")
+    write_text(out / "cohort.json", strict_json.dumps(meta, indent=1) + "\n")
     make_readable(*(out / f for f in files))
     return meta
 

@@ -335,11 +335,12 @@ def tune(manifest, descriptor: str = "hwks", modality: str = "face", grid=None,
 
     from .. import descriptors
     from .engine import prepare_modality, similarity_matrix
-    from .manifest import read_manifest
+    from .manifest import read_manifest, require_subjects
 
     t0 = time.perf_counter()
     if prepared is None:
         manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
+        require_subjects(manifest, 2, "tuning")
         prepared = prepare_modality(manifest, modality, k=k, correspondence=correspondence,
                                     scheduler=scheduler, cache=cache, progress=progress,
                                     **mesh_options)
@@ -413,18 +414,35 @@ def plot_hl_heatmap(table, criterion: str, path, title=None):
     return path
 
 
+TUNE_NAMES = r"sweep\.csv|choice\.json|sweep_heatmap\.png"
+
+
 def write_tune(result: TuneResult, out) -> dict:
-    """``sweep.csv``, ``choice.json`` and (for two-parameter sweeps) ``sweep_heatmap.png``."""
+    """``sweep.csv``, ``choice.json`` and (for two-parameter sweeps) ``sweep_heatmap.png``.
+
+    ``choice.json`` is the run's JSON: it lists the files written (:mod:`hwks_lab.outdir`);
+    check the folder with :func:`hwks_lab.outdir.prepare_out` before tuning.
+    """
     from pathlib import Path
 
+    from .. import _json as strict_json
     from .._atomic import write_text
+    from ..outdir import run_record
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    write_text(out / "sweep.csv", result.sweep.to_csv(index=False))
-    write_text(out / "choice.json", json.dumps(result.choice, indent=2, default=str) + "\n")
-    files = {"sweep": str(out / "sweep.csv"), "choice": str(out / "choice.json")}
+    names = ["sweep.csv", "choice.json"]
     if {"H", "L"} <= set(result.sweep.columns):
+        names.append("sweep_heatmap.png")
+
+    def choice(pending):
+        return strict_json.dumps({**result.choice, **run_record("tune", names, pending)}) + "\n"
+
+    write_text(out / "choice.json", choice(True))  # first: a killed run can write again
+    write_text(out / "sweep.csv", result.sweep.to_csv(index=False))
+    files = {"sweep": str(out / "sweep.csv"), "choice": str(out / "choice.json")}
+    if "sweep_heatmap.png" in names:
         plot_hl_heatmap(result.sweep, result.choice["criterion"], out / "sweep_heatmap.png")
         files["heatmap"] = str(out / "sweep_heatmap.png")
+    write_text(out / "choice.json", choice(False))
     return files

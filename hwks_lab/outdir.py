@@ -1,0 +1,115 @@
+"""Output folders of the verbs (study, tune, morph...): checked before any work, never a
+user's file overwritten.
+
+Every verb that writes a folder keeps, in the JSON of its run (``study.json``,
+``choice.json``, ``morph.json``), the list of files it wrote (``files``) and who wrote them
+(``written_by``). :func:`prepare_out` runs before any computation and
+
+- refuses an ``--out`` that is a file, or a folder (or the nearest existing parent of one to
+  be made) where no file can be created, naming the folder;
+- refuses a non-empty folder holding files that no earlier run of the same verb wrote
+  (``foreign`` files), unless ``force``;
+- with ``force``, still refuses when a foreign file has the name of a file the verb writes
+  (it would be replaced), naming those files; other foreign files are left alone, and
+  :func:`hwks_lab._atomic.atomic_path` refuses to replace any of them (a second guard).
+
+A run killed while writing leaves its JSON marked ``pending``: files with the verb's output
+names then count as its own, so that the next run can write them again.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import tempfile
+from pathlib import Path
+
+from ._atomic import protect
+from .errors import HwksError
+
+
+def run_record(verb: str, files, pending: bool = False) -> dict:
+    """The keys every run JSON holds: who wrote the folder and which files."""
+    return {"written_by": f"hwks-lab {verb}", "files": sorted(set(files)), "pending": pending}
+
+
+def owned_files(out: Path, verb: str, run_file: str, legacy: tuple | None = None):
+    """``(files, pending)`` an earlier run of ``verb`` recorded in ``out/run_file``, or None.
+
+    ``legacy``: a ``(key, value)`` pair that marks the run JSON of versions written before
+    ``written_by`` existed.
+    """
+    p = out / run_file
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    if not isinstance(data, dict):
+        return None
+    old_style = legacy is not None and data.get(legacy[0]) == legacy[1]
+    if data.get("written_by", data.get(verb)) != f"hwks-lab {verb}" and not old_style:
+        return None
+    files = data.get("files", [])
+    if not isinstance(files, list):
+        return None
+    return {str(f) for f in files} | {run_file}, bool(data.get("pending", False))
+
+
+def prepare_out(out, verb: str, run_file: str, names: str, force: bool = False,
+                option: str = "--out", legacy: tuple | None = None) -> Path:
+    """Check ``out`` before any work (see the module docstring); returns it as a Path.
+
+    ``names`` is a regular expression of the paths (relative, ``/``-separated) the verb
+    writes; ``option`` names the option in messages; ``legacy``: see :func:`owned_files`.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise HwksError(f"{option} {out}: exists and is not a folder")
+    _check_writable(out, option)
+    if not out.exists():
+        return out
+    present = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()}
+    earlier = owned_files(out, verb, run_file, legacy)
+    ours = set()
+    if earlier is not None:
+        ours, pending = earlier
+        if pending:  # killed while writing: its outputs are not all listed yet
+            ours |= {p for p in present if re.fullmatch(names, p)}
+    foreign = sorted(present - ours)
+    if not foreign:
+        return out
+    shown = _show(foreign)
+    if not force:
+        raise HwksError(f"{option} {out}: the folder holds files that no earlier hwks-lab {verb} "
+                        f"run wrote ({shown}); choose another folder, or pass --force to write "
+                        "beside them (they are left alone)")
+    clash = [f for f in foreign if re.fullmatch(names, f)]
+    if clash:
+        raise HwksError(f"{option} {out}: {_show(clash)} would be replaced, and no earlier "
+                        f"hwks-lab {verb} run wrote them; --force only replaces files the "
+                        "toolkit wrote: move them or choose another folder")
+    protect(out / f for f in foreign)
+    return out
+
+
+def _check_writable(out: Path, option: str) -> None:
+    """Create (and remove) a file in ``out`` or its nearest existing parent."""
+    where = out
+    while not where.exists():
+        if where.parent == where:
+            break
+        where = where.parent
+    if not where.is_dir():
+        raise HwksError(f"{option} {out}: {where} is not a folder")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".hwks-lab-probe.", dir=where)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as exc:
+        raise HwksError(f"{option} {out}: cannot write in {where} "
+                        f"({exc.strerror or exc})") from None
+
+
+def _show(files) -> str:
+    return ", ".join(files[:5]) + (f" and {len(files) - 5} more" if len(files) > 5 else "")
