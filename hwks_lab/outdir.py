@@ -93,7 +93,23 @@ def prepare_out(out, verb: str, run_file: str, names: str, force: bool = False,
     return out
 
 
-def _check_writable(out: Path, option: str) -> None:
+def check_out_file(path, option: str = "--out", suffixes=None) -> Path | None:
+    """Check, before any work, a file a verb will write: not a folder, its folder writable.
+
+    ``suffixes``: the endings allowed (e.g. ``(".npy", ".npz")``). None passes through.
+    """
+    if path is None:
+        return None
+    path = Path(path)
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise HwksError(f"{option} {path}: the file must end in {', '.join(suffixes)}")
+    if path.is_dir():
+        raise HwksError(f"{option} {path}: is a folder, not a file")
+    _check_writable(path.parent, option, shown=path)
+    return path
+
+
+def _check_writable(out: Path, option: str, shown: Path | None = None) -> None:
     """Create (and remove) a file in ``out`` or its nearest existing parent."""
     where = out
     while not where.exists():
@@ -101,13 +117,13 @@ def _check_writable(out: Path, option: str) -> None:
             break
         where = where.parent
     if not where.is_dir():
-        raise HwksError(f"{option} {out}: {where} is not a folder")
+        raise HwksError(f"{option} {shown or out}: {where} is not a folder")
     try:
         fd, tmp = tempfile.mkstemp(prefix=".hwks-lab-probe.", dir=where)
         os.close(fd)
         os.unlink(tmp)
     except OSError as exc:
-        raise HwksError(f"{option} {out}: cannot write in {where} "
+        raise HwksError(f"{option} {shown or out}: cannot write in {where} "
                         f"({exc.strerror or exc})") from None
 
 

@@ -384,8 +384,8 @@ def test_gallery_writes_pictures(tmp_path, capsys):
     out = tmp_path / "gallery"
     assert _cli("gallery", skull, face, "--out", out, "-k", 40, "--no-cache") == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["comparison.png", "gps.png", "hks.png", "hwks.png", "wks.png"]
-    for p in out.iterdir():
+    assert names == ["comparison.png", "gallery.json", "gps.png", "hks.png", "hwks.png", "wks.png"]
+    for p in out.glob("*.png"):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
 
 

@@ -17,6 +17,7 @@ the reader (it wrote the files itself). The truths:
 
 from __future__ import annotations
 
+import os
 import warnings
 
 import numpy as np
@@ -127,7 +128,8 @@ def test_the_originals_are_read_exactly(originals, tmp_path):
 
 
 KINDS = st.sampled_from(sorted(EXT))
-FAST = settings(max_examples=250, deadline=None,
+# more examples for a longer hunt: HWKS_LAB_READER_EXAMPLES=5000 pytest tests/test_readers.py
+FAST = settings(max_examples=int(os.environ.get("HWKS_LAB_READER_EXAMPLES", 250)), deadline=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
@@ -273,3 +275,13 @@ def test_inf_written_as_text_in_an_ascii_ply_is_called_non_finite(tmp_path):
     with pytest.raises(MeshError, match="NaN or infinite") as err:
         load_mesh(p)
     assert "point cloud" not in str(err.value)
+
+
+def test_a_truncated_binary_stl_whose_header_says_solid_is_called_binary(tmp_path):
+    data = b"solid exported by a CAD tool".ljust(80) + _stl_binary(V, F)[80:]
+    p = tmp_path / "cad.stl"
+    p.write_bytes(data)
+    v, f, _ = read_raw(p)  # whole: read as binary
+    assert len(f) == len(F)
+    p.write_bytes(data[:-7])
+    _refused(p, "binary STL", "truncated")

@@ -223,3 +223,28 @@ def test_processes_scheduler_leaves_no_dask_scratch_space(two_subjects, tmp_path
     assert r.returncode == 0, r.stderr
     left = [p for p in list(tmp.rglob("*")) + list(tmp_path.glob("dask-*"))]
     assert not left, left
+
+
+def test_file_outputs_are_checked_before_any_work(two_subjects, tmp_path):
+    mesh = two_subjects.parent / "face_0.ply"
+    cases = [("spectrum", mesh, "-k", 5, "--out", tmp_path),               # a folder
+             ("spectrum", mesh, "-k", 5, "--out", tmp_path / "s.txt"),     # wrong ending
+             ("spectrum", mesh, "-k", 5, "--out", two_subjects / "s.npz"),  # inside a file
+             ("correspond", mesh, mesh, "--method", "nearest", "--out", tmp_path / "m.txt")]
+    for args in cases:
+        r = _cli(*args, "--cache", tmp_path / "c")
+        assert r.returncode == 2 and "--out" in r.stderr, (args, r.stderr)
+        assert r.stderr.count("\n") == 1
+    assert not (tmp_path / "c").exists()  # nothing was computed (no spectrum cached)
+
+
+@pytest.mark.parametrize("name", ["gps", "hks", "wks", "hwks"])
+def test_descriptors_of_a_spectrum_without_non_zero_eigenvalues_are_refused(name):
+    """k=1: only the zero eigenvalue. GPS used to give an (n, 0) array with exit 0."""
+    from hwks_lab import descriptors
+    from hwks_lab.mesh.shapes import icosphere
+    from hwks_lab.spectral import compute_spectrum
+
+    spec = compute_spectrum(icosphere(2), 1, cache=False)
+    with pytest.raises(ValueError, match="ask for a larger k"):
+        descriptors.compute(spec, name)

@@ -69,6 +69,10 @@ def cmd_correspond(args) -> int:
         return 0
     if not (args.mesh_a and args.mesh_b):
         raise ValueError("correspond needs two meshes, A and B")
+    from ..outdir import check_out_file
+
+    check_out_file(args.out, suffixes=(".npy", ".npz") if args.out else None)
+    check_out_file(args.transfer, "--transfer", suffixes=(".ply",) if args.transfer else None)
     t0 = time.perf_counter()
     plugin = corr.get(args.method, **parse_params(args.param))
     mesh_a = mesh_from_args(args.mesh_a, args)

@@ -56,11 +56,10 @@ def cmd_describe(args) -> int:
 
     from .. import descriptors
 
+    from ..outdir import check_out_file
     from ..render import check_cmap
 
-    out_path = Path(args.out) if args.out else None
-    if out_path is not None and out_path.suffix.lower() not in OUT_FORMATS:
-        raise ValueError(f"--out {args.out}: the file must end in {', '.join(OUT_FORMATS)}")
+    out_path = check_out_file(args.out, suffixes=OUT_FORMATS)
     check_cmap(args.cmap)
     desc = descriptors.get(args.descriptor, preset=args.preset, **parse_params(args.param))
     mesh = mesh_from_args(args.mesh, args)

@@ -57,6 +57,10 @@ def cmd_spectrum(args) -> int:
 
     import time
 
+    from ..outdir import check_out_file
+
+    check_out_file(args.out, suffixes=(".npz",) if args.out else None)
+
     mesh = mesh_from_args(args.mesh, args)
     t0 = time.perf_counter()
     spec = spectrum_from_args(mesh, args)

@@ -92,9 +92,19 @@ def refresh() -> None:
 def compute(spectrum, name="hwks", preset: str | None = None, **params) -> np.ndarray:
     """``get(name, preset, **params).compute(spectrum)``: an (n, d) float64 array."""
     desc = get(name, preset, **params)
-    values = np.asarray(desc.compute(spectrum), dtype=np.float64)
+    n_pos = int(np.sum(spectrum.eigenvalues > spectrum.zero_tol))
+    try:
+        values = np.asarray(desc.compute(spectrum), dtype=np.float64)
+    except ValueError as exc:
+        if n_pos >= 2:
+            raise
+        raise ValueError(f"{desc.name}: {exc} (k = {len(spectrum.eigenvalues)} eigenpairs hold "
+                         f"{n_pos} non-zero eigenvalue(s): ask for a larger k)") from None
     if values.ndim == 1:
         values = values[:, None]
+    if values.shape[1] == 0:
+        raise ValueError(f"{desc.name}: no descriptor values (k = {len(spectrum.eigenvalues)} "
+                         f"eigenpairs hold {n_pos} non-zero eigenvalue(s): ask for a larger k)")
     return values
 
 

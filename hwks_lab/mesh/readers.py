@@ -18,7 +18,11 @@ import numpy as np
 from ..errors import MeshError
 from .ply import warn_no_final_newline
 
-_OBJ_KEYWORD = re.compile(rb"[A-Za-z_][A-Za-z0-9_]*\Z")
+# the statements of the OBJ specification (and mtllib's companions): anything else is refused,
+# so that a damaged "f" line is not silently skipped as an unknown statement
+_OBJ_STATEMENTS = frozenset(b"""vt vn vp g o s mg usemtl mtllib maplib usemap lod shadow_obj
+    trace_obj bevel c_interp d_interp cstype deg bmat step curv curv2 surf parm trim hole scrv
+    sp end con ctech stech l p call csh""".split())
 
 
 def read_obj(path, data: bytes):
@@ -48,7 +52,7 @@ def read_obj(path, data: bytes):
                                       f"({_show(raw)})") from None
         elif key == b"f":
             polys.append(_obj_face(path, lineno, raw, parts, len(verts), positive))
-        elif not _OBJ_KEYWORD.match(key):
+        elif key not in _OBJ_STATEMENTS:
             raise MeshError(path, f"line {lineno}: not an OBJ statement ({_show(raw)})")
     n = len(verts)
     for lineno, i in positive:
@@ -171,6 +175,11 @@ def read_stl(path, data: bytes):
             return v, np.arange(len(v), dtype=np.int64).reshape(-1, 3)
     if not data.lstrip().startswith(b"solid"):
         raise MeshError(path, "not an STL file (too short for binary STL, and not ASCII STL)")
+    if b"\0" in data and len(data) >= 84:  # a binary STL whose header starts with "solid"
+        n = int(np.frombuffer(data, "<u4", 1, 80)[0])
+        raise MeshError(path, f"binary STL: the header announces {n} triangles "
+                              f"({84 + 50 * n} bytes), the file has {len(data)} bytes "
+                              "(truncated or damaged)")
     return _read_ascii_stl(path, data)
 
 
