@@ -40,7 +40,7 @@ def cmd_tune(args) -> int:
     res = tune(args.manifest, args.descriptor, args.modality, grid=grid, criterion=args.criterion,
                k=args.k, correspondence=args.correspondence, folds=args.folds, seed=args.seed,
                scheduler=args.scheduler, cache=False if args.no_cache else "default")
-    files = write_tune(res, args.out)
+    files = write_tune(res, args.out, force=args.force)
     c = res.choice
     if args.json:
         print_json({**{k: v for k, v in c.items() if k != "fold_details"}, "files": files})

@@ -417,19 +417,18 @@ def plot_hl_heatmap(table, criterion: str, path, title=None):
 TUNE_NAMES = r"sweep\.csv|choice\.json|sweep_heatmap\.png"
 
 
-def write_tune(result: TuneResult, out) -> dict:
+def write_tune(result: TuneResult, out, force: bool = False) -> dict:
     """``sweep.csv``, ``choice.json`` and (for two-parameter sweeps) ``sweep_heatmap.png``.
 
-    ``choice.json`` is the run's JSON: it lists the files written (:mod:`hwks_lab.outdir`);
-    check the folder with :func:`hwks_lab.outdir.prepare_out` before tuning.
+    ``choice.json`` is the run's JSON: it lists the files written. The folder is checked
+    (:func:`hwks_lab.outdir.prepare_out`, ``force`` as there) here and should be checked
+    before tuning too, as the CLI does.
     """
-    from pathlib import Path
-
     from .. import _json as strict_json
     from .._atomic import write_text
-    from ..outdir import run_record
+    from ..outdir import prepare_out, run_record
 
-    out = Path(out)
+    out = prepare_out(out, "tune", "choice.json", TUNE_NAMES, force=force)
     out.mkdir(parents=True, exist_ok=True)
     names = ["sweep.csv", "choice.json"]
     if {"H", "L"} <= set(result.sweep.columns):
