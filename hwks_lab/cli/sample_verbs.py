@@ -32,8 +32,6 @@ def register(sub) -> None:
     p.add_argument("volume", help=".nrrd / .nhdr / .mhd file, a raw file (with --shape), "
                                   "or a folder with a DICOM series")
     p.add_argument("--out", required=True, help="output folder: skull.ply, face.ply, ct_report.json")
-    p.add_argument("--force", action="store_true",
-                   help="write into an --out folder that holds other files (left alone)")
     p.add_argument("--bone-iso", type=float, default=1150.0,
                    help="bone threshold (default 1150, for the scale of headsq; in Hounsfield "
                         "units, as DICOM series give them, try 300)")
@@ -81,7 +79,7 @@ def cmd_ct(args) -> int:
     rep = ct_to_meshes(args.volume, args.out, bone_iso=args.bone_iso, skin_iso=args.skin_iso,
                        faces=args.faces or None,
                        face_crop=None if args.face_crop == "none" else args.face_crop,
-                       front=args.front, force=args.force, shape=args.shape, dtype=args.dtype,
+                       front=args.front, shape=args.shape, dtype=args.dtype,
                        byte_order=args.byte_order, spacing=args.spacing)
     if args.json:
         print_json(rep)

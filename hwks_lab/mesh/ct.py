@@ -21,6 +21,7 @@ The results are ``skull.ply``, ``face.ply`` and ``ct_report.json`` in the output
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import time
@@ -30,7 +31,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import _json as strict_json
 from .._atomic import write_text
 from ..errors import HwksError
 
@@ -387,7 +387,7 @@ def extract_surface(volume: Volume, iso: float, *, faces: int | None = 20000,
 
 def ct_to_meshes(volume, out, *, bone_iso: float = 1150.0, skin_iso: float = 500.0,
                  faces: int | None = 20000, face_crop: str | None = None, front: str = "auto",
-                 force: bool = False, **read_kwargs) -> dict:
+                 **read_kwargs) -> dict:
     """Write ``skull.ply`` (bone) and ``face.ply`` (skin) from a CT volume, plus
     ``ct_report.json``; returns the report. ``volume`` is a path or a :class:`Volume`.
 
@@ -404,11 +404,10 @@ def ct_to_meshes(volume, out, *, bone_iso: float = 1150.0, skin_iso: float = 500
                          f"threshold ({bone_iso:g})")
     if faces is not None and faces < 100:
         raise ValueError(f"faces must be at least 100, got {faces}")
-    from ..outdir import prepare_out, run_record
-
-    out = prepare_out(out, "ct", "ct_report.json", r"skull\.ply|face\.ply|ct_report\.json",
-                      force=force, legacy=("files", ["skull.ply", "face.ply", "ct_report.json"]))
     vol = volume if isinstance(volume, Volume) else read_volume(volume, **read_kwargs)
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise VolumeError(out, "the output exists and is not a folder")
     report = {"volume": vol.source, "kind": vol.kind, "shape": list(vol.shape),
               "spacing_mm": [float(s) for s in vol.spacing],
               "value_range": [float(np.min(vol.data)), float(np.max(vol.data))]}
@@ -421,7 +420,7 @@ def ct_to_meshes(volume, out, *, bone_iso: float = 1150.0, skin_iso: float = 500
     face, report["face"] = extract_surface(vol, skin_iso, faces=faces, crop_front=crop, name="face")
     write_ply(out / "skull.ply", skull.vertices, skull.faces)
     write_ply(out / "face.ply", face.vertices, face.faces)
-    report.update(run_record("ct", ["skull.ply", "face.ply", "ct_report.json"]))
-    write_text(out / "ct_report.json", strict_json.dumps(report, indent=1) + "\n")
+    report["files"] = ["skull.ply", "face.ply", "ct_report.json"]
+    write_text(out / "ct_report.json", json.dumps(report, indent=1) + "\n")
     make_readable(*(out / f for f in report["files"]))
     return report
