@@ -109,6 +109,10 @@ def cmd_correspond(args) -> int:
     if not (args.mesh_a and args.mesh_b):
         raise ValueError("correspond needs two meshes, A and B")
     refine = _check_via(args)
+    from ..outdir import check_out_file
+
+    check_out_file(args.out, suffixes=(".npy", ".npz") if args.out else None)
+    check_out_file(args.transfer, "--transfer", suffixes=(".ply",) if args.transfer else None)
     t0 = time.perf_counter()
     plugin = corr.get(args.method, **parse_params(args.param))
     mesh_a = mesh_from_args(args.mesh_a, args)
@@ -134,12 +138,12 @@ def cmd_correspond(args) -> int:
                 with open(tmp, "wb") as fh:
                     np.save(fh, map_ab)
         else:
-            import json
+            from .. import _json as strict_json
 
             arrays = {"p2p_ab": map_ab, "p2p_ba": map_ba}
             if pm.fmap_ab is not None:
                 arrays.update(fmap_ab=pm.fmap_ab, fmap_ba=pm.fmap_ba)
-            info = json.dumps({**pm.info, "seconds": seconds}, default=str)
+            info = strict_json.dumps({**pm.info, "seconds": seconds}, indent=None)
             with atomic_path(args.out, suffix=".npz") as tmp:
                 with open(tmp, "wb") as fh:
                     np.savez(fh, info=np.array(info), **arrays)

@@ -20,6 +20,8 @@ def register(sub) -> None:
     p.add_argument("--correspondence", default="zoomout")
     p.add_argument("--scheduler", default="serial")
     p.add_argument("--out", required=True)
+    p.add_argument("--force", action="store_true",
+                   help="write into an --out folder that holds other files (left alone)")
     p.add_argument("--json", action="store_true")
     add_spectrum_options(p)
     add_mesh_options(p)
@@ -29,8 +31,10 @@ def register(sub) -> None:
 def cmd_tune(args) -> int:
     import json
 
-    from ..studies.tune import tune, write_tune
+    from ..outdir import prepare_out
+    from ..studies.tune import TUNE_NAMES, tune, write_tune
 
+    prepare_out(args.out, "tune", "choice.json", TUNE_NAMES, force=args.force)
     grid = json.loads(args.grid) if args.grid else None
     if grid is not None and not (isinstance(grid, list) and all(isinstance(g, dict) for g in grid)):
         raise ValueError("--grid must be a JSON list of objects")
@@ -39,7 +43,7 @@ def cmd_tune(args) -> int:
                scheduler=args.scheduler, cache=cache_from_args(args),
                mesh_options=mesh_options_from_args(args),
                spectrum_options=spectrum_options_from_args(args), threads=args.threads)
-    files = write_tune(res, args.out)
+    files = write_tune(res, args.out, force=args.force)
     c = res.choice
     if args.json:
         print_json({**{k: v for k, v in c.items() if k != "fold_details"}, "files": files})

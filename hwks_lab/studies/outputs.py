@@ -11,9 +11,9 @@ compares them side by side (the table and one row of heatmaps per descriptor).
 from __future__ import annotations
 
 import html
-import json
 from dataclasses import replace
 
+from .. import _json as strict_json
 from .._atomic import write_text
 
 DESCRIPTOR_TABLE = "descriptors.csv"
@@ -31,8 +31,7 @@ def write_single(result, top: int = 5) -> list[str]:
         write_text(out / f"{m}_similarity.csv", S.to_csv(float_format="%.17g"))
         files.append(f"{m}_similarity.csv")
     if result.relationship is not None:
-        write_text(out / "relationship.json", json.dumps(result.relationship, indent=2,
-                                                          default=str) + "\n")
+        write_text(out / "relationship.json", strict_json.dumps(result.relationship) + "\n")
         files.append("relationship.json")
     files += write_report(result, top=top)
     return files

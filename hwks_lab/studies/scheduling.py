@@ -37,9 +37,20 @@ def worker_count(scheduler, workers: int | None = None) -> int:
     """W, the workers a study's solves share the cores with: ``workers`` when given, else
     every core (whatever the scheduler, so that the thread count of a solve, and with it
     every bit of a result, is the same on every scheduler)."""
-    from .._threads import check_threads, cores
+    from .._threads import cores
 
-    return cores() if workers is None else check_threads(workers, "workers")
+    check_workers(workers)
+    return cores() if workers is None else int(workers)
+
+
+def check_workers(workers) -> None:
+    """``workers`` must be None (every core) or a positive integer."""
+    import numpy as np
+
+    if workers is not None and (isinstance(workers, bool)
+                                or not isinstance(workers, (int, np.integer)) or workers < 1):
+        raise HwksError(f"--workers must be a positive number of workers, got {workers!r} "
+                        "(leave it out to use every core)")
 
 
 class Runner:
@@ -114,6 +125,7 @@ def open_scheduler(scheduler="serial", workers: int | None = None):
 
     ``workers``: threads or worker processes (default: every core of this machine).
     """
+    check_workers(workers)
     if isinstance(scheduler, Runner):
         yield scheduler
         return
@@ -136,17 +148,28 @@ def open_scheduler(scheduler="serial", workers: int | None = None):
 
         from distributed import LocalCluster
 
+        import shutil
+        import tempfile
+
+        import dask
+
         n = workers or os.cpu_count() or 1
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # distributed's start-up chatter
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=None)
-            client = Client(cluster)
-        runner = Runner("processes", client=client, workers=n, owns=True)
+        # worker scratch (dask-scratch-space) in a folder of this run, removed at the end
+        scratch = tempfile.mkdtemp(prefix="hwks-lab-dask-")
         try:
-            yield runner
+            with warnings.catch_warnings(), dask.config.set({"temporary-directory": scratch}):
+                warnings.simplefilter("ignore")  # distributed's start-up chatter
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", dashboard_address=None,
+                                       local_directory=scratch)
+                client = Client(cluster)
+            runner = Runner("processes", client=client, workers=n, owns=True)
+            try:
+                yield runner
+            finally:
+                runner.close()
         finally:
-            runner.close()
+            shutil.rmtree(scratch, ignore_errors=True)
         return
     if isinstance(scheduler, str) and "://" in scheduler:
         try:

@@ -25,6 +25,7 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
+from ... import _json as strict_json
 from .extract import CtOptions
 from .volume import VolumeError
 
@@ -96,7 +97,7 @@ def _done(sub_dir: Path, key: str) -> dict | None:
 def _extract_one(vol: dict, sub_dir: str, opts: CtOptions, key: str) -> dict:
     """Worker: one volume to its folder (the report, written last, marks it done)."""
     from ..._atomic import write_text
-    from .extract import _plain, ct_to_meshes
+    from .extract import ct_to_meshes
     from .volume import read_dicom_files
 
     sub_dir = Path(sub_dir)
@@ -104,7 +105,7 @@ def _extract_one(vol: dict, sub_dir: str, opts: CtOptions, key: str) -> dict:
     rep = ct_to_meshes(source, sub_dir, options=opts)
     surfaces_picture(sub_dir, sub_dir / "surfaces.png", title=vol["subject"])
     rep["cohort_key"] = key
-    write_text(sub_dir / MARKER, json.dumps(rep, indent=1, default=_plain) + "\n")
+    write_text(sub_dir / MARKER, strict_json.dumps(rep, indent=1) + "\n")
     return rep
 
 
@@ -234,7 +235,7 @@ def _write_outputs(out, folder, volumes, results, opts, write_text, write_manife
     if rows:
         write_manifest(out / "manifest.csv", rows)
     report = {"folder": str(folder), "options": asdict(opts), "subjects": entries}
-    write_text(out / MARKER, json.dumps(report, indent=1) + "\n")
+    write_text(out / MARKER, strict_json.dumps(report, indent=1) + "\n")
     write_text(out / "ct_report.html", _html(report))
     counts = {s: sum(e["status"] == s for e in entries) for s in ("done", "reused", "failed")}
     return {"volumes": len(volumes), "done": counts["done"] + counts["reused"],

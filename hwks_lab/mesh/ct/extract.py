@@ -32,6 +32,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ... import _json as strict_json
 from . import anatomy, surface
 from .volume import FRONTS, Volume, VolumeError, read_volume
 
@@ -202,14 +203,16 @@ def read_for(volume, read_kwargs) -> Volume:
     return volume if isinstance(volume, Volume) else read_volume(volume, **read_kwargs)
 
 
-def ct_to_meshes(volume, out, *, options: CtOptions | None = None, **kwargs) -> dict:
+def ct_to_meshes(volume, out, *, options: CtOptions | None = None, force: bool = False,
+                 **kwargs) -> dict:
     """Write ``skull.ply``, ``face.ply`` and ``ct_report.json`` from a CT volume into the
     folder ``out``; returns the report. ``volume`` is a path or a :class:`Volume`.
 
     Options are a :class:`CtOptions` or its fields as keywords; the other keywords
-    (``shape``, ``dtype``, ``spacing``, ``byte_order``) go to :func:`read_volume`.
+    (``shape``, ``dtype``, ``spacing``, ``byte_order``) go to :func:`read_volume`. ``out``
+    is checked before any work (:func:`hwks_lab.outdir.prepare_out`): a folder holding files
+    that no earlier ``ct`` run wrote is refused, and ``force`` never replaces them.
     """
-    import json
     from pathlib import Path
 
     from ..._atomic import write_text
@@ -218,21 +221,15 @@ def ct_to_meshes(volume, out, *, options: CtOptions | None = None, **kwargs) -> 
     fields = set(CtOptions.__dataclass_fields__)
     opts = options or CtOptions(**{k: v for k, v in kwargs.items() if k in fields})
     read_kwargs = {k: v for k, v in kwargs.items() if k not in fields}
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise VolumeError(out, "the output exists and is not a folder")
+    from ...outdir import prepare_out, run_record
+
+    files = ["skull.ply", "face.ply", "ct_report.json"]
+    out = prepare_out(out, "ct", "ct_report.json", r"skull\.ply|face\.ply|ct_report\.json",
+                      force=force, legacy=("files", files))
     vol = read_for(volume, read_kwargs)
     meshes, report = extract(vol, opts)
     for name, mesh in meshes.items():
         write_ply(out / f"{name}.ply", mesh.vertices, mesh.faces)
-    report["files"] = ["skull.ply", "face.ply", "ct_report.json"]
-    write_text(out / "ct_report.json", json.dumps(report, indent=1, default=_plain) + "\n")
+    report.update(run_record("ct", files))
+    write_text(out / "ct_report.json", strict_json.dumps(report, indent=1) + "\n")
     return report
-
-
-def _plain(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o).__name__)
