@@ -151,12 +151,14 @@ def _real_meshes():
 def test_real_mesh_loads_cleans_and_gets_a_spectrum(path):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        try:
-            mesh = load_mesh(path)
-            spec = compute_spectrum(mesh, 50, cache=False)
-        except HwksError as exc:  # a clear refusal is allowed: it must name the file
-            assert str(path) in str(exc)
-            pytest.skip(f"refused: {exc}")
+        # every file of the real data is usable: a refusal (or a clean-up that cuts a skull
+        # down to a few vertices) is a failure, not a skip
+        mesh = load_mesh(path)
+        spec = compute_spectrum(mesh, 50, cache=False)
+    v, f, _ = read_raw(path)
+    raw_area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum()
+    # the kept (largest by area) component holds nearly all of the surface of these files
+    assert mesh.area >= 0.9 * raw_area and mesh.n_vertices >= 1000
     dropped = mesh.report.count("dropped_components")
     if dropped:  # the warning names what was dropped
         assert any(f"dropped {dropped} component" in str(w.message) for w in caught)

@@ -215,13 +215,20 @@ def test_zero_eigenvalues_count_components(n_copies):
 
 
 def test_largest_component_kept_by_default():
-    s = icosphere(3)
-    v = np.vstack([s.vertices, s.vertices * 0.5 + [4.0, 0, 0]])
-    f = np.vstack([s.faces, s.faces + s.n_vertices])
-    with pytest.warns(UserWarning, match="dropped 1 component"):
-        mesh = from_arrays(v, f)
-    assert mesh.n_vertices == s.n_vertices
-    assert compute_spectrum(mesh, 10, cache=False).n_zero == 1
+    """Largest by area, not by vertex count: the kept sphere has a quarter of the vertices of
+    the dropped one and 6 times its area."""
+    big, dense = icosphere(2), icosphere(3)
+    small = dense.vertices * 0.4 + [4.0, 0, 0]
+    for order in ((big.vertices, big.faces, small, dense.faces), (small, dense.faces, big.vertices, big.faces)):
+        v1, f1, v2, f2 = order
+        v = np.vstack([v1, v2])
+        f = np.vstack([f1, f2 + len(v1)])
+        with pytest.warns(UserWarning, match="dropped 1 component"):
+            mesh = from_arrays(v, f)
+        assert mesh.n_vertices == big.n_vertices
+        assert mesh.area == pytest.approx(big.area)
+        assert np.allclose(np.sort(mesh.vertices, axis=0), np.sort(big.vertices, axis=0))
+        assert compute_spectrum(mesh, 10, cache=False).n_zero == 1
 
 
 def test_dense_lanczos_eigsh_agree():

@@ -15,7 +15,14 @@ import numpy as np
 
 
 def pair_index(subjects) -> tuple[np.ndarray, np.ndarray]:
-    """``(iu, ju)``: the upper-triangle pairs ``i < j`` of rows of different subjects."""
+    """``(iu, ju)``: the upper-triangle pairs ``i < j`` of rows of different subjects.
+
+    Examples
+    --------
+    >>> iu, ju = pair_index(["a", "a", "b"])  # two rows of subject a: (0, 1) is left out
+    >>> list(zip(iu.tolist(), ju.tolist()))
+    [(0, 2), (1, 2)]
+    """
     s = np.asarray(subjects)
     iu, ju = np.triu_indices(len(s), k=1)
     keep = s[iu] != s[ju]
