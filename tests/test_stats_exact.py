@@ -86,6 +86,9 @@ def test_mantel_p_converges_to_the_exact_permutation_p(five, method):
     assert m["p"] == pytest.approx(exact, abs=TOL)
     assert m["alternative"] == "greater" and m["method"] == method
     assert m["permutations"] == PERMUTATIONS
+    # the seed fixes the relabellings: the same p again
+    again = stats.mantel(A, B, subjects, permutations=300, seed=3, method=method)["p"]
+    assert stats.mantel(A, B, subjects, permutations=300, seed=3, method=method)["p"] == again
 
 
 def test_mantel_counts_ties_and_the_identity(rng):
@@ -114,6 +117,9 @@ def test_mantel_with_repeated_rows_permutes_whole_subjects(rng):
     assert m["r"] == pytest.approx(pearsonr(_upper_between(A, subjects),
                                             _upper_between(B, subjects))[0], abs=1e-12)
     assert m["p"] == pytest.approx(exact, abs=TOL)
+    rel = stats.relationship(A, B, subjects, permutations=99, resamples=19)
+    # 15 pairs of 6 rows, less the one pair of a's two rows; 5 subjects
+    assert (rel["pairs"], rel["subjects"], rel["rows"]) == (14, 5, 6)
 
 
 def test_relationship_reports_spearman_where_it_differs_from_pearson(five):

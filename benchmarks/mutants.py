@@ -1,0 +1,210 @@
+"""The mutation run's configuration: module groups, their test subsets, and the mutants.
+
+A *group* names the files it mutates (for ``--auto``) and the small, fast test subset that
+runs against each of its mutants. A *mutant* is one meaningful one-line change of the code
+(a wrong formula, axis, constant or branch; an option that is dropped on the way), written
+as ``(file, find, replace, what)``: ``find`` must occur exactly once in the file (or once
+after the text ``after``). Mark a mutant ``equivalent="why"`` when no test can tell it from
+the original; it is still run (it must survive) and is left out of the kill rate.
+
+To cover a new module (the study statistics of issue 14, say), add its file to a group (or a
+new group with its tests) and a few mutants of what it computes; ``--auto`` also generates
+operator, comparison and constant mutants of every file of a group.
+"""
+
+from __future__ import annotations
+
+GROUPS = {
+    "measure": {
+        "files": ["hwks_lab/measure.py"],
+        "tests": ["tests/test_measure.py", "tests/test_measure_truths.py", "tests/test_similarity.py",
+                  "-m", "not slow"],
+    },
+    "stats": {
+        "files": ["hwks_lab/studies/stats.py"],
+        "tests": ["tests/test_stats_exact.py"] + [f"tests/test_study.py::{t}" for t in (
+            "test_correlations_match_scipy", "test_mantel_of_a_matrix_with_itself_has_the_smallest_p",
+            "test_mantel_p_is_uniform_under_independence", "test_subject_permutation_moves_whole_subjects",
+            "test_within_subject_pairs_are_left_out")],
+    },
+    "descriptors": {
+        "files": ["hwks_lab/descriptors/gps.py", "hwks_lab/descriptors/hks.py",
+                  "hwks_lab/descriptors/wks.py", "hwks_lab/descriptors/hwks.py",
+                  "hwks_lab/descriptors/grids.py", "hwks_lab/descriptors/kernels.py"],
+        "tests": ["tests/test_descriptors.py", "tests/test_spectral_truths.py",
+                  "tests/test_doctests.py", "-m", "not slow"],
+    },
+    "spectral": {
+        "files": ["hwks_lab/spectral/laplacian.py", "hwks_lab/spectral/eigensolvers.py",
+                  "hwks_lab/spectral/spectrum.py", "hwks_lab/spectral/__init__.py"],
+        "tests": ["tests/test_spectral.py", "tests/test_spectral_truths.py", "-m", "not slow"],
+    },
+    # options that must reach the similarity through every path (study, morph, tune, CLI)
+    "pipeline": {
+        "files": [],
+        "tests": ["tests/test_weighted_paths.py"],
+    },
+}
+
+
+def M(group, file, find, replace, what, after=None, equivalent=None):
+    return {"group": group, "file": file, "find": find, "replace": replace, "what": what,
+            "after": after, "equivalent": equivalent}
+
+
+_ME = "hwks_lab/measure.py"
+_ST = "hwks_lab/studies/stats.py"
+_GR = "hwks_lab/descriptors/grids.py"
+_HW = "hwks_lab/descriptors/hwks.py"
+_LA = "hwks_lab/spectral/laplacian.py"
+_EI = "hwks_lab/spectral/eigensolvers.py"
+
+MUTANTS = [
+    # --- similarity (SPEC section 5) ---------------------------------------------------
+    M("measure", _ME, "w = w / w.sum()", "w = w", "weighted z-score: weights not normalised"),
+    M("measure", _ME, "mu = w @ F", "mu = F.mean(axis=0)", "weighted z-score: plain mean"),
+    M("measure", _ME, "sd = np.sqrt(w @ (F - mu) ** 2)", "sd = F.std(axis=0)",
+      "weighted z-score: plain standard deviation"),
+    M("measure", _ME, "sd = F.std(axis=0)", "sd = F.std(axis=0, ddof=1)", "z-score: sample std (ddof=1)"),
+    M("measure", _ME, "mu = F.mean(axis=0)", "mu = F.mean()", "z-score: mean over all columns"),
+    M("measure", _ME, "Z[:, flat] = 0.0", "Z[:, flat] = 1.0", "constant column not zeroed"),
+    M("measure", _ME, 'u = np.asarray(u, dtype=np.float64).ravel(order="F")',
+      'u = np.asarray(u, dtype=np.float64).ravel(order="C")', "cosine: columns stacked differently"),
+    M("measure", _ME, "c = float(np.dot(u, v) / (nu * nv))", "c = float(np.dot(u, v) / (nu * nu))",
+      "cosine: wrong norm"),
+    M("measure", _ME, "return float(1.0 - min(1.0, max(-1.0, c)))", "return float(1.0 - abs(c))",
+      "cosine distance of |cos| (sign dropped)"),
+    M("measure", _ME, "return 1.0 / (1.0 + float(distance))", "return 1.0 / (1.0 + float(distance) ** 2)",
+      "eq. 18: squared distance"),
+    M("measure", _ME, "return 1.0 / (1.0 + float(np.sqrt(np.sum((a - b) ** 2))))",
+      "return 1.0 / (1.0 + float(np.sum((a - b) ** 2)))", "eq. 19: sqrt dropped"),
+    M("measure", _ME, "return 0.5 * (d_pq + d_qp), d_pq, d_qp", "return d_pq, d_pq, d_qp",
+      "one direction instead of the symmetrised distance"),
+    M("measure", _ME, "d_qp = cosine_distance(Zq, Zp[p2p_qp])", "d_qp = cosine_distance(Zq[p2p_pq], Zp)",
+      "Q->P direction through the inverse of P->Q"),
+    M("measure", _ME, "sa.mass if weighted else None, sb.mass if weighted else None",
+      "None, None", "similarity ignores weighted=True"),
+    M("measure", _ME, "d_pq, d_qp = (d_ba, d_ab) if swapped else (d_ab, d_ba)",
+      "d_pq, d_qp = (d_ab, d_ba)", "directions not swapped back after the canonical order"),
+    M("measure", _ME, "points=int(len(pm.p2p_ab) + len(pm.p2p_ba))", "points=int(len(pm.p2p_ab))",
+      "points of one direction only"),
+    M("measure", _ME, "swapped = mp.content_hash() > mq.content_hash()", "swapped = False",
+      "no canonical order", equivalent="with maps that depend on the order of the two meshes "
+      "only (ZoomOut) this breaks exact symmetry; the identity and nearest maps used by the fast "
+      "tests do not depend on it, and the sum d_pq + d_qp is commutative in floating point"),
+    # --- statistics ---------------------------------------------------------------------
+    M("stats", _ST, "null[t] = _pearson(x, rank(B[p[iu], p[ju]]))", "null[t] = _pearson(x, rank(B[p[iu], ju]))",
+      "Mantel permutes rows only"),
+    M("stats", _ST, "np.sum(null >= r - 1e-12)", "np.sum(null > r + 1e-12)", "Mantel: ties not counted"),
+    M("stats", _ST, "np.sum(null >= r - 1e-12)", "np.sum(np.abs(null) >= abs(r) - 1e-12)",
+      "Mantel p two-sided instead of one-sided"),
+    M("stats", _ST, "(1 + int(np.sum(null >= r - 1e-12))) / (1 + permutations)",
+      "int(np.sum(null >= r - 1e-12)) / permutations", "Mantel p without the +1"),
+    M("stats", _ST, 'rank = rankdata if method == "spearman" else (lambda x: x)', "rank = (lambda x: x)",
+      "Mantel Spearman computes Pearson"),
+    M("stats", _ST, "return _pearson(rankdata(np.asarray(A)[iu, ju]), rankdata(np.asarray(B)[iu, ju]))",
+      "return _pearson(np.asarray(A)[iu, ju], np.asarray(B)[iu, ju])", "Spearman computes Pearson"),
+    M("stats", _ST, 'ms = mantel(A, B, subjects, permutations, seed, method="spearman")',
+      "ms = mantel(A, B, subjects, permutations, seed)", "relationship: Spearman Mantel is Pearson's"),
+    M("stats", _ST, "rng = np.random.default_rng(seed)\n    null", "rng = np.random.default_rng()\n    null",
+      "Mantel ignores its seed"),
+    M("stats", _ST, "[(1 - level) / 2, (1 + level) / 2]", "[(1 + level) / 2, (1 - level) / 2]",
+      "bootstrap interval inverted"),
+    M("stats", _ST, "[(1 - level) / 2, (1 + level) / 2]", "[(1 - level) / 2, (1 - level) / 2]",
+      "bootstrap interval collapsed"),
+    M("stats", _ST, "[(1 - level) / 2, (1 + level) / 2]", "[1 - level, level]",
+      "bootstrap quantiles of a one-sided level"),
+    M("stats", _ST, "pick = rng.integers(0, len(names), len(names))", "pick = np.arange(len(names))",
+      "bootstrap does not resample"),
+    M("stats", _ST, "keep = (subj[iu] != subj[ju]) & (draw[iu] != draw[ju])",
+      "keep = draw[iu] != draw[ju]", "bootstrap pairs two copies of one subject"),
+    M("stats", _ST, "keep = (subj[iu] != subj[ju]) & (draw[iu] != draw[ju])",
+      "keep = subj[iu] != subj[ju]", "bootstrap: draw test dropped",
+      equivalent="two copies of one subject have the same subject label, so the subject "
+      "test already leaves them out"),
+    M("stats", _ST, "iu, ju = np.triu_indices(len(s), k=1)\n    keep = s[iu] != s[ju]",
+      "iu, ju = np.triu_indices(len(s), k=0)\n    keep = s[iu] != s[ju]", "pairs include the diagonal",
+      equivalent="a row is always of its own subject: the subject test removes the diagonal"),
+    M("stats", _ST, "keep = s[iu] != s[ju]", "keep = s[iu] == s[iu]", "within-subject pairs kept"),
+    M("stats", _ST, "perm[order[src]] = order[dst]", "perm[order[src]] = order[dst][::-1]",
+      "a moved subject's rows reversed"),
+    M("stats", _ST, "den = np.sqrt((x @ x) * (y @ y))", "den = (x @ x) * (y @ y)", "Pearson: sqrt dropped"),
+    M("stats", _ST, '"subjects": int(len(set(subjects)))', '"subjects": int(len(subjects))',
+      "relationship counts rows as subjects"),
+    M("stats", _ST, "boot = bootstrap(A, B, subjects, resamples, seed=seed)",
+      "boot = bootstrap(B, B, subjects, resamples, seed=seed)", "bootstrap of the wrong matrices"),
+    # --- descriptors --------------------------------------------------------------------
+    M("descriptors", "hwks_lab/descriptors/gps.py", "return evecs / np.sqrt(evals)[None, :]",
+      "return evecs / evals[None, :]", "GPS divides by lambda, not sqrt(lambda)"),
+    M("descriptors", "hwks_lab/descriptors/gps.py", "evals, evecs = evals[:n_eigen], evecs[:, :n_eigen]",
+      "evals, evecs = evals[-n_eigen:], evecs[:, -n_eigen:]", "GPS n_eigen keeps the last pairs"),
+    M("descriptors", "hwks_lab/descriptors/hks.py", "coefs = np.exp(-np.outer(t, evals))",
+      "coefs = np.exp(-np.outer(t, np.sqrt(evals)))", "HKS: exp(-sqrt(lambda) t)"),
+    M("descriptors", "hwks_lab/descriptors/hks.py", "coefs = coefs / coefs.sum(axis=1, keepdims=True)",
+      "coefs = coefs / coefs.sum(axis=0, keepdims=True)", "scaled HKS normalised over the wrong axis"),
+    M("descriptors", _GR, "np.geomspace(4 * np.log(10) / evals.max()", "np.geomspace(2 * np.log(10) / evals.max()",
+      "heat times: wrong smallest time"),
+    M("descriptors", "hwks_lab/descriptors/wks.py", "scale = 1.0 / g.sum(axis=1) if scaled",
+      "scale = 1.0 / g.max(axis=1) if scaled", "WKS: normalisation C_e dropped"),
+    M("descriptors", "hwks_lab/descriptors/wks.py", "return e, float(s if sigma is None else sigma)",
+      "return e, float(s)", "WKS ignores an explicit sigma"),
+    M("descriptors", _GR, "/ (2.0 * sigma**2)  # (N, K)", "/ (sigma**2)  # (N, K)",
+      "log-normal filter without the 2"),
+    M("descriptors", _GR, "sigma = c * (b - a) / (n + 4 * c)", "sigma = c * (b - a) / (n + 2 * c)",
+      "paper grid: wrong delta"),
+    M("descriptors", _GR, "energies = np.linspace(a + 2 * sigma, b - 2 * sigma, n)",
+      "energies = np.linspace(a + sigma, b - sigma, n)", "paper grid: wrong margin",
+      after='if grid == "paper":'),
+    M("descriptors", _GR, '"paper": 7.0', '"paper": 6.0', "paper grid: variance factor 6"),
+    M("descriptors", _GR, "energies = np.linspace(a, b / 1.02, n)", "energies = np.linspace(a, b, n)",
+      "aubry grid without its /1.02"),
+    M("descriptors", _HW, "(2 * log_ev - e_high - e_low)", "(2 * log_ev - e_high + e_low)",
+      "HWKS factor H_e: wrong exponent"),
+    M("descriptors", _HW, "+ lw[:, 0] - lw[:, 1]", "+ lw[:, 1] - lw[:, 0]", "HWKS ratio inverted"),
+    M("descriptors", _HW, "return float(e[H - 1]), float(e[L - 1]), sigma", "return float(e[H]), float(e[L]), sigma",
+      "HWKS levels off by one"),
+    M("descriptors", _HW, "return np.log(num) - np.log(g.sum(axis=1))[None, :]", "return np.log(num)",
+      "HWKS: WKS normalisation dropped"),
+    M("descriptors", "hwks_lab/descriptors/kernels.py", "idx = np.flatnonzero(evals > spectrum.zero_tol)",
+      "idx = np.flatnonzero(evals > -1.0)", "zero eigenvalues enter the descriptors"),
+    M("descriptors", "hwks_lab/descriptors/kernels.py", "np.square(rows, out=sq)", "np.abs(rows, out=sq)",
+      "kernel product of |phi| instead of phi^2"),
+    M("descriptors", "hwks_lab/descriptors/kernels.py", "FLUSH = 1e-200", "FLUSH = 1e-3",
+      "flushes weights that matter"),
+    # --- spectra ------------------------------------------------------------------------
+    M("spectral", _EI, "s = np.sign(third)", "s = -np.sign(third)", "sign rule: third moment negative"),
+    M("spectral", _EI, "s[weak] = np.sign(evecs[idx, np.flatnonzero(weak)])",
+      "s[weak] = -np.sign(evecs[idx, np.flatnonzero(weak)])", "sign rule fallback: largest entry negative"),
+    M("spectral", _EI, 'norms = np.sqrt(np.einsum("i,ik,ik->k", M, evecs, evecs))',
+      'norms = np.sqrt(np.einsum("ik,ik->k", evecs, evecs))', "eigenvectors Euclidean-normalised"),
+    M("spectral", _EI, "subset_by_index=[0, k - 1]", "subset_by_index=[1, k]", "dense solver skips lambda_0"),
+    M("spectral", _EI, "return 1e-8 * max(float(np.max(np.abs(evals))), 1e-300)",
+      "return 1e-2 * max(float(np.max(np.abs(evals))), 1e-300)", "zero tolerance too large"),
+    M("spectral", _LA, "w = 0.5 * np.concatenate([cot[:, 0], cot[:, 1], cot[:, 2]])",
+      "w = np.concatenate([cot[:, 0], cot[:, 1], cot[:, 2]])", "cotangent weights without 1/2"),
+    M("spectral", _LA, "diag = -np.asarray(off.sum(axis=1)).ravel()", "diag = np.asarray(off.sum(axis=1)).ravel()",
+      "stiffness diagonal of the wrong sign"),
+    M("spectral", _LA, 'cot[:, 0] = np.einsum("ij,ij->i", e2, -e1)', 'cot[:, 0] = np.einsum("ij,ij->i", e2, e1)',
+      "cotangent of corner 0 of the wrong sign"),
+    M("spectral", _LA, "per_corner = np.repeat(area[:, None] / 3.0, 3, axis=1)",
+      "per_corner = np.repeat(area[:, None] / 2.0, 3, axis=1)", "barycentric mass: area / 2"),
+    M("spectral", _LA, "per_corner[:, 0] = (l2[:, 1] * cot[:, 1] + l2[:, 2] * cot[:, 2]) / 8.0",
+      "per_corner[:, 0] = (l2[:, 1] * cot[:, 1] + l2[:, 2] * cot[:, 2]) / 4.0", "Voronoi area / 4"),
+    M("spectral", _LA, "area[any_obtuse, None] / 2.0,", "area[any_obtuse, None] / 3.0,",
+      "mixed area: obtuse corner gets a third"),
+    M("spectral", "hwks_lab/spectral/spectrum.py", 'first = int(np.searchsorted(self.eigenvalues, self.zero_tol, side="right"))',
+      'first = int(np.searchsorted(self.eigenvalues, self.zero_tol, side="left"))', "nonzero(): searchsorted side",
+      equivalent="differs only where an eigenvalue equals zero_tol exactly (1e-8 of the largest "
+      "eigenvalue), which no computed spectrum hits"),
+    M("spectral", "hwks_lab/spectral/spectrum.py", "return self.eigenvalues[first:], self.eigenvectors[:, first:]",
+      "return self.eigenvalues[first:], self.eigenvectors[:, :self.k - first]", "nonzero(): wrong eigenvectors"),
+    # --- options that must reach every path (tests/test_weighted_paths.py) ---------------
+    M("pipeline", "hwks_lab/morph.py", "spectra[0].mass if weighted else None,", "None,",
+      "morph curves ignore weighted=True"),
+    M("pipeline", "hwks_lab/studies/engine.py", "md_a.spectrum.mass if weighted else None,", "None,",
+      "study pairs ignore weighted=True"),
+    M("pipeline", "hwks_lab/studies/tune.py", "similarity_matrix(prepared, p, weighted=weighted)",
+      "similarity_matrix(prepared, p)", "tune ignores weighted=True"),
+    M("pipeline", "hwks_lab/cli/similarity_verbs.py", "weighted=args.weighted, cache=", "weighted=False, cache=",
+      "the similarity verb ignores --weighted"),
+]
