@@ -17,8 +17,10 @@ from __future__ import annotations
 GROUPS = {
     "measure": {
         "files": ["hwks_lab/measure.py"],
-        "tests": ["tests/test_measure.py", "tests/test_measure_truths.py", "tests/test_similarity.py",
-                  "-m", "not slow"],
+        "tests": ["tests/test_measure_truths.py", "tests/test_measure.py"] + [
+            f"tests/test_similarity.py::{t}" for t in (
+                "test_symmetric_and_identical_is_one", "test_rigid_motion_does_not_change_similarity",
+                "test_more_deformed_is_less_similar")],
     },
     "stats": {
         "files": ["hwks_lab/studies/stats.py"],
@@ -89,9 +91,7 @@ MUTANTS = [
     M("measure", _ME, "points=int(len(pm.p2p_ab) + len(pm.p2p_ba))", "points=int(len(pm.p2p_ab))",
       "points of one direction only"),
     M("measure", _ME, "swapped = mp.content_hash() > mq.content_hash()", "swapped = False",
-      "no canonical order", equivalent="with maps that depend on the order of the two meshes "
-      "only (ZoomOut) this breaks exact symmetry; the identity and nearest maps used by the fast "
-      "tests do not depend on it, and the sum d_pq + d_qp is commutative in floating point"),
+      "no canonical order (ZoomOut depends on the order of the meshes)"),
     # --- statistics ---------------------------------------------------------------------
     M("stats", _ST, "null[t] = _pearson(x, rank(B[p[iu], p[ju]]))", "null[t] = _pearson(x, rank(B[p[iu], ju]))",
       "Mantel permutes rows only"),

@@ -27,6 +27,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -195,6 +196,7 @@ def parse_args(argv=None):
     p.add_argument("--groups", nargs="+", default=list(GROUPS), help=f"of {', '.join(GROUPS)}")
     p.add_argument("--auto", action="store_true", help="also generated mutants of the groups' files")
     p.add_argument("--timeout", type=float, default=180, help="seconds per mutant (default 180)")
+    p.add_argument("--match", help="only the mutants whose description contains this text")
     p.add_argument("--list", action="store_true", help="list the mutants and stop")
     p.add_argument("--json", help="write every mutant's result to this JSON file (must not exist)")
     args = p.parse_args(argv)
@@ -210,6 +212,8 @@ def parse_args(argv=None):
 
 def select(args) -> list[dict]:
     chosen = [m for m in MUTANTS if m["group"] in args.groups]
+    if args.match:
+        chosen = [m for m in chosen if args.match in m["what"]]
     problems = []
     for m in chosen:
         try:
@@ -221,7 +225,7 @@ def select(args) -> list[dict]:
     if args.auto:
         for g in args.groups:
             for f in GROUPS[g]["files"]:
-                chosen += auto_mutants(g, f)
+                chosen += [m for m in auto_mutants(g, f) if not args.match or args.match in m["what"]]
     return chosen
 
 
@@ -270,6 +274,7 @@ def main(argv=None) -> int:
         print(f"{len(chosen)} mutants")
         return 0
     copy = make_copy()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # still remove the copy
     try:
         for g in sorted({m["group"] for m in chosen}, key=args.groups.index):
             status, first, dt = run_tests(copy, GROUPS[g]["tests"], args.timeout)

@@ -58,11 +58,14 @@ def test_field_distance_is_symmetric_and_uses_the_map(rng):
     inv = np.argsort(perm)
     d, d_pq, d_qp = field_distance(Fp, Fq, inv, perm)
     assert d == pytest.approx(0.0, abs=1e-12) and d_pq == pytest.approx(0.0, abs=1e-12)
-    # a wrong map gives a positive distance, and swapping the roles gives the same d
-    wrong = rng.permutation(50)
-    d1, a1, b1 = field_distance(Fp, Fq, wrong, np.argsort(wrong))
-    d2, a2, b2 = field_distance(Fq, Fp, np.argsort(wrong), wrong)
-    assert d1 > 0.5 and d1 == pytest.approx(d2) and a1 == pytest.approx(b2)
+    # wrong maps that are not inverse bijections (many-to-one) give a positive distance whose
+    # two directions differ; swapping the roles swaps the directions and keeps d
+    wrong_pq, wrong_qp = rng.integers(0, 50, 50), rng.integers(0, 50, 50)
+    d1, a1, b1 = field_distance(Fp, Fq, wrong_pq, wrong_qp)
+    d2, a2, b2 = field_distance(Fq, Fp, wrong_qp, wrong_pq)
+    assert d1 > 0.5 and abs(a1 - b1) > 1e-3
+    assert d1 == pytest.approx((a1 + b1) / 2) and d1 == pytest.approx(d2)
+    assert (a1, b1) == pytest.approx((b2, a2))
 
 
 def test_field_distance_checks_maps(rng):

@@ -40,6 +40,15 @@ def test_symmetric_and_identical_is_one(pair, name):
     assert ab.distance_pq == ba.distance_qp
     assert 1 / 3 <= ab.similarity < 1.0
     assert similarity(b, b, name, "identity", k=K).similarity == 1.0
+    # over the identity both directions are equal by construction; ZoomOut between meshes of
+    # different topologies gives two maps that are not inverse bijections, and depends on
+    # the order of the meshes: symmetry then comes from the canonical order alone
+    c = ellipsoid(1.3, 0.8, 0.45, subdivisions=2)
+    kw = dict(k=K, correspondence_params={"k_final": K}, cache=False)
+    ac, ca = similarity(a, c, name, "zoomout", **kw), similarity(c, a, name, "zoomout", **kw)
+    assert ac.distance_pq != ac.distance_qp
+    assert ac.similarity == ca.similarity and ac.distance_pq == ca.distance_qp
+    assert ac.distance == pytest.approx((ac.distance_pq + ac.distance_qp) / 2, abs=1e-15)
 
 
 def test_rigid_motion_does_not_change_similarity(pair):

@@ -166,6 +166,33 @@ def test_outputs_on_disk(result):
     rel = json.loads((out / "relationship.json").read_text())
     assert {"pearson", "spearman", "mantel_r", "mantel_p", "permutations"} <= set(rel)
     assert rel["permutations"] == 999
+    # the numbers are those of the written matrices, between different subjects only
+    from scipy.stats import pearsonr, spearmanr
+
+    sk = pd.read_csv(out / "skull_similarity.csv", index_col=0).to_numpy()
+    subjects = np.asarray(result.manifest.subjects)
+    iu, ju = np.triu_indices(len(subjects), 1)
+    between = subjects[iu] != subjects[ju]
+    x, y = sk[iu, ju][between], S.to_numpy()[iu, ju][between]
+    assert rel["pearson"] == pytest.approx(pearsonr(x, y)[0], abs=1e-9)
+    assert rel["mantel_r"] == pytest.approx(pearsonr(x, y)[0], abs=1e-9)
+    assert rel["spearman"] == pytest.approx(spearmanr(x, y)[0], abs=1e-9)
+    assert rel["mantel_spearman_r"] == pytest.approx(spearmanr(x, y)[0], abs=1e-9)
+    assert (rel["pairs"], rel["subjects"], rel["rows"]) == (int(between.sum()), 6, 7)
+    assert 1 / 1000 <= rel["mantel_p"] <= 1 and rel["bootstrap_low"] < rel["pearson"] < rel["bootstrap_high"]
+    # rankings: every other row once per reference, by falling face similarity, as in the matrix
+    rank = pd.read_csv(out / "rankings.csv")
+    labels = list(S.index)
+    for ref, block in rank.groupby("reference"):
+        i = labels.index(ref)
+        assert list(block["rank"]) == list(range(1, len(labels)))
+        assert sorted(block["subject"]) == sorted(lab for lab in labels if lab != ref)
+        assert np.all(np.diff(block["face_similarity"].to_numpy()) <= 1e-6)
+        for _, row in block.iterrows():
+            j = labels.index(row["subject"])
+            assert row["face_similarity"] == pytest.approx(S.iloc[i, j], abs=1e-6)
+            assert row["skull_similarity"] == pytest.approx(sk[i, j], abs=1e-6)
+            assert row["same_subject"] == (subjects[i] == subjects[j])
     html = (out / "index.html").read_text()
     for f in json.loads((out / "study.json").read_text())["files"]:
         if f.endswith(".png"):
