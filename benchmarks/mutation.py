@@ -25,6 +25,7 @@ import argparse
 import ast
 import json
 import os
+import queue
 import re
 import shutil
 import signal
@@ -32,6 +33,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -196,6 +198,7 @@ def parse_args(argv=None):
     p.add_argument("--groups", nargs="+", default=list(GROUPS), help=f"of {', '.join(GROUPS)}")
     p.add_argument("--auto", action="store_true", help="also generated mutants of the groups' files")
     p.add_argument("--timeout", type=float, default=180, help="seconds per mutant (default 180)")
+    p.add_argument("--jobs", type=int, default=1, help="mutants tested at once (default 1)")
     p.add_argument("--match", help="only the mutants whose description contains this text")
     p.add_argument("--list", action="store_true", help="list the mutants and stop")
     p.add_argument("--json", help="write every mutant's result to this JSON file (must not exist)")
@@ -205,6 +208,8 @@ def parse_args(argv=None):
         p.error(f"unknown group(s) {', '.join(unknown)}; groups: {', '.join(GROUPS)}")
     if not args.timeout > 0:
         p.error("--timeout must be positive")
+    if args.jobs < 1:
+        p.error("--jobs must be at least 1")
     if args.json and Path(args.json).exists():
         p.error(f"--json {args.json}: the file exists (it would be overwritten)")
     return args
@@ -273,30 +278,47 @@ def main(argv=None) -> int:
             print(f"{m['group']:12s} {m['file']}: {m['what']}" + (" [equivalent]" if m["equivalent"] else ""))
         print(f"{len(chosen)} mutants")
         return 0
-    copy = make_copy()
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # still remove the copy
+    copies = [make_copy() for _ in range(args.jobs)]
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # still remove the copies
+    free = queue.Queue()
+    for c in copies:
+        free.put(c)
+
+    def on_copy(fn, *a):
+        copy = free.get()
+        try:
+            return fn(copy, *a)
+        finally:
+            free.put(copy)
+
+    def one(copy, m):
+        target = copy / m["file"]
+        original = target.read_text(encoding="utf-8")
+        try:
+            target.write_text(mutated_text(m, original), encoding="utf-8")
+            status, first, dt = run_tests(copy, GROUPS[m["group"]]["tests"], args.timeout)
+        finally:
+            target.write_text(original, encoding="utf-8")
+        return {"group": m["group"], "file": m["file"], "what": m["what"],
+                "equivalent": m["equivalent"], "status": status, "killer": first, "seconds": round(dt, 1)}
+
     try:
-        for g in sorted({m["group"] for m in chosen}, key=args.groups.index):
-            status, first, dt = run_tests(copy, GROUPS[g]["tests"], args.timeout)
-            if status != "passed":
-                raise SystemExit(f"mutation: the tests of group {g} fail without any mutant "
-                                 f"({status}: {first}); fix them first")
-            print(f"baseline {g}: passed in {dt:.1f} s", file=sys.stderr)
-        results = []
-        for m in tqdm(chosen, desc="mutants", file=sys.stderr):
-            target = copy / m["file"]
-            original = target.read_text(encoding="utf-8")
-            try:
-                target.write_text(mutated_text(m, original), encoding="utf-8")
-                status, first, dt = run_tests(copy, GROUPS[m["group"]]["tests"], args.timeout)
-            finally:
-                target.write_text(original, encoding="utf-8")
-            results.append({"group": m["group"], "file": m["file"], "what": m["what"],
-                            "equivalent": m["equivalent"], "status": status, "killer": first,
-                            "seconds": round(dt, 1)})
-            tqdm.write(f"{status:8s} {m['group']}: {m['what']}  {first}", file=sys.stderr)
+        with ThreadPoolExecutor(args.jobs) as pool:
+            groups = sorted({m["group"] for m in chosen}, key=args.groups.index)
+            base = pool.map(lambda g: on_copy(run_tests, GROUPS[g]["tests"], args.timeout), groups)
+            for g, (status, first, dt) in zip(groups, base):
+                if status != "passed":
+                    raise SystemExit(f"mutation: the tests of group {g} fail without any mutant "
+                                     f"({status}: {first}); fix them first")
+                print(f"baseline {g}: passed in {dt:.1f} s", file=sys.stderr)
+            results = []
+            for r in tqdm(pool.map(lambda m: on_copy(one, m), chosen), total=len(chosen),
+                          desc="mutants", file=sys.stderr):
+                results.append(r)
+                tqdm.write(f"{r['status']:8s} {r['group']}: {r['what']}  {r['killer']}", file=sys.stderr)
     finally:
-        shutil.rmtree(copy, ignore_errors=True)
+        for c in copies:
+            shutil.rmtree(c, ignore_errors=True)
     report(results, args.groups)
     if args.json:
         tmp = Path(args.json).with_suffix(".part")

@@ -127,7 +127,14 @@ def test_tune_verb_on_real_faces(ict_manifest, tmp_path):
     assert {"H", "L", "setting", "criterion", "value"} <= set(sweep.columns)
     assert set(sweep["criterion"]) >= {"top1", "mean_rank", "separation_auc", "separation_d"}
     assert len(sweep[sweep["criterion"] == "top1"]) == len(grid)
-    assert sweep["value"].between(-1e9, 1e9).all()
+    by = {c: g.set_index("setting")["value"] for c, g in sweep.groupby("criterion")}
+    # each criterion in its own range: shares in [0, 1], ranks among the 19 other rows
+    assert by["top1"].between(0, 1).all() and by["separation_auc"].between(0, 1).all()
+    assert by["mean_rank"].between(1, 19).all() and np.isfinite(by["separation_d"]).all()
+    # 20 queries: a top-1 share is a multiple of 1/20
+    assert np.allclose(by["top1"] * 20, np.round(by["top1"] * 20))
+    # a setting that separates subjects perfectly has top-1 1 and mean rank 1, and conversely
+    assert ((by["separation_auc"] == 1) <= (by["top1"] == 1)).all()
     choice = json.loads((out / "choice.json").read_text())
     assert choice["folds"] == 5 and choice["subjects"] == 5 and choice["rows"] == 20
     assert choice["chosen"] in grid
@@ -136,6 +143,11 @@ def test_tune_verb_on_real_faces(ict_manifest, tmp_path):
     assert 0.0 <= choice["paper_defaults_cross_validated_score"] <= 1.0
     # in-sample, the choice is at least as good as the defaults by construction
     assert choice["chosen_in_sample_score"] >= choice["paper_defaults_in_sample_score"]
+    # choice.json says what sweep.csv says: the chosen setting has the best top-1 of the sweep
+    key = lambda p: json.dumps(p, sort_keys=True)  # noqa: E731
+    assert choice["chosen_in_sample_score"] == pytest.approx(by["top1"].max())
+    assert by["top1"][key(choice["chosen"])] == pytest.approx(choice["chosen_in_sample_score"])
+    assert by["top1"][key({"H": 80, "L": 30})] == pytest.approx(choice["paper_defaults_in_sample_score"])
     assert (out / "sweep_heatmap.png").stat().st_size > 5000
 
 
