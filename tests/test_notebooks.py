@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -48,3 +49,43 @@ def test_notebook_runs(path, samples, tmp_path, monkeypatch):
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
               if o.output_type == "error"]
     assert not errors
+    text, images, widgets = _shown(nb)
+    expected = SHOWS[path.stem]
+    for what in expected["text"]:
+        assert what in text, f"{path.name} does not show {what!r}"
+    assert images >= expected["images"], f"{path.name}: {images} figures, expected {expected['images']}"
+    assert widgets >= expected["widgets"], f"{path.name}: {widgets} widgets, expected {expected['widgets']}"
+    if path.stem.startswith("03"):  # the study it ran is on disk, with its statistics
+        rel = json.loads((tmp_path / "study" / "relationship.json").read_text())
+        assert -1 <= rel["mantel_r"] <= 1 and 0 < rel["mantel_p"] <= 1 and rel["permutations"] == 199
+
+
+#: what each notebook must show once run: texts in its outputs, and at least so many
+#: figures (PNG outputs) and widgets
+SHOWS = {
+    "01_spectral_descriptors": {"text": ["Spectrum(k=", "zeros=1"], "images": 4, "widgets": 3},
+    "02_morph_experiment": {"text": ["theoretical", "hwks", "kendall_tau", "turning"], "images": 1,
+                            "widgets": 1},
+    "03_craniofacial_study": {"text": ["relationship.json", "index.html", "skull_similarity.csv",
+                                       "face_similarity"], "images": 1, "widgets": 2},
+    "04_descriptor_variants": {"text": ["hwks", "band_energy", "kendall_tau"], "images": 1,
+                               "widgets": 1},
+}
+
+
+def _shown(nb) -> tuple[str, int, int]:
+    """All text a run notebook shows, its number of PNG figures and of widget views."""
+    text, images, widgets = [], 0, 0
+    for cell in nb.cells:
+        for o in cell.get("outputs", []):
+            if o.output_type == "stream":
+                text.append(o.text)
+            data = o.get("data", {})
+            text += [data.get("text/plain", ""), data.get("text/html", "")]
+            images += "image/png" in data
+            widgets += "application/vnd.jupyter.widget-view+json" in data
+    return "\n".join(text), images, widgets
+
+
+def test_every_notebook_has_expectations():
+    assert sorted(SHOWS) == sorted(p.stem for p in NOTEBOOKS)
