@@ -199,7 +199,7 @@ def parse_args(argv=None):
     p.add_argument("--auto", action="store_true", help="also generated mutants of the groups' files")
     p.add_argument("--timeout", type=float, default=180, help="seconds per mutant (default 180)")
     p.add_argument("--jobs", type=int, default=1, help="mutants tested at once (default 1)")
-    p.add_argument("--match", help="only the mutants whose description contains this text")
+    p.add_argument("--match", nargs="+", help="only the mutants whose description contains one of these")
     p.add_argument("--list", action="store_true", help="list the mutants and stop")
     p.add_argument("--json", help="write every mutant's result to this JSON file (must not exist)")
     args = p.parse_args(argv)
@@ -218,7 +218,7 @@ def parse_args(argv=None):
 def select(args) -> list[dict]:
     chosen = [m for m in MUTANTS if m["group"] in args.groups]
     if args.match:
-        chosen = [m for m in chosen if args.match in m["what"]]
+        chosen = [m for m in chosen if any(t in m["what"] for t in args.match)]
     problems = []
     for m in chosen:
         try:
@@ -230,7 +230,8 @@ def select(args) -> list[dict]:
     if args.auto:
         for g in args.groups:
             for f in GROUPS[g]["files"]:
-                chosen += [m for m in auto_mutants(g, f) if not args.match or args.match in m["what"]]
+                chosen += [m for m in auto_mutants(g, f)
+                           if not args.match or any(t in m["what"] for t in args.match)]
     return chosen
 
 

@@ -1,4 +1,4 @@
-"""Documented properties of spectra and GPS that invariance tests cannot see.
+"""Documented properties of spectra and descriptors that invariance tests cannot see.
 
 A rule that flips every sign, or a GPS scaled per column by the wrong power of lambda, is
 still invariant to rigid motion and vertex order; these tests assert the documented rule and
@@ -83,3 +83,30 @@ def test_eigenvectors_are_m_orthonormal_and_ascending_on_a_torus():
     Phi, M = np.asarray(s.eigenvectors), np.asarray(s.mass)
     assert np.allclose(Phi.T @ (M[:, None] * Phi), np.eye(20), atol=1e-9)
     assert np.all(np.diff(s.eigenvalues) >= -1e-12) and s.n_zero == 1
+
+
+def _paper_grid(evals, n=100, c=7.0):
+    """SPEC section 3 / eq. 12 by hand: delta = (b - a)/(N + 4c), sigma = c delta, energies
+    from a + 2 sigma to b - 2 sigma; index i (1-based) is a + 2 sigma + (i - 1) step."""
+    a, b = np.log(evals.min()), np.log(evals.max())
+    sigma = c * (b - a) / (n + 4 * c)
+    step = (b - a - 4 * sigma) / (n - 1)
+    return (lambda i: a + 2 * sigma + (i - 1) * step), sigma
+
+
+def test_wks_and_hwks_use_the_paper_grid_with_c_7_and_1_based_levels(spec):
+    evals, Phi = spec.nonzero()
+    energy, sigma = _paper_grid(evals)
+    w = descriptors.get("wks").resolve(spec)
+    assert w["sigma"] == pytest.approx(sigma, rel=1e-12)
+    assert w["energies"][[0, 49, 99]] == pytest.approx([energy(1), energy(50), energy(100)], rel=1e-12)
+    for preset, (H, L) in {"face": (80, 30), "skull": (60, 10)}.items():
+        plugin = descriptors.get("hwks", preset=preset)
+        r = plugin.resolve(spec)
+        assert (r["e_high"], r["e_low"], r["sigma"]) == pytest.approx((energy(H), energy(L), sigma), rel=1e-12)
+        # eq. 14 by hand: H_e WKS(x, e_H) / WKS(x, e_L), WKS normalised by sum_k g_k (eq. 11)
+        g = lambda e: np.exp(-(e - np.log(evals)) ** 2 / (2 * sigma ** 2))  # noqa: E731
+        wks = lambda e: (Phi ** 2 @ g(e)) / g(e).sum()  # noqa: E731
+        eh, el = energy(H), energy(L)
+        H_e = np.sum(np.exp((eh - el) * (2 * np.log(evals) - eh - el) / (2 * sigma ** 2)))
+        assert plugin.compute(spec)[:, 0] == pytest.approx(H_e * wks(eh) / wks(el), rel=1e-9)
