@@ -75,7 +75,7 @@ MUTANTS = [
     M("measure", _ME, "c = float(np.dot(u, v) / (nu * nv))", "c = float(np.dot(u, v) / (nu * nu))",
       "cosine: wrong norm"),
     M("measure", _ME, "return float(1.0 - min(1.0, max(-1.0, c)))", "return float(1.0 - abs(c))",
-      "cosine distance of |cos| (sign dropped)"),
+      "cosine distance of abs(cos) (sign dropped)"),
     M("measure", _ME, "return 1.0 / (1.0 + float(distance))", "return 1.0 / (1.0 + float(distance) ** 2)",
       "eq. 18: squared distance"),
     M("measure", _ME, "return 1.0 / (1.0 + float(np.sqrt(np.sum((a - b) ** 2))))",
@@ -168,7 +168,7 @@ MUTANTS = [
     M("descriptors", "hwks_lab/descriptors/kernels.py", "idx = np.flatnonzero(evals > spectrum.zero_tol)",
       "idx = np.flatnonzero(evals > -1.0)", "zero eigenvalues enter the descriptors"),
     M("descriptors", "hwks_lab/descriptors/kernels.py", "np.square(rows, out=sq)", "np.abs(rows, out=sq)",
-      "kernel product of |phi| instead of phi^2"),
+      "kernel product of abs(phi) instead of phi^2"),
     M("descriptors", "hwks_lab/descriptors/kernels.py", "FLUSH = 1e-200", "FLUSH = 1e-3",
       "flushes weights that matter"),
     # --- spectra ------------------------------------------------------------------------
@@ -208,3 +208,15 @@ MUTANTS = [
     M("pipeline", "hwks_lab/cli/similarity_verbs.py", "weighted=args.weighted, cache=", "weighted=False, cache=",
       "the similarity verb ignores --weighted"),
 ]
+
+#: generated (``--auto``) mutants that no test can tell from the original:
+#: (file, text of the mutated line, change) -> why
+AUTO_EQUIVALENT = {
+    (_ST, "if den > 0 else", "Gt -> GtE"):
+        "den is a product of two sums of squares: den >= 0 differs only at den == 0, where "
+        "x @ y is 0 too and 0 / 0 gives the same nan",
+    (_ST, "null >= r - 1e-12", "GtE -> Gt"):
+        "differs only where a permuted r equals r - 1e-12 exactly",
+    (_ST, "null >= r - 1e-12", "constant 1e-12 -> 2e-12"):
+        "the tie tolerance: correlations that differ by 1e-12..2e-12 are ties of rounding either way",
+}

@@ -38,7 +38,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mutants import GROUPS, MUTANTS  # noqa: E402
+from mutants import AUTO_EQUIVALENT, GROUPS, MUTANTS  # noqa: E402
 
 # --- generated mutants ----------------------------------------------------------------------
 _BINOP = {ast.Add: ast.Sub, ast.Sub: ast.Add, ast.Mult: ast.Div, ast.Div: ast.Mult,
@@ -127,9 +127,11 @@ def auto_mutants(group: str, file: str) -> list[dict]:
         b0 = len(line.encode()[:node.col_offset].decode())  # byte offsets -> characters
         b1 = len(line.encode()[:node.end_col_offset].decode())
         new_line = line[:b0] + rep[0] + line[b1:]
+        why = next((w for (f, text, change), w in AUTO_EQUIVALENT.items()
+                    if f == file and text in line and change == rep[1]), None)
         out.append({"group": group, "file": file, "line": node.lineno, "old_line": line,
                     "new_line": new_line, "what": f"line {node.lineno}: {rep[1]}", "auto": True,
-                    "equivalent": None})
+                    "equivalent": why})
     return sorted(out, key=lambda m: (m["line"], m["what"]))
 
 

@@ -206,3 +206,20 @@ def test_bootstrap_interval_is_ordered_nested_and_holds_the_estimate(cohort30):
     b95 = stats.bootstrap(A, B, subjects, resamples=400, level=0.95, seed=2)
     assert (rel["bootstrap_low"], rel["bootstrap_high"]) == (b95["low"], b95["high"])
     assert rel["bootstrap_level"] == 0.95 and rel["bootstrap_resamples"] == 400
+
+
+def test_three_pairs_are_enough_and_two_are_not(rng):
+    """The smallest inputs: three subjects give three pairs and a statistic; two give none."""
+    A, B = _similarity(3, rng), _similarity(3, rng)
+    m = stats.mantel(A, B, list("abc"), permutations=50)
+    assert np.isfinite(m["r"]) and m["permutations"] == 50
+    assert m["r"] == pytest.approx(pearsonr(_upper_between(A, list("abc")), _upper_between(B, list("abc")))[0])
+    two = stats.mantel(A[:2, :2], B[:2, :2], list("ab"), permutations=50)
+    assert np.isnan(two["r"]) and np.isnan(two["p"]) and two["permutations"] == 0
+    # a bootstrap resample of three distinct subjects (6 of 27 draws) has three pairs and counts
+    (lo, hi), n = _reference_bootstrap(A, B, list("abc"), 200, 0.9, seed=4)
+    got = stats.bootstrap(A, B, list("abc"), resamples=200, level=0.9, seed=4)
+    assert got["resamples"] == n > 20
+    assert (got["low"], got["high"]) == pytest.approx((lo, hi), abs=1e-12)
+    none = stats.bootstrap(A[:2, :2], B[:2, :2], list("ab"), resamples=20)
+    assert none["resamples"] == 0 and np.isnan(none["low"]) and np.isnan(none["high"])
