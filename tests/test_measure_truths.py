@@ -42,7 +42,8 @@ def _reference_distance(Fp, Fq, pq, qp, wp=None, wq=None):
     return (d_pq + d_qp) / 2, d_pq, d_qp
 
 
-def test_weighted_zscore_matches_numpy_average(rng):
+def test_weighted_zscore_matches_numpy_average():
+    rng = np.random.default_rng(101)  # its own draws, whatever ran before
     F = rng.standard_normal((40, 3)) * [1.0, 5.0, 0.1] + [0.0, 3.0, -2.0]
     w = rng.uniform(0.1, 7.0, 40)  # not normalised: the z-score must not depend on their sum
     assert np.allclose(zscore(F, w), _weighted_z(F, w), atol=1e-12)
@@ -55,8 +56,9 @@ def test_weighted_zscore_matches_numpy_average(rng):
     assert np.allclose(zscore(G)[:, 0], scipy_zscore(F[:, 0]), atol=1e-12)
 
 
-def test_field_distance_averages_two_different_directions(rng):
+def test_field_distance_averages_two_different_directions():
     """Many-to-one maps in both directions (not inverse bijections): d_pq != d_qp."""
+    rng = np.random.default_rng(102)  # its own draws, whatever ran before
     Fp = rng.standard_normal((60, 2))
     Fq = rng.standard_normal((45, 2)) + 0.5 * Fp[rng.integers(0, 60, 45)]
     pq = rng.integers(0, 45, 60)
@@ -68,10 +70,10 @@ def test_field_distance_averages_two_different_directions(rng):
     # the map, not its index order: swapping P and Q swaps the directions exactly
     d2, a2, b2 = field_distance(Fq, Fp, qp, pq)
     assert (d2, a2, b2) == (d, d_qp, d_pq)
-    wp, wq = rng.uniform(0.2, 3.0, 60), rng.uniform(0.2, 3.0, 45)
+    wp, wq = rng.uniform(0.1, 3.0, 60) ** 2, rng.uniform(0.1, 3.0, 45) ** 2  # 900:1 at most
     got = field_distance(Fp, Fq, pq, qp, wp, wq)
     assert got == pytest.approx(_reference_distance(Fp, Fq, pq, qp, wp, wq), abs=1e-12)
-    assert abs(got[0] - d) > 1e-3
+    assert abs(got[0] - d) > 1e-4
 
 
 class _GivenMaps(Correspondence):

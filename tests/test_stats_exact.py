@@ -91,9 +91,10 @@ def test_mantel_p_converges_to_the_exact_permutation_p(five, method):
     assert stats.mantel(A, B, subjects, permutations=300, seed=3, method=method)["p"] == again
 
 
-def test_mantel_counts_ties_and_the_identity(rng):
+def test_mantel_counts_ties_and_the_identity():
     """A matrix with itself on four subjects: only the identity of the 24 relabellings reaches
     r = 1, so the exact p is 1/24 (ties count, as ``r_perm >= r`` says)."""
+    rng = np.random.default_rng(101)  # its own draws, whatever ran before
     A = _similarity(4, rng)
     subjects = list("abcd")
     assert _exact(A, A, subjects)[1] == pytest.approx(1 / 24)
@@ -105,7 +106,7 @@ def test_mantel_counts_ties_and_the_identity(rng):
     assert stats.mantel(B, B, list(range(10)), permutations=9, seed=0)["p"] == pytest.approx(0.1)
 
 
-def test_mantel_with_repeated_rows_permutes_whole_subjects(rng):
+def test_mantel_with_repeated_rows_permutes_whole_subjects():
     """Subject a has two rows (two expressions): it can only map onto itself, the four
     one-row subjects are exchanged among themselves (24 relabellings)."""
     subjects = ["a", "a", "b", "c", "d", "e"]
@@ -137,7 +138,8 @@ def test_relationship_reports_spearman_where_it_differs_from_pearson(five):
     assert rel["permutations"] == PERMUTATIONS and rel["mantel_alternative"] == "greater"
 
 
-def test_spearman_is_invariant_to_a_monotone_transform_and_pearson_is_not(rng):
+def test_spearman_is_invariant_to_a_monotone_transform_and_pearson_is_not():
+    rng = np.random.default_rng(103)  # its own draws, whatever ran before
     A = _similarity(8, rng)
     B = np.exp(12 * A)  # the same order of entries, far from linear
     subjects = list(range(8))
@@ -208,8 +210,9 @@ def test_bootstrap_interval_is_ordered_nested_and_holds_the_estimate(cohort30):
     assert rel["bootstrap_level"] == 0.95 and rel["bootstrap_resamples"] == 400
 
 
-def test_three_pairs_are_enough_and_two_are_not(rng):
+def test_three_pairs_are_enough_and_two_are_not():
     """The smallest inputs: three subjects give three pairs and a statistic; two give none."""
+    rng = np.random.default_rng(104)  # its own draws, whatever ran before
     A, B = _similarity(3, rng), _similarity(3, rng)
     m = stats.mantel(A, B, list("abc"), permutations=50)
     assert np.isfinite(m["r"]) and m["permutations"] == 50
