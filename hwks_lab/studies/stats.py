@@ -158,3 +158,49 @@ def relationship(S_skull, S_face, subjects, permutations: int = 999, seed: int =
         "note": "between-subject pairs only; Mantel permutes subjects, one-sided (greater); "
                 "bootstrap percentile interval of the Pearson r, resampling subjects",
     }
+
+
+# ---------------------------------------------------------------------------------------
+# partial Mantel (issue 14): skull and face similarity, a third matrix held fixed
+# ---------------------------------------------------------------------------------------
+def group_matrix(groups) -> np.ndarray:
+    """``C_ij = 1`` where rows i and j belong to different groups, 0 where to the same."""
+    g = np.asarray(groups)
+    return (g[:, None] != g[None, :]).astype(np.float64)
+
+
+def _partial(ab, ac, bc) -> float:
+    den = np.sqrt((1 - ac ** 2) * (1 - bc ** 2))
+    return float((ab - ac * bc) / den) if den > 0 else float("nan")
+
+
+def partial_mantel(A, B, C, subjects, permutations: int = 999, seed: int = 0) -> dict:
+    """Partial Mantel test of A and B with C held fixed (Smouse, Long & Sokal 1986).
+
+    The statistic is the partial Pearson correlation of the between-subject entries,
+    ``(r_AB - r_AC r_BC) / sqrt((1 - r_AC^2)(1 - r_BC^2))``: the correlation of the residuals
+    of A and of B after a linear regression on C. Its null distribution permutes the subjects
+    of B (as :func:`mantel` does), A and C staying together; the p-value is one-sided
+    (greater), ``(1 + #{r_perm >= r}) / (1 + permutations)``.
+
+    Returns
+    -------
+    dict
+        ``r``, ``p``, ``permutations``, ``alternative``.
+    """
+    A, B, C = (np.asarray(M, dtype=np.float64) for M in (A, B, C))
+    iu, ju = pair_index(subjects)
+    a, b, c = A[iu, ju], B[iu, ju], C[iu, ju]
+    out = {"r": float("nan"), "p": float("nan"), "permutations": 0, "alternative": "greater"}
+    if len(iu) < 4 or np.ptp(c) == 0:
+        return out  # too few pairs, or a control that does not vary: nothing to hold fixed
+    ac = _pearson(a, c)
+    r = _partial(_pearson(a, b), ac, _pearson(b, c))
+    rng = np.random.default_rng(seed)
+    null = np.empty(permutations)
+    for t in range(permutations):
+        p = subject_permutation(subjects, rng)
+        bp = B[p[iu], p[ju]]
+        null[t] = _partial(_pearson(a, bp), ac, _pearson(bp, c))
+    p_value = (1 + int(np.sum(null >= r - 1e-12))) / (1 + permutations)
+    return {**out, "r": r, "p": float(p_value), "permutations": int(permutations)}
