@@ -174,13 +174,14 @@ def test_p_values_are_calibrated_under_independence():
         Kx, Ky = cv.subject_space(X).K, cv.subject_space(Y).K
         ps_pls.append(cv.pls(Kx, Ky, axes=1, permutations=99, seed=seed)["axes"][0]["p"])
         ps_rv.append(cv.rv(Kx, Ky, permutations=99, seed=seed)["p"])
-        rank1.append((idf.block_ranks(Kx, Ky, components=1) == 1).mean())
+        ranks, gallery = idf.block_ranks(Kx, Ky, components=1, seed=seed)
+        rank1.append(np.mean(ranks == 1) - np.mean(1 / gallery))
     for ps in (ps_pls, ps_rv):
         ps = np.array(ps)
         assert 0.2 < np.mean(ps) < 0.8  # uniform on (0, 1]: mean 1/2
         assert np.mean(ps <= 0.05) < 0.15
         assert np.mean(ps <= 0.5) > 0.3
-    assert abs(np.mean(rank1) - 1 / 14) < 0.05
+    assert abs(np.mean(rank1)) < 0.06  # rank-1 minus chance
 
 
 def _planted(n=40, skull_v=300, face_v=200, region=slice(120, 150), seed=0, strength=1.0):
@@ -226,23 +227,45 @@ def test_identification_prediction_equals_sklearn_pls_regression():
     assert np.allclose(Y.mean(axis=0) + y @ V.T, y_ref, atol=1e-8)
 
 
-def test_block_ranks_equal_a_full_space_leave_one_out():
+def test_block_ranks_equal_a_full_space_cross_validation():
     X, Y = _blocks(n=12, p=9, q=7, coupling=0.6, seed=8)
     n, c = len(X), 2
-    ranks = []
-    for i in range(n):  # written out on the raw blocks, no subject space
-        tr = np.arange(n) != i
+    fold = np.random.default_rng(5).permutation(n) % 3  # the split the code is asked for
+    ranks = np.empty(n, int)
+    for f in range(3):  # written out on the raw blocks, no subject space
+        tr, te = np.flatnonzero(fold != f), np.flatnonzero(fold == f)
         Xc, Yc = X[tr] - X[tr].mean(0), Y[tr] - Y[tr].mean(0)
         W = np.linalg.svd(Xc.T @ Yc)[0][:, :c]
         T = Xc @ W
         B = np.linalg.solve(T.T @ T, T.T @ Yc)
-        y = Y[tr].mean(0) + (X[i] - X[tr].mean(0)) @ W @ B
-        d = np.linalg.norm(Y - y, axis=1)
-        ranks.append(1 + int(np.sum(np.delete(d, i) <= d[i])))
-    got = idf.block_ranks(cv.subject_space(X).K, cv.subject_space(Y).K, components=c)
-    assert got.tolist() == ranks
+        for i in te:
+            y = Y[tr].mean(0) + (X[i] - X[tr].mean(0)) @ W @ B
+            d = {j: np.linalg.norm(Y[j] - y) for j in te}
+            ranks[i] = 1 + sum(d[j] <= d[i] for j in te if j != i)
+    got, gallery = idf.block_ranks(cv.subject_space(X).K, cv.subject_space(Y).K, components=c,
+                                   folds=3, seed=5)
+    assert got.tolist() == ranks.tolist()
+    assert gallery.tolist() == [4] * n
     with pytest.raises(HwksError, match="components"):
-        idf.block_ranks(cv.subject_space(X).K, cv.subject_space(Y).K, components=n)
+        idf.block_ranks(cv.subject_space(X).K, cv.subject_space(Y).K, components=7, folds=3)
+    with pytest.raises(HwksError, match="folds"):
+        idf.block_ranks(cv.subject_space(X).K, cv.subject_space(Y).K, folds=1)
+
+
+def test_identification_is_at_chance_for_independent_high_dimensional_blocks():
+    # many more vertices than subjects: a gallery of training faces would rank the own face
+    # last (or, with the model refitted per face, first) without any coupling
+    mean_rank, rank1 = [], []
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        Kx = cv.subject_space(rng.normal(size=(20, 400))).K
+        Ky = cv.subject_space(rng.normal(size=(20, 600))).K
+        ranks, gallery = idf.block_ranks(Kx, Ky, components=2, folds=2, seed=seed)
+        assert gallery.tolist() == [10] * 20
+        mean_rank.append(ranks.mean())
+        rank1.append(np.mean(ranks == 1))
+    assert abs(np.mean(mean_rank) - 5.5) < 0.8  # uniform ranks 1..10
+    assert abs(np.mean(rank1) - 0.1) < 0.07
 
 
 def test_similarity_ranks_equal_a_plain_loop():
@@ -262,8 +285,8 @@ def test_similarity_ranks_equal_a_plain_loop():
 
 
 def test_identification_p_and_chance_on_a_perfect_ranking():
-    res = idf.identification(lambda perm: np.arange(1, 6) if perm is not None else np.ones(5, int),
-                             permutations=9)
+    res = idf.identification(lambda perm: (np.arange(1, 6) if perm is not None else np.ones(5, int),
+                                           np.full(5, 5)), permutations=9)
     assert res["rank1"] == 1.0 and res["chance"] == 0.2 and res["p"] == pytest.approx(0.1)
     assert res["cmc"] == [1.0] * 5
     assert idf.cmc([1, 3, 2, 5, 1]).tolist() == [0.4, 0.6, 0.8, 0.8, 1.0]

@@ -1,9 +1,10 @@
 """Does a skull pick out its own face? Leave-one-out identification and its CMC curve.
 
-Two rankings of every face for every skull, each scored the same way (the rank of the true
-face, 1 = first; ties count against it): from the blocks, by predicting the held-out
-subject's face block from its skull block (:func:`block_ranks`), and from the similarity
-matrices alone (:func:`similarity_ranks`). :func:`identification` turns ranks into the
+Two rankings of faces for every skull, each scored the same way (the rank of the true face,
+1 = first; ties count against it): from the blocks, by predicting held-out subjects' face
+blocks from their skull blocks and ranking the faces the model never saw
+(:func:`block_ranks`), and from the similarity matrices alone, every face
+(:func:`similarity_ranks`). :func:`identification` turns ranks into the
 rank-1 rate, the cumulative match characteristic (CMC), the chance level and a permutation
 p-value (faces re-paired with skulls at random, everything recomputed).
 """
@@ -15,7 +16,8 @@ import numpy as np
 from ..errors import HwksError
 
 COMPONENTS = 3
-PERMUTATIONS = 199  # each permutation refits n leave-one-out models
+FOLDS = 5
+PERMUTATIONS = 199  # each permutation re-ranks everything
 
 
 def _rank_of_truth(D) -> np.ndarray:
@@ -40,24 +42,47 @@ def pls_predict(Kx_train, Ky_train, Kx_new, components: int = COMPONENTS) -> np.
     return my + (np.atleast_2d(Kx_new) - mx) @ W @ B
 
 
-def block_ranks(Kx, Ky, components: int = COMPONENTS) -> np.ndarray:
-    """Rank of each subject's own face among all n faces, by distance to its prediction.
+def folds_of(n: int, folds: int = FOLDS, seed: int = 0) -> np.ndarray:
+    """The fold (0 .. folds - 1) of each of n subjects: a seeded random balanced split."""
+    if not 2 <= folds <= n:
+        raise HwksError(f"identification: folds must be in 2..{n} for {n} subjects, got {folds}")
+    return np.random.default_rng(seed).permutation(n) % folds
 
-    Leave one subject out: the model is fitted on the other n - 1 subjects, the held-out
-    skull predicts a face block, and every face (the held-out one included) is ranked by its
-    Euclidean distance to the prediction (exact in subject space: see covariation).
+
+def block_ranks(Kx, Ky, components: int = COMPONENTS, folds: int = FOLDS,
+                seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Rank of each subject's own face among the faces the model never saw.
+
+    The subjects are split into ``folds``; a model fitted on the other folds
+    (:func:`pls_predict`) predicts the face block of every skull of the held-out fold, and
+    each skull ranks the held-out fold's faces by Euclidean distance to its prediction (exact
+    in subject space, see covariation).
+
+    Departure from a plain leave-one-out with every face in the gallery: the other faces
+    would then be faces the model was fitted on, which lie closer to its predictions (the
+    training mean, the fitted directions); with many more vertices than subjects the own face
+    comes last even without any coupling. A gallery of unseen faces is exchangeable with the
+    own face under no coupling, so the rank-1 rate is calibrated (chance = 1 / gallery size).
+
+    Returns
+    -------
+    (ranks, gallery) : (n,) int arrays
+        The rank of the own face (1 = first; ties count against it) and the gallery size.
     """
     Kx, Ky = np.asarray(Kx, np.float64), np.asarray(Ky, np.float64)
     n = len(Kx)
-    if components < 1 or components > n - 2:
-        raise HwksError(f"identification: components must be in 1..{n - 2} for {n} subjects, "
-                        f"got {components}")
-    D = np.empty((n, n))
-    others = ~np.eye(n, dtype=bool)
-    for i in range(n):
-        y = pls_predict(Kx[others[i]], Ky[others[i]], Kx[i], components)[0]
-        D[i] = ((Ky - y) ** 2).sum(axis=1)
-    return _rank_of_truth(D)
+    fold = folds_of(n, folds, seed)
+    train = n - np.bincount(fold).max()
+    if components < 1 or components > train - 2:
+        raise HwksError(f"identification: components must be in 1..{train - 2} for {n} subjects "
+                        f"in {folds} folds, got {components}")
+    ranks, gallery = np.empty(n, int), np.empty(n, int)
+    for f in range(folds):
+        te = fold == f
+        pred = pls_predict(Kx[~te], Ky[~te], Kx[te], components)  # (|te|, ry)
+        D = ((pred[:, None, :] - Ky[te][None, :, :]) ** 2).sum(axis=2)
+        ranks[te], gallery[te] = _rank_of_truth(D), te.sum()
+    return ranks, gallery
 
 
 def similarity_ranks(S_skull, S_face) -> np.ndarray:
@@ -103,42 +128,47 @@ def identification(ranker, permutations: int = PERMUTATIONS, seed: int = 0) -> d
     Parameters
     ----------
     ranker : callable
-        ``ranker(perm)`` returns the ranks (n,) with the faces re-ordered by ``perm``
-        (``perm = arange(n)``: the observed pairing).
+        ``ranker(perm)`` returns ``(ranks, gallery)`` (n,) with the faces re-ordered by
+        ``perm`` (``perm = None``: the observed pairing).
 
     Returns
     -------
     dict
-        ``rank1``, ``cmc`` (list, k = 1..n), ``chance`` (1 / n: the rank-1 rate of a random
-        ranking), ``p`` (one-sided, more rank-1 hits than by chance), ``permutations``.
+        ``rank1``, ``cmc`` (list, k = 1 .. the largest gallery), ``chance`` (the mean of 1 /
+        gallery size: the rank-1 rate of a random ranking), ``p`` (one-sided, more rank-1
+        hits than by chance), ``permutations``.
     """
-    ranks = np.asarray(ranker(None))
+    ranks, gallery = (np.asarray(x) for x in ranker(None))
     n = len(ranks)
-    curve = cmc(ranks)
+    curve = cmc(ranks, int(gallery.max()))
     rng = np.random.default_rng(seed)
-    hits = np.array([(ranker(rng.permutation(n)) == 1).sum() for _ in range(permutations)])
+    hits = np.array([(ranker(rng.permutation(n))[0] == 1).sum() for _ in range(permutations)])
     observed = int((ranks == 1).sum())
     p = (1 + int((hits >= observed).sum())) / (1 + permutations) if permutations else float("nan")
-    return {"rank1": float(curve[0]), "cmc": [float(x) for x in curve], "chance": 1.0 / n,
-            "p": float(p), "permutations": int(permutations), "seed": int(seed)}
+    return {"rank1": float(curve[0]), "cmc": [float(x) for x in curve],
+            "chance": float(np.mean(1.0 / gallery)), "p": float(p),
+            "permutations": int(permutations), "seed": int(seed)}
 
 
 def identify_blocks(Kx, Ky, components: int = COMPONENTS, permutations: int = PERMUTATIONS,
-                    seed: int = 0) -> dict:
-    """:func:`identification` of :func:`block_ranks` (faces = rows of ``Ky``)."""
+                    seed: int = 0, folds: int = FOLDS) -> dict:
+    """:func:`identification` of :func:`block_ranks` (faces = rows of ``Ky``; folds fixed)."""
     Ky = np.asarray(Ky)
 
     def ranker(perm):
-        return block_ranks(Kx, Ky if perm is None else Ky[perm], components)
+        return block_ranks(Kx, Ky if perm is None else Ky[perm], components, folds, seed)
 
-    return {**identification(ranker, permutations, seed), "components": int(components)}
+    return {**identification(ranker, permutations, seed), "components": int(components),
+            "folds": int(folds)}
 
 
 def identify_similarity(S_skull, S_face, permutations: int = PERMUTATIONS, seed: int = 0) -> dict:
-    """:func:`identification` of :func:`similarity_ranks` (one row per subject)."""
+    """:func:`identification` of :func:`similarity_ranks` (one row per subject, all faces)."""
     B = np.asarray(S_face)
+    n = len(B)
 
     def ranker(perm):
-        return similarity_ranks(S_skull, B if perm is None else B[np.ix_(perm, perm)])
+        ranks = similarity_ranks(S_skull, B if perm is None else B[np.ix_(perm, perm)])
+        return ranks, np.full(n, n)
 
     return identification(ranker, permutations, seed)

@@ -1,0 +1,129 @@
+"""covariation.json and its figures from a study folder's cohort fields (planted coupling)."""
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hwks_lab.errors import HwksError
+from hwks_lab.mesh.io import write_mesh
+from hwks_lab.studies import covariation_study as cs
+from hwks_lab.studies.covariation_report import html_section, write_covariation
+
+
+def _grid(nu=14, nv=12):
+    """A dome (nu x nv vertices) with its triangles; the template of both modalities."""
+    u, v = np.meshgrid(np.linspace(0, np.pi, nu), np.linspace(0.2, np.pi / 2, nv), indexing="ij")
+    P = np.stack([np.cos(u) * np.cos(v), np.sin(v), np.sin(u) * np.cos(v)], axis=-1).reshape(-1, 3)
+    idx = np.arange(nu * nv).reshape(nu, nv)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    return P, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+
+
+def _study(tmp_path, n=24, coupled=True, seed=0, groups=True):
+    """A study folder: fields and positions where only the face's region follows the skull."""
+    rng = np.random.default_rng(seed)
+    P, F = _grid()
+    V = len(P)
+    region = np.flatnonzero(P[:, 1] > 0.93)  # the top cap
+    z = rng.normal(size=(n, 2))
+    skull = z @ rng.normal(size=(2, V * 2)) + 0.4 * rng.normal(size=(n, V * 2))
+    face = rng.normal(size=(n, V, 2))
+    follow = (z if coupled else rng.normal(size=(n, 2))) @ rng.normal(size=(2, len(region) * 2))
+    face[:, region] = 2 * follow.reshape(n, len(region), 2) + 0.2 * rng.normal(size=(n, len(region), 2))
+    # subject s0 has a second row (an expression) whose face is noise: the neutral row is used
+    subjects = [f"s{i}" for i in range(n)] + ["s0"]
+    expressions = ["neutral"] * n + ["smile"]
+    skull_rows = np.concatenate([skull.reshape(n, V, 2), skull.reshape(n, V, 2)[:1]])
+    face_rows = np.concatenate([face, rng.normal(size=(1, V, 2)) * 50])
+    pos_s = P + 0.01 * rng.normal(size=(n + 1, V, 3))
+    pos_f = P + 0.01 * rng.normal(size=(n + 1, V, 3))
+    fields = tmp_path / "fields"
+    fields.mkdir(parents=True)
+    np.save(fields / "skull_hwks.npy", skull_rows)
+    np.save(fields / "face_hwks.npy", face_rows)
+    np.save(fields / "skull_positions.npy", pos_s)
+    np.save(fields / "face_positions.npy", pos_f)
+    for m in ("skull", "face"):
+        write_mesh(fields / f"{m}_template.ply", P, F)
+    S_sk = np.corrcoef(skull_rows.reshape(n + 1, -1))
+    S_fa = np.corrcoef(face_rows.reshape(n + 1, -1))
+    manifest = SimpleNamespace(subjects=subjects, expressions=expressions,
+                               groups=(["f", "m"] * n)[:n] + ["f"] if groups else [""] * (n + 1))
+    labels = subjects[:n] + ["s0/smile"]
+    matrices = {"skull": pd.DataFrame(S_sk, labels, labels), "face": pd.DataFrame(S_fa, labels, labels)}
+    return manifest, matrices, region
+
+
+def test_neutral_rows():
+    assert cs.neutral_rows(["a", "b", "a"], ["smile", "", "neutral"]) == [2, 1]
+    assert cs.neutral_rows(["a", "a"], ["smile", "frown"]) == [0]
+    assert cs.neutral_rows(["a", "b"]) == [0, 1]
+
+
+def test_field_block_is_zscored_per_subject():
+    F = np.random.default_rng(0).normal(size=(3, 10, 2)) * 5 + 7
+    B = cs.field_block(F).reshape(3, 10, 2)
+    assert np.allclose(B.mean(axis=1), 0) and np.allclose(B.std(axis=1), 1)
+
+
+def test_planted_coupling_study(tmp_path):
+    manifest, matrices, region = _study(tmp_path)
+    files, doc = write_covariation(tmp_path, manifest, matrices, permutations=199,
+                                   identification_permutations=49)
+    assert set(files) == {"covariation.json", "figures/pls_skull.png", "figures/pls_face.png",
+                          "figures/cmc.png"}
+    on_disk = json.loads((tmp_path / "covariation.json").read_text(),
+                         parse_constant=lambda c: pytest.fail(f"non-strict JSON: {c}"))
+    assert on_disk == doc
+    f = doc["fields"]
+    assert set(f) >= {"pls", "rv", "cca", "identification"}
+    assert set(f["pls"][0]) == {"singular_value", "covariance_fraction", "r", "p", "z"}
+    assert f["pls"][0]["p"] < 0.01 and f["rv"]["p"] < 0.01
+    assert f["identification"]["rank1"] >= 3 * f["identification"]["chance"]
+    assert f["identification"]["p"] <= 0.05
+    assert len(f["identification"]["cmc"]) == 5  # galleries of 4 or 5 unseen faces
+    assert doc["subjects"] == 24  # s0 entered once
+    sim = doc["similarity_identification"]
+    assert sim["chance"] == pytest.approx(1 / 24) and len(sim["cmc"]) == 24
+    assert sim["rank1"] > 5 / 24 and sim["p"] <= 0.05
+    assert set(doc["shape"]) >= {"pls", "rv", "cca", "identification"}
+    assert doc["shape"]["pls"][0]["p"] > 0.01  # the positions are independent noise
+    assert doc["partial_mantel"]["control"] == "group"
+    assert set(doc["per_group"]) == {"f", "m"}
+    # where: the face's first-axis loadings are largest in the planted region
+    _, loadings = cs.covariation({"fields": cs_blocks(tmp_path, manifest)}, manifest.subjects[:24],
+                                 permutations=0, identification_permutations=0)
+    per_vertex = cs._per_vertex(loadings["fields"]["face"], 14 * 12)
+    top = np.argsort(per_vertex)[::-1][:len(per_vertex) // 10]
+    assert np.isin(top, region).mean() > 0.8
+    assert "covary more than by chance" in html_section(doc)
+
+
+def cs_blocks(folder, manifest):
+    rows = cs.neutral_rows(manifest.subjects, manifest.expressions)
+    return tuple(cs.field_block(np.load(folder / "fields" / f"{m}_hwks.npy")[rows])
+                 for m in ("skull", "face"))
+
+
+def test_independent_study_is_not_significant(tmp_path):
+    manifest, matrices, _ = _study(tmp_path, coupled=False, seed=3, groups=False)
+    _, doc = write_covariation(tmp_path, manifest, matrices, permutations=199,
+                               identification_permutations=19)
+    assert doc["fields"]["pls"][0]["p"] > 0.01
+    assert "partial_mantel" not in doc  # no groups
+    assert "show no covariation" in html_section(doc)
+
+
+def test_no_fields_no_covariation(tmp_path):
+    assert write_covariation(tmp_path, SimpleNamespace(subjects=[]), {"skull": 0, "face": 0}) == ([], None)
+    assert html_section(None) == ""
+
+
+def test_wrong_number_of_rows_is_named(tmp_path):
+    manifest, matrices, _ = _study(tmp_path, n=8)
+    np.save(tmp_path / "fields" / "face_hwks.npy", np.zeros((3, 168, 2)))
+    with pytest.raises(HwksError, match="face_hwks.npy: 3 rows"):
+        write_covariation(tmp_path, manifest, matrices, permutations=9)
