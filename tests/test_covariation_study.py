@@ -127,3 +127,31 @@ def test_wrong_number_of_rows_is_named(tmp_path):
     np.save(tmp_path / "fields" / "face_hwks.npy", np.zeros((3, 168, 2)))
     with pytest.raises(HwksError, match="face_hwks.npy: 3 rows"):
         write_covariation(tmp_path, manifest, matrices, permutations=9)
+
+
+class _Manifest(SimpleNamespace):
+    def __len__(self):
+        return len(self.subjects)
+
+
+def test_study_outputs_include_the_covariation(tmp_path):
+    from pathlib import Path
+
+    from hwks_lab.studies import stats
+    from hwks_lab.studies.runner import StudyResult, _is_study_name, write_outputs
+
+    manifest, matrices, _ = _study(tmp_path, n=12)
+    labels = list(matrices["skull"].index)
+    m = _Manifest(**vars(manifest), labels=labels, path=Path(tmp_path / "manifest.csv"))
+    rel = stats.relationship(matrices["skull"].to_numpy(), matrices["face"].to_numpy(),
+                             m.subjects, 19, 0, 19)
+    params = {"descriptor": {"skull": "hwks", "face": "hwks"}, "correspondence": "template",
+              "k": 30, "permutations": 19, "seed": 0, "scheduler": "serial"}
+    result = StudyResult(matrices, rel, {}, {}, m, tmp_path, [], params)
+    files = write_outputs(result)
+    assert {"covariation.json", "figures/cmc.png", "figures/pls_face.png"} <= set(files)
+    assert all(_is_study_name(f) for f in files)
+    page = (tmp_path / "index.html").read_text()
+    assert "Where and how strongly skull and face covary" in page
+    assert f"{result.covariation['fields']['pls'][0]['r']:.3f}" in page
+    assert json.loads((tmp_path / "covariation.json").read_text())["permutations"] == 19

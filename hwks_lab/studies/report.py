@@ -206,6 +206,10 @@ def render_html(result, rank, figures, top: int = 5) -> str:
             rows.append((f"group {g}: Mantel r, p", f"{gr['mantel_r']:.4f}, {gr['mantel_p']:.4g}"))
         parts.append("<h2>Skull against face similarity</h2>")
         parts.append(_table(pd.DataFrame(rows, columns=["statistic", "value"]), "{}"))
+    if getattr(result, "covariation", None):
+        from .covariation_report import html_section
+
+        parts.append(html_section(result.covariation))
     parts.append("<h2>Figures</h2>")
     for name, caption in figures:
         parts.append(f'<figure><a href="{e(name)}"><img src="{e(name)}" alt="{e(caption)}"></a>'
@@ -217,6 +221,7 @@ def render_html(result, rank, figures, top: int = 5) -> str:
                      f"{_table(shown)}</details>")
     links = [f"{mm}_similarity.csv" for mm in result.matrices]
     links += (["relationship.json"] if rel else []) + ["rankings.csv", "study.json"]
+    links += ["covariation.json"] if getattr(result, "covariation", None) else []
     parts.append("<h2>Data</h2><ul>" + "".join(f'<li><a href="{e(f)}">{e(f)}</a></li>'
                                                for f in links) + "</ul>")
     parts.append("<h2>Cache and timing</h2>")

@@ -60,6 +60,7 @@ class StudyResult:
     out: Path | None = None
     files: list = field(default_factory=list)
     params: dict = field(default_factory=dict)
+    covariation: dict | None = None  # covariation.json, when the folder has cohort fields
 
     def summary(self) -> str:
         lines = [f"study of {len(self.manifest)} rows ({', '.join(self.matrices)}) "
@@ -260,6 +261,7 @@ def _study_files(out: Path) -> set[str] | None:
 
 def _is_study_name(rel: str) -> bool:
     return bool(re.fullmatch(r"(skull|face)_similarity\.csv|relationship\.json|rankings\.csv|"
+                             r"covariation\.json|"
                              r"index\.html|figures/[A-Za-z0-9_.-]+\.png", rel))
 
 
@@ -296,8 +298,21 @@ def write_outputs(result: StudyResult, top: int = 5) -> list[str]:
         write_text(out / "relationship.json", json.dumps(result.relationship, indent=2,
                                                           default=str) + "\n")
         files.append("relationship.json")
+    files += _write_covariation(result)
     files += write_report(result, top=top)
     result.files = files
+    return files
+
+
+def _write_covariation(result: StudyResult) -> list[str]:
+    """covariation.json and its figures, when the study folder has cohort fields (issue 14)."""
+    from .covariation_report import write_covariation
+
+    if result.relationship is None:
+        return []
+    files, result.covariation = write_covariation(
+        result.out, result.manifest, result.matrices,
+        permutations=result.params.get("permutations", 999), seed=result.params.get("seed", 0))
     return files
 
 
