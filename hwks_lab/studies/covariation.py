@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._threads import blas_threads
 from ..errors import HwksError
 
 PERMUTATIONS = 999
@@ -192,10 +193,11 @@ def pls(Kx, Ky, axes: int = 5, permutations: int = PERMUTATIONS, seed: int = 0) 
     m = len(r)
     rng = np.random.default_rng(seed)
     null = np.full((permutations, m), np.nan)
-    for t in range(permutations):
-        perm = rng.permutation(n)
-        rp = _pls_core(Kx, Ky[perm], m)[3]
-        null[t, :len(rp)] = rp
+    with blas_threads(1):  # n x n SVDs: threads cost more than they save (about 5x here)
+        for t in range(permutations):
+            perm = rng.permutation(n)
+            rp = _pls_core(Kx, Ky[perm], m)[3]
+            null[t, :len(rp)] = rp
     p = permutation_p(r, null) if permutations else np.full(m, np.nan)
     z = effect_size(r, null) if permutations else np.full(m, np.nan)
     total = float((d ** 2).sum())
@@ -288,7 +290,8 @@ def cca(Kx, Ky, components: int = 5, ridge=None, folds: int = 5, seed: int = 0) 
         if len(Kx) < 2 * folds:
             raise HwksError(f"cca: {len(Kx)} subjects are too few for {folds}-fold "
                             "cross-validation of the ridge; pass ridge=")
-        scores = [_cca_cv(Kx, Ky, c, folds, seed) for c in RIDGE_GRID]
+        with blas_threads(1):
+            scores = [_cca_cv(Kx, Ky, c, folds, seed) for c in RIDGE_GRID]
         best = int(np.nanargmax(scores))
         ridge, r_cv = RIDGE_GRID[best], scores[best]
     if not ridge >= 0:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._threads import blas_threads
 from ..errors import HwksError
 
 COMPONENTS = 3
@@ -142,7 +143,8 @@ def identification(ranker, permutations: int = PERMUTATIONS, seed: int = 0) -> d
     n = len(ranks)
     curve = cmc(ranks, int(gallery.max()))
     rng = np.random.default_rng(seed)
-    hits = np.array([(ranker(rng.permutation(n))[0] == 1).sum() for _ in range(permutations)])
+    with blas_threads(1):  # many small fits: threads cost more than they save
+        hits = np.array([(ranker(rng.permutation(n))[0] == 1).sum() for _ in range(permutations)])
     observed = int((ranks == 1).sum())
     p = (1 + int((hits >= observed).sum())) / (1 + permutations) if permutations else float("nan")
     return {"rank1": float(curve[0]), "cmc": [float(x) for x in curve],
