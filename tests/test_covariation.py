@@ -284,6 +284,11 @@ def test_similarity_ranks_equal_a_plain_loop():
     assert idf.similarity_ranks(A, A).tolist() == [1] * n
 
 
+def test_ties_count_against_the_own_face():
+    D = np.array([[1.0, 1.0, 3.0], [2.0, 1.0, 0.5], [4.0, 5.0, 0.0]])
+    assert idf._rank_of_truth(D).tolist() == [2, 2, 1]
+
+
 def test_identification_p_and_chance_on_a_perfect_ranking():
     res = idf.identification(lambda perm: (np.arange(1, 6) if perm is not None else np.ones(5, int),
                                            np.full(5, 5)), permutations=9)

@@ -69,6 +69,21 @@ def test_field_block_is_zscored_per_subject():
     assert np.allclose(B.mean(axis=1), 0) and np.allclose(B.std(axis=1), 1)
 
 
+def test_shape_block_ignores_where_and_how_each_head_lies():
+    rng = np.random.default_rng(4)
+    P = _grid()[0] + 0.05 * rng.normal(size=(6, 168, 3))
+    moved = []
+    for k, x in enumerate(P):
+        Q, R = np.linalg.qr(rng.normal(size=(3, 3)))
+        Q = Q * np.sign(np.diag(R))
+        Q = Q if np.linalg.det(Q) > 0 else -Q
+        moved.append((1 + k) * x @ Q.T + rng.normal(size=3))
+    a, b = cs.shape_block(P), cs.shape_block(np.stack(moved))
+    ga, gb = (np.corrcoef(z) for z in (a, b))  # subjects' shape similarity: placement-free
+    assert np.allclose(ga, gb, atol=1e-8)
+    assert not np.allclose(np.corrcoef(np.stack(moved).reshape(6, -1)), ga, atol=1e-3)
+
+
 def test_planted_coupling_study(tmp_path):
     manifest, matrices, region = _study(tmp_path)
     files, doc = write_covariation(tmp_path, manifest, matrices, permutations=199,
@@ -93,6 +108,7 @@ def test_planted_coupling_study(tmp_path):
     assert doc["shape"]["pls"][0]["p"] > 0.01  # the positions are independent noise
     assert doc["partial_mantel"]["control"] == "group"
     assert set(doc["per_group"]) == {"f", "m"}
+    assert doc["per_group"]["f"]["subjects"] == 12 and "pls" in doc["per_group"]["m"]["fields"]
     # where: the face's first-axis loadings are largest in the planted region
     _, loadings = cs.covariation({"fields": cs_blocks(tmp_path, manifest)}, manifest.subjects[:24],
                                  permutations=0, identification_permutations=0)

@@ -21,6 +21,7 @@ import numpy as np
 
 from .._threads import blas_threads
 from ..errors import HwksError
+from .stats import permutation_p
 
 PERMUTATIONS = 999
 RIDGE_GRID = tuple(10.0 ** np.arange(-3, 4))  # CCA ridge, in units of the mean variance
@@ -126,13 +127,6 @@ def gpa(positions, tol: float = 1e-12, max_iter: int = 200) -> np.ndarray:
 # ---------------------------------------------------------------------------------------
 # permutation helpers
 # ---------------------------------------------------------------------------------------
-def permutation_p(observed, null) -> np.ndarray:
-    """One-sided p ``(1 + #{null >= observed}) / (1 + len(null))``, per column of ``null``."""
-    null = np.asarray(null, dtype=np.float64)
-    obs = np.asarray(observed, dtype=np.float64)
-    return (1 + np.sum(null >= obs - 1e-12, axis=0)) / (1 + len(null))
-
-
 def effect_size(observed, null) -> np.ndarray:
     """Z of ``observed`` among the permutation values (observed included), as geomorph does.
 

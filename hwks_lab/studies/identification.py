@@ -15,6 +15,7 @@ import numpy as np
 
 from .._threads import blas_threads
 from ..errors import HwksError
+from .stats import permutation_p
 
 COMPONENTS = 3
 FOLDS = 5
@@ -146,7 +147,7 @@ def identification(ranker, permutations: int = PERMUTATIONS, seed: int = 0) -> d
     with blas_threads(1):  # many small fits: threads cost more than they save
         hits = np.array([(ranker(rng.permutation(n))[0] == 1).sum() for _ in range(permutations)])
     observed = int((ranks == 1).sum())
-    p = (1 + int((hits >= observed).sum())) / (1 + permutations) if permutations else float("nan")
+    p = float(permutation_p(observed, hits)) if permutations else float("nan")
     return {"rank1": float(curve[0]), "cmc": [float(x) for x in curve],
             "chance": float(np.mean(1.0 / gallery)), "p": float(p),
             "permutations": int(permutations), "seed": int(seed)}

@@ -71,6 +71,22 @@ def subject_permutation(subjects, rng) -> np.ndarray:
     return perm
 
 
+def permutation_p(observed, null) -> np.ndarray:
+    """One-sided p ``(1 + #{null >= observed}) / (1 + len(null))``, per column of ``null``.
+
+    The observed statistic counts as one of the permutations, so p is never 0; ties count
+    against the observed value (a small tolerance absorbs rounding).
+
+    Examples
+    --------
+    >>> float(permutation_p(0.5, [0.1, 0.5, 0.9]))
+    0.75
+    """
+    null = np.asarray(null, dtype=np.float64)
+    obs = np.asarray(observed, dtype=np.float64)
+    return (1 + np.sum(null >= obs - 1e-12, axis=0)) / (1 + len(null))
+
+
 def mantel(A, B, subjects, permutations: int = 999, seed: int = 0, method: str = "pearson") -> dict:
     """Mantel test of the association of two similarity matrices.
 
@@ -100,7 +116,7 @@ def mantel(A, B, subjects, permutations: int = 999, seed: int = 0, method: str =
     for t in range(permutations):
         p = subject_permutation(subjects, rng)
         null[t] = _pearson(x, rank(B[p[iu], p[ju]]))
-    p_value = (1 + int(np.sum(null >= r - 1e-12))) / (1 + permutations)
+    p_value = permutation_p(r, null)
     return {"r": r, "p": float(p_value), "permutations": int(permutations), "method": method,
             "alternative": "greater"}
 
@@ -196,11 +212,10 @@ def partial_mantel(A, B, C, subjects, permutations: int = 999, seed: int = 0) ->
         return out  # too few pairs, or a control that does not vary: nothing to hold fixed
     ac = _pearson(a, c)
     r = _partial(_pearson(a, b), ac, _pearson(b, c))
-    rng = np.random.default_rng(seed)
     null = np.empty(permutations)
+    rng = np.random.default_rng(seed)
     for t in range(permutations):
         p = subject_permutation(subjects, rng)
         bp = B[p[iu], p[ju]]
         null[t] = _partial(_pearson(a, bp), ac, _pearson(bp, c))
-    p_value = (1 + int(np.sum(null >= r - 1e-12))) / (1 + permutations)
-    return {**out, "r": r, "p": float(p_value), "permutations": int(permutations)}
+    return {**out, "r": r, "p": float(permutation_p(r, null)), "permutations": int(permutations)}
