@@ -40,6 +40,19 @@ def test_subject_space_keeps_every_inner_product():
     assert len(s.s) == 8  # rank n - 1 after centring
 
 
+def test_subject_space_keeps_small_but_real_directions():
+    rng = np.random.default_rng(1)
+    U = np.linalg.qr(rng.normal(size=(9, 9)))[0]
+    U = U - U.mean(axis=0)  # rows centred: the block is its own centred block
+    U = np.linalg.qr(U)[0][:, :6]
+    V = np.linalg.qr(rng.normal(size=(50, 6)))[0]
+    s_true = 10.0 ** -np.arange(6.0)  # 1 .. 1e-5: a spread of five decades
+    X = (U * s_true) @ V.T + 7.0
+    s = cv.subject_space(X)
+    assert len(s.s) == 6
+    assert np.allclose(s.s, s_true, rtol=1e-6)
+
+
 def test_subject_space_reads_in_chunks(monkeypatch):
     X, _ = _blocks(n=8, p=301)
     whole = cv.subject_space(X).K
@@ -133,6 +146,33 @@ def test_cca_chooses_a_ridge_by_cross_validation_and_checks_it():
     assert cv.cca(Kx, Kz)["r_cv"] < 0.5  # and not where there is none
     with pytest.raises(HwksError, match="ridge"):
         cv.cca(Kx, Ky, ridge=-1.0)
+
+
+def test_cca_cross_validation_equals_a_full_space_reference():
+    X, Y = _planted(n=30, skull_v=40, face_v=30, region=slice(10, 20), seed=4)
+    X = X + 5.0  # an offset that must not matter
+    n, folds, ridge = len(X), 5, 0.5
+    fold = np.random.default_rng(0).permutation(n) % folds  # the documented split
+    tx, ty = np.empty(n), np.empty(n)
+
+    def weights(Z):
+        Zc = Z - Z.mean(0)
+        s = np.linalg.svd(Zc, compute_uv=False)
+        lam = ridge * np.mean(s[s > 1e-12 * s[0]] ** 2)
+        w, E = np.linalg.eigh(Zc.T @ Zc + lam * np.eye(Z.shape[1]))
+        return Zc, E @ np.diag(w ** -0.5) @ E.T
+
+    for f in range(folds):
+        tr, te = fold != f, fold == f
+        (Xc, Wx), (Yc, Wy) = weights(X[tr]), weights(Y[tr])
+        P, _, Qt = np.linalg.svd(Wx @ Xc.T @ Yc @ Wy)
+        tx[te] = X[te] @ Wx @ P[:, 0]
+        ty[te] = Y[te] @ Wy @ Qt[0]
+        tx[te] -= tx[te].mean()  # within-fold correlation, pooled (sign-free)
+        ty[te] -= ty[te].mean()
+    ref = tx @ ty / np.sqrt((tx @ tx) * (ty @ ty))
+    got = cv._cca_cv(cv.subject_space(X).K, cv.subject_space(Y).K, ridge, folds, 0)
+    assert got == pytest.approx(ref, abs=1e-8)
 
 
 def _exact_p(stat, Kx, Ky):
@@ -272,7 +312,7 @@ def test_similarity_ranks_equal_a_plain_loop():
     rng = np.random.default_rng(1)
     n = 7
     A = rng.random((n, n)); A = (A + A.T) / 2
-    B = A + 0.3 * rng.random((n, n)); B = (B + B.T) / 2
+    B = 0.3 * A + rng.random((n, n)); B = (B + B.T) / 2
     ranks = []
     for i in range(n):
         score = []
@@ -281,6 +321,7 @@ def test_similarity_ranks_equal_a_plain_loop():
             score.append(1 - np.corrcoef(A[i, k], B[j, k])[0, 1])
         ranks.append(1 + sum(score[j] <= score[i] for j in range(n) if j != i))
     assert idf.similarity_ranks(A, B).tolist() == ranks
+    assert len(set(ranks)) > 2  # a ranking with something to get wrong
     assert idf.similarity_ranks(A, A).tolist() == [1] * n
 
 
@@ -321,6 +362,17 @@ def test_gpa_removes_location_scale_and_rotation():
     # copies of one shape become one configuration
     same = cv.gpa(np.stack([2 * base @ _rotation(rng).T + 1 for _ in range(4)]))
     assert np.allclose(same, same[0], atol=1e-9)
+
+
+def test_gpa_converges_to_a_fixed_point():
+    rng = np.random.default_rng(5)
+    base = rng.normal(size=(40, 3))
+    P = np.stack([(base + 0.3 * rng.normal(size=base.shape)) @ _rotation(rng).T for _ in range(7)])
+    out = cv.gpa(P)
+    mean = out.mean(axis=0)
+    for x in out:  # each configuration is already best rotated onto the mean (Kabsch)
+        U, _, Vt = np.linalg.svd(x.T @ mean)
+        assert np.allclose(U @ Vt, np.eye(3), atol=1e-6)
 
 
 def test_gpa_does_not_reflect():

@@ -99,7 +99,8 @@ def test_planted_coupling_study(tmp_path):
     assert f["pls"][0]["p"] < 0.01 and f["rv"]["p"] < 0.01
     assert f["identification"]["rank1"] >= 3 * f["identification"]["chance"]
     assert f["identification"]["p"] <= 0.05
-    assert len(f["identification"]["cmc"]) == 5  # galleries of 4 or 5 unseen faces
+    assert len(f["identification"]["cmc"]) == 12  # 2 folds of 12 unseen faces
+    assert f["identification"]["chance"] == pytest.approx(1 / 12)
     assert doc["subjects"] == 24  # s0 entered once
     sim = doc["similarity_identification"]
     assert sim["chance"] == pytest.approx(1 / 24) and len(sim["cmc"]) == 24

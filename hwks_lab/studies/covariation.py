@@ -248,16 +248,24 @@ def _cca_fit(Kx, Ky, ridge, m):
 
 
 def _cca_cv(Kx, Ky, ridge, folds, seed):
-    """Correlation of the out-of-fold first canonical variates at one ridge."""
+    """Out-of-fold correlation of the first canonical variates at one ridge.
+
+    Each fold's held-out scores are centred on their own mean, then pooled: the sign of a
+    fold's pair of canonical vectors is arbitrary (the SVD's), and a pooled correlation of
+    uncentred scores would change with it.
+    """
     n = len(Kx)
     fold = np.random.default_rng(seed).permutation(n) % folds
     tx, ty = np.empty(n), np.empty(n)
     for f in range(folds):
         tr, te = fold != f, fold == f
         a, b = _cca_fit(Kx[tr], Ky[tr], ridge, 1)
-        tx[te] = (Kx[te] - Kx[tr].mean(axis=0)) @ a[:, 0]
-        ty[te] = (Ky[te] - Ky[tr].mean(axis=0)) @ b[:, 0]
-    return float(_column_corr(tx[:, None], ty[:, None])[0])
+        tx[te] = Kx[te] @ a[:, 0]
+        ty[te] = Ky[te] @ b[:, 0]
+        tx[te] -= tx[te].mean()
+        ty[te] -= ty[te].mean()
+    den = np.sqrt((tx @ tx) * (ty @ ty))
+    return float(tx @ ty / den) if den > 0 else float("nan")
 
 
 def cca(Kx, Ky, components: int = 5, ridge=None, folds: int = 5, seed: int = 0) -> dict:

@@ -83,9 +83,7 @@ def block_statistics(X, Y, permutations: int = cv.PERMUTATIONS, seed: int = 0,
     res = cv.pls(sx.K, sy.K, axes, permutations, seed)
     c = cv.cca(sx.K, sy.K, components=axes, seed=seed) if len(X) >= 10 else \
         cv.cca(sx.K, sy.K, components=axes, ridge=1.0)
-    train = len(X) - -(-len(X) // idf.FOLDS)  # subjects a model is fitted on
-    ident = idf.identify_blocks(sx.K, sy.K, max(1, min(components, train - 2)),
-                                identification_permutations, seed)
+    ident = idf.identify_blocks(sx.K, sy.K, components, identification_permutations, seed)
     entry = {"pls": res["axes"], "rv": {k: v for k, v in cv.rv(sx.K, sy.K, permutations, seed).items()
                                         if k in ("value", "p")},
              "cca": {"r": c["r"], "ridge": c["ridge"], "r_cv": c["r_cv"]},

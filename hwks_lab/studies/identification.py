@@ -18,7 +18,7 @@ from ..errors import HwksError
 from .stats import permutation_p
 
 COMPONENTS = 3
-FOLDS = 5
+FOLDS = 5  # at most; fewer for small cohorts (auto_folds)
 PERMUTATIONS = 199  # each permutation re-ranks everything
 
 
@@ -42,6 +42,11 @@ def pls_predict(Kx_train, Ky_train, Kx_new, components: int = COMPONENTS) -> np.
     T = Xc @ W
     B = np.linalg.lstsq(T, Yc, rcond=None)[0]  # (c, ry)
     return my + (np.atleast_2d(Kx_new) - mx) @ W @ B
+
+
+def auto_folds(n: int) -> int:
+    """``min(FOLDS, max(2, n // 10))``: galleries of about 10 unseen faces or more."""
+    return int(min(FOLDS, max(2, n // 10)))
 
 
 def folds_of(n: int, folds: int = FOLDS, seed: int = 0) -> np.ndarray:
@@ -154,9 +159,16 @@ def identification(ranker, permutations: int = PERMUTATIONS, seed: int = 0) -> d
 
 
 def identify_blocks(Kx, Ky, components: int = COMPONENTS, permutations: int = PERMUTATIONS,
-                    seed: int = 0, folds: int = FOLDS) -> dict:
-    """:func:`identification` of :func:`block_ranks` (faces = rows of ``Ky``; folds fixed)."""
+                    seed: int = 0, folds: int | None = None) -> dict:
+    """:func:`identification` of :func:`block_ranks` (faces = rows of ``Ky``; folds fixed).
+
+    ``folds=None``: :func:`auto_folds`; ``components`` is capped to what the training folds
+    allow (their size minus 2).
+    """
     Ky = np.asarray(Ky)
+    n = len(Ky)
+    folds = auto_folds(n) if folds is None else folds
+    components = max(1, min(components, n - -(-n // folds) - 2))
 
     def ranker(perm):
         return block_ranks(Kx, Ky if perm is None else Ky[perm], components, folds, seed)
