@@ -64,6 +64,7 @@ class StudyResult:
     files: list = field(default_factory=list)
     params: dict = field(default_factory=dict)
     descriptors: dict = field(default_factory=dict)
+    covariation: dict | None = None  # covariation.json, when the folder has cohort fields
 
     def summary(self) -> str:
         lines = [f"study of {len(self.manifest)} rows ({', '.join(self.matrices)}) "
@@ -311,7 +312,7 @@ def _per_group(manifest, matrices, permutations, seed, resamples):
 # ---------------------------------------------------------------------------------------
 # with several descriptors, each one's files are in a folder named after it
 STUDY_NAMES = (r"([A-Za-z0-9_.-]+/)?((skull|face)_similarity\.csv|relationship\.json|"
-               r"rankings\.csv|index\.html|figures/[^/]+\.png)|descriptors\.csv|study\.json")
+               r"rankings\.csv|covariation\.json|index\.html|figures/[^/]+\.png)|descriptors\.csv|study\.json")
 
 
 def check_out_folder(out: Path, force: bool = False) -> None:
@@ -325,8 +326,23 @@ def write_outputs(result: StudyResult, top: int = 5) -> list[str]:
     """Every output file into ``result.out`` (:mod:`hwks_lab.studies.outputs`)."""
     from .outputs import write_several, write_single
 
+    result.out.mkdir(parents=True, exist_ok=True)
+    covariation_files = _write_covariation(result)  # before the report, which shows it
     files = write_several(result, top) if result.descriptors else write_single(result, top)
+    files += covariation_files
     result.files = files
+    return files
+
+
+def _write_covariation(result: StudyResult) -> list[str]:
+    """covariation.json and its figures, when the study folder has cohort fields (issue 14)."""
+    from .covariation_report import write_covariation
+
+    if result.relationship is None:
+        return []
+    files, result.covariation = write_covariation(
+        result.out, result.manifest, result.matrices,
+        permutations=result.params.get("permutations", 999), seed=result.params.get("seed", 0))
     return files
 
 

@@ -71,6 +71,22 @@ def subject_permutation(subjects, rng) -> np.ndarray:
     return perm
 
 
+def permutation_p(observed, null) -> np.ndarray:
+    """One-sided p ``(1 + #{null >= observed}) / (1 + len(null))``, per column of ``null``.
+
+    The observed statistic counts as one of the permutations, so p is never 0; ties count
+    against the observed value (a small tolerance absorbs rounding).
+
+    Examples
+    --------
+    >>> float(permutation_p(0.5, [0.1, 0.5, 0.9]))
+    0.75
+    """
+    null = np.asarray(null, dtype=np.float64)
+    obs = np.asarray(observed, dtype=np.float64)
+    return (1 + np.sum(null >= obs - 1e-12, axis=0)) / (1 + len(null))
+
+
 def mantel(A, B, subjects, permutations: int = 999, seed: int = 0, method: str = "pearson") -> dict:
     """Mantel test of the association of two similarity matrices.
 
@@ -100,7 +116,7 @@ def mantel(A, B, subjects, permutations: int = 999, seed: int = 0, method: str =
     for t in range(permutations):
         p = subject_permutation(subjects, rng)
         null[t] = _pearson(x, rank(B[p[iu], p[ju]]))
-    p_value = (1 + int(np.sum(null >= r - 1e-12))) / (1 + permutations)
+    p_value = permutation_p(r, null)
     return {"r": r, "p": float(p_value), "permutations": int(permutations), "method": method,
             "alternative": "greater"}
 
@@ -158,3 +174,48 @@ def relationship(S_skull, S_face, subjects, permutations: int = 999, seed: int =
         "note": "between-subject pairs only; Mantel permutes subjects, one-sided (greater); "
                 "bootstrap percentile interval of the Pearson r, resampling subjects",
     }
+
+
+# ---------------------------------------------------------------------------------------
+# partial Mantel (issue 14): skull and face similarity, a third matrix held fixed
+# ---------------------------------------------------------------------------------------
+def group_matrix(groups) -> np.ndarray:
+    """``C_ij = 1`` where rows i and j belong to different groups, 0 where to the same."""
+    g = np.asarray(groups)
+    return (g[:, None] != g[None, :]).astype(np.float64)
+
+
+def _partial(ab, ac, bc) -> float:
+    den = np.sqrt((1 - ac ** 2) * (1 - bc ** 2))
+    return float((ab - ac * bc) / den) if den > 0 else float("nan")
+
+
+def partial_mantel(A, B, C, subjects, permutations: int = 999, seed: int = 0) -> dict:
+    """Partial Mantel test of A and B with C held fixed (Smouse, Long & Sokal 1986).
+
+    The statistic is the partial Pearson correlation of the between-subject entries,
+    ``(r_AB - r_AC r_BC) / sqrt((1 - r_AC^2)(1 - r_BC^2))``: the correlation of the residuals
+    of A and of B after a linear regression on C. Its null distribution permutes the subjects
+    of B (as :func:`mantel` does), A and C staying together; the p-value is one-sided
+    (greater), ``(1 + #{r_perm >= r}) / (1 + permutations)``.
+
+    Returns
+    -------
+    dict
+        ``r``, ``p``, ``permutations``, ``alternative``.
+    """
+    A, B, C = (np.asarray(M, dtype=np.float64) for M in (A, B, C))
+    iu, ju = pair_index(subjects)
+    a, b, c = A[iu, ju], B[iu, ju], C[iu, ju]
+    out = {"r": float("nan"), "p": float("nan"), "permutations": 0, "alternative": "greater"}
+    if len(iu) < 4 or np.ptp(c) == 0:
+        return out  # too few pairs, or a control that does not vary: nothing to hold fixed
+    ac = _pearson(a, c)
+    r = _partial(_pearson(a, b), ac, _pearson(b, c))
+    null = np.empty(permutations)
+    rng = np.random.default_rng(seed)
+    for t in range(permutations):
+        p = subject_permutation(subjects, rng)
+        bp = B[p[iu], p[ju]]
+        null[t] = _partial(_pearson(a, bp), ac, _pearson(bp, c))
+    return {**out, "r": r, "p": float(permutation_p(r, null)), "permutations": int(permutations)}
