@@ -120,21 +120,31 @@ def rigid_align(points_a: np.ndarray, points_b: np.ndarray, *, area_a: float | N
     n_try = min(len(sa), len(sb), max(1000, max_points // 3))
     ta, tb = sa[:n_try], sb[:n_try]
     tree_t = cKDTree(tb)
+    def chamfer(tf, pa, pb, tree):
+        moved = pa @ tf[:3, :3].T + tf[:3, 3]
+        return _trimmed_chamfer(moved, pb, tree, cKDTree(moved))
+
     best = None
     for label, rot in candidates.items():
-        init = np.eye(4)
-        init[:3, :3] = rot
+        start = np.eye(4)
+        start[:3, :3] = rot
+        init = start
         for threshold in (0.5 * size, 0.1 * size):  # coarse, then fine
             init = icp(ta, tb, threshold, init, tree_t, max_iteration=30)
-        moved = ta @ init[:3, :3].T + init[:3, 3]
-        score = _trimmed_chamfer(moved, tb, tree_t, cKDTree(moved))
+        # ICP minimises untrimmed nearest-point distances: on open shells (a face mask
+        # against a slightly different one) it can slide away from a start that was
+        # better by the trimmed score, and a far rotated candidate then wins (measured:
+        # two sample faces, identity 5.6 -> 7.0 mm after ICP, a 177 degree turn 6.1).
+        # A candidate keeps its start when ICP does not improve it.
+        score, tf = min((chamfer(init, ta, tb, tree_t), 1, init),
+                        (chamfer(start, ta, tb, tree_t), 0, start), key=lambda x: x[:2])[::2]
         # ties (to rounding: symmetric shapes) go to the earlier candidate, the identity first
         if best is None or score < best[0] - 1e-9 * size:
-            best = (score, label, init)
+            best = (score, label, tf)
     _, label, tf = best
-    tf = icp(sa, sb, 0.1 * size, tf, tree_b, max_iteration=30)
-    moved = sa @ tf[:3, :3].T + tf[:3, 3]
-    score = _trimmed_chamfer(moved, sb, tree_b, cKDTree(moved))
+    refined = icp(sa, sb, 0.1 * size, tf, tree_b, max_iteration=30)
+    score, tf = min((chamfer(refined, sa, sb, tree_b), 1, refined),
+                    (chamfer(tf, sa, sb, tree_b), 0, tf), key=lambda x: x[:2])[::2]
     rot = tf[:3, :3].copy()
     # x -> R (s (x - ca)) + t_icp + cb
     translation = cb + tf[:3, 3] - scale * rot @ ca
