@@ -356,6 +356,12 @@ def similarity(P, Q, descriptor="hwks", correspondence="zoomout", *, preset=None
     if k is not None:
         spectrum_options = spectrum_options.with_k(k)
     plugin = descriptors.for_modality(descriptor, modality, preset, **(descriptor_params or {}))
+    from . import correspondence as corr
+    from ._checks import check_required_k
+
+    corr_plugin = corr.get(correspondence, **(correspondence_params or {}))
+    if spectra is None:  # every option checked before any work
+        check_required_k([plugin, corr_plugin], spectrum_options.k, "k")
     timings = {}
     t0 = time.perf_counter()
     mp, mq = mesh_options.load(P), mesh_options.load(Q)
@@ -365,9 +371,6 @@ def similarity(P, Q, descriptor="hwks", correspondence="zoomout", *, preset=None
         spectrum_options.compute(mp, cache, threads), spectrum_options.compute(mq, cache, threads))
     timings["spectra"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    from . import correspondence as corr
-
-    corr_plugin = corr.get(correspondence, **(correspondence_params or {}))
     a, b, _ = canonical(PairSide(mp, sp), PairSide(mq, sq))
     pm = canonical_map(a, b, corr_plugin, cache)
     timings["correspondence"] = time.perf_counter() - t0

@@ -61,7 +61,10 @@ def cmd_describe(args) -> int:
 
     out_path = check_out_file(args.out, suffixes=OUT_FORMATS)
     check_cmap(args.cmap)
+    from .._checks import check_required_k
+
     desc = descriptors.get(args.descriptor, preset=args.preset, **parse_params(args.param))
+    check_required_k([desc], args.k)
     mesh = mesh_from_args(args.mesh, args)
     spec = spectrum_from_args(mesh, args)
     t0 = time.perf_counter()

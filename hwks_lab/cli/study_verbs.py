@@ -39,6 +39,10 @@ def register(sub) -> None:
     p.add_argument("--top", type=int, default=5, help="rows per ranking table in index.html")
     p.add_argument("--force", action="store_true",
                    help="write into an --out folder that holds other files (left alone)")
+    p.add_argument("--on-error", choices=["stop", "skip"], default="stop",
+                   help="a row whose mesh cannot be read, cleaned or solved: stop, naming its "
+                        "manifest line (default), or skip it, listing it in OUT/skipped.csv "
+                        "and the report")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     add_spectrum_options(p)
@@ -53,8 +57,6 @@ def cmd_study(args) -> int:
     if args.no_cache:
         raise HwksError("a study needs its cache (pairs are stored there as they finish, so "
                         "that an interrupted study resumes): drop --no-cache")
-    if args.permutations < 1:
-        raise HwksError(f"--permutations must be positive, got {args.permutations}")
     presets = {m: p for m, p in (("skull", args.skull_preset), ("face", args.face_preset)) if p}
     res = run_study(args.manifest, args.out, descriptor=args.descriptor, presets=presets,
                     correspondence=args.correspondence, scheduler=args.scheduler,
@@ -62,7 +64,8 @@ def cmd_study(args) -> int:
                     progress=not args.no_progress, cache=args.cache, workers=args.workers,
                     weighted=args.weighted, force=args.force, resamples=args.resamples,
                     top=args.top, mesh_options=mesh_options_from_args(args),
-                    spectrum_options=spectrum_options_from_args(args), threads=args.threads)
+                    spectrum_options=spectrum_options_from_args(args), threads=args.threads,
+                    on_error=args.on_error)
     if args.json:
         print_json({"out": str(res.out), "files": res.files, "cache": res.cache,
                     "seconds": res.seconds, "relationship": res.relationship})

@@ -35,9 +35,13 @@ def cmd_tune(args) -> int:
     from ..studies.tune import TUNE_NAMES, tune, write_tune
 
     prepare_out(args.out, "tune", "choice.json", TUNE_NAMES, force=args.force)
-    grid = json.loads(args.grid) if args.grid else None
-    if grid is not None and not (isinstance(grid, list) and all(isinstance(g, dict) for g in grid)):
-        raise ValueError("--grid must be a JSON list of objects")
+    from ..errors import HwksError
+
+    try:
+        grid = None if args.grid is None else json.loads(args.grid)
+    except ValueError as exc:
+        raise HwksError(f"--grid {args.grid!r} is not JSON ({exc}); give a list of settings, "
+                        'e.g. \'[{"H": 80, "L": 30}]\'') from None
     res = tune(args.manifest, args.descriptor, args.modality, grid=grid, criterion=args.criterion,
                correspondence=args.correspondence, folds=args.folds, seed=args.seed,
                scheduler=args.scheduler, cache=cache_from_args(args),
@@ -51,8 +55,12 @@ def cmd_tune(args) -> int:
     print(f"{c['descriptor']} on {c['rows']} {c['modality']} rows of {c['subjects']} subjects, "
           f"{c['settings']} settings, criterion {c['criterion']}")
     print(f"  chosen (all subjects): {c['chosen']}  in-sample {c['chosen_in_sample_score']:.4f}")
-    print(f"  cross-validated score of the choice ({c['folds']} subject folds): "
-          f"{c['cross_validated_score']:.4f}")
+    unscored = c["folds"] - c["scored_folds"]
+    note = (f"; {unscored} fold(s) hold out only subjects with a single row and are not "
+            "scored" if unscored else "")
+    print(f"  cross-validated score of the choice ({c['folds']} subject folds{note}): "
+          + (f"{c['cross_validated_score']:.4f}" if c["scored_folds"] else
+             "undefined (no held-out fold could be scored)"))
     if "paper_defaults" in c:
         print(f"  paper defaults {c['paper_defaults']}: in-sample "
               f"{c['paper_defaults_in_sample_score']:.4f}, held-out "

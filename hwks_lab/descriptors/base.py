@@ -37,6 +37,12 @@ class Descriptor(Plugin):
         """Per-vertex values, shape (n, d), float64, finite."""
         raise NotImplementedError
 
+    def required_k(self) -> int | None:
+        """The eigenpairs (the zero one included) this setting needs, None when it uses
+        whatever the spectrum has; checked against ``k`` before any work
+        (:func:`hwks_lab._checks.check_required_k`, as a correspondence's ``required_k``)."""
+        return None
+
     def dim(self, spectrum) -> int | None:
         """The documented number of columns ``d`` on ``spectrum`` (None: not documented)."""
         return 1 if getattr(self, "scalar", False) else None

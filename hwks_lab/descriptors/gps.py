@@ -51,7 +51,8 @@ class GPS(Descriptor):
     ----------
     n_eigen : int or None
         Number of non-zero eigenpairs to use (None: all of them). Output shape ``(n, K)``
-        with ``K = min(n_eigen, number of non-zero eigenvalues)``.
+        with ``K = n_eigen``; a spectrum with fewer non-zero eigenpairs is refused (it is
+        not silently cut to what the spectrum holds: compute more eigenpairs).
     """
 
     name = "gps"
@@ -64,10 +65,17 @@ class GPS(Descriptor):
         if n_eigen is not None and (not isinstance(n_eigen, (int, np.integer)) or n_eigen < 1):
             raise ValueError(f"gps: n_eigen must be a positive integer or None, got {n_eigen!r}")
 
+    def required_k(self) -> int | None:
+        return None if self.n_eigen is None else int(self.n_eigen) + 1
+
     def dim(self, spectrum) -> int:
         k = len(nonzero_pairs(spectrum)[0])
-        return k if self.n_eigen is None else min(k, int(self.n_eigen))
+        return k if self.n_eigen is None else int(self.n_eigen)
 
     def compute(self, spectrum) -> np.ndarray:
         evals, evecs = nonzero_pairs(spectrum)
+        if self.n_eigen is not None and self.n_eigen > len(evals):
+            raise ValueError(f"gps: n_eigen={self.n_eigen} needs {self.n_eigen} non-zero "
+                             f"eigenpairs, the spectrum has {len(evals)} (of k={spectrum.k}): "
+                             f"compute at least k={self.n_eigen + 1} or lower n_eigen")
         return auto_gps(evals, evecs, self.n_eigen)

@@ -81,11 +81,14 @@ def mesh_delayeds(manifest, modality, uniq, options, cache, descriptors=None, ma
     """``{file hash: Delayed MeshData}`` for the distinct files ``uniq`` of one modality."""
     import dask
 
-    paths = {}
-    for h, p in zip(manifest.file_hashes(modality), manifest.meshes[modality]):
-        paths.setdefault(h, p)
-    return {h: dask.delayed(mesh_task, pure=False)(
-                str(paths[h]), h, options, cache, descriptors, maps,
+    from .guards import located_mesh_task
+
+    paths, where = {}, {}
+    for i, (h, p) in enumerate(zip(manifest.file_hashes(modality), manifest.meshes[modality])):
+        if h not in paths:
+            paths[h], where[h] = p, manifest.where(i, modality)
+    return {h: dask.delayed(located_mesh_task, pure=False)(
+                where[h], str(paths[h]), h, options, cache, descriptors, maps,
                 dask_key_name=f"mesh-{modality}-{h[:16]}")
             for h in uniq}
 

@@ -53,6 +53,7 @@ class Manifest:
     expressions: list
     meshes: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
+    lines: list = field(default_factory=list)
     _hashes: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -75,6 +76,25 @@ class Manifest:
                 self._hashes[p] = h.hexdigest()
             out.append(self._hashes[p])
         return out
+
+    def where(self, row: int, modality: str | None = None) -> str:
+        """``"manifest.csv, line 3 (subject S01, skull mesh skulls/S01.ply)"``: a row in messages."""
+        line = f", line {self.lines[row]}" if self.lines else f", row {row + 1}"
+        mesh = f", {modality} mesh {self.meshes[modality][row]}" if modality else ""
+        return f"{self.path}{line} (subject {self.subjects[row]}{mesh})"
+
+    def subset(self, rows) -> "Manifest":
+        """The manifest of the rows ``rows`` only (labels, lines and hashes kept)."""
+        rows = list(rows)
+
+        def pick(values):
+            return [values[i] for i in rows]
+
+        return Manifest(path=self.path, labels=pick(self.labels), subjects=pick(self.subjects),
+                        groups=pick(self.groups), expressions=pick(self.expressions),
+                        meshes={m: pick(v) for m, v in self.meshes.items()},
+                        extra={c: pick(v) for c, v in self.extra.items()},
+                        lines=pick(self.lines) if self.lines else [], _hashes=self._hashes)
 
     def to_frame(self):
         """The manifest as a pandas DataFrame indexed by label (absolute mesh paths)."""
@@ -171,7 +191,7 @@ def read_manifest(path) -> Manifest:
     extra = {c: [r.get(c, "") for _, r in rows] for c in header if c and c not in known}
     return Manifest(path=path, labels=labels, subjects=subjects,
                     groups=[r.get("group", "") for _, r in rows], expressions=expressions,
-                    meshes=meshes, extra=extra)
+                    meshes=meshes, extra=extra, lines=[line for line, _ in rows])
 
 
 def write_manifest(path, rows: list[dict]) -> Path:

@@ -75,6 +75,8 @@ def write_several(result, top: int = 5) -> list[str]:
 def render_comparison(result, table, files) -> str:
     """``index.html`` of a study of several descriptors: the table, then one row of
     heatmaps per descriptor, each linking to that descriptor's own report."""
+    from .guards import skipped_html
+
     e = html.escape
     m = result.manifest
     shown = table.drop(columns=["params"])
@@ -83,6 +85,7 @@ def render_comparison(result, table, files) -> str:
              f"<p>Manifest <code>{e(str(m.path.name))}</code>; correspondence "
              f"{e(result.params['correspondence'])}; k = {result.params['k']}. Each spectrum "
              "and each point map was computed once and every descriptor compared over it.</p>",
+             skipped_html(result.skipped),
              "<h2>Descriptors side by side</h2>",
              "<p>Mantel test of skull against face similarity; top-1: identity retrieval "
              "across expressions (is the most similar other row the same subject); seconds: "

@@ -191,6 +191,9 @@ def render_html(result, rank, figures, top: int = 5) -> str:
              f"<p>Manifest <code>{e(str(m.path.name))}</code>; descriptor "
              f"{e('; '.join(f'{k}: {v}' for k, v in result.params['descriptor'].items()))}; "
              f"correspondence {e(result.params['correspondence'])}; k = {result.params['k']}.</p>"]
+    from .guards import skipped_html
+
+    parts.append(skipped_html(getattr(result, "skipped", [])))
     rel = result.relationship
     if rel:
         rows = [("Pearson r (between-subject pairs)", f"{rel['pearson']:.4f}"),

@@ -53,6 +53,8 @@ class StudyResult:
     descriptors : dict
         Several descriptors only: ``name -> {"matrices", "relationship", "cache", "top1",
         "seconds"}`` (``matrices`` and ``relationship`` above are the first one's).
+    skipped : list of dict
+        ``on_error="skip"``: the rows left out (line, subject, modality, file, reason).
     """
 
     matrices: dict
@@ -64,10 +66,14 @@ class StudyResult:
     files: list = field(default_factory=list)
     params: dict = field(default_factory=dict)
     descriptors: dict = field(default_factory=dict)
+    skipped: list = field(default_factory=list)
 
     def summary(self) -> str:
         lines = [f"study of {len(self.manifest)} rows ({', '.join(self.matrices)}) "
                  f"in {self.seconds.get('total', 0):.1f} s"]
+        for s in self.skipped:
+            lines.append(f"  left out: line {s['line']} (subject {s['subject']}, {s['modality']} "
+                         f"{s['file']}): {s['reason']}")
         for m, c in self.cache.items():
             lines.append(f"  {m}: {c['pairs']} pairs ({c['pairs_from_cache']} from the cache, "
                          f"{c['pairs_computed']} computed), {c['meshes']} meshes "
@@ -97,7 +103,7 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
               permutations: int = 999, seed: int = 0, progress=True, *, cache="default",
               workers: int | None = None, weighted: bool = False, force: bool = False,
               resamples: int = 999, top: int = 5, mesh_options=None, spectrum_options=None,
-              threads: int | None = None, **fields) -> StudyResult:
+              threads: int | None = None, on_error: str = "stop", **fields) -> StudyResult:
     """Compare every row of a manifest with every other, per modality, and relate them.
 
     Parameters
@@ -138,8 +144,14 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
     threads : int, optional
         BLAS threads of each solve (default ``HWKS_LAB_THREADS``, else
         ``max(1, cores // workers)``).
+    on_error : {"stop", "skip"}
+        A row whose mesh cannot be read or cleaned, or whose spectrum or descriptor fails:
+        stop with an error naming its manifest line, subject and file (default), or leave it
+        out, list it in ``skipped.csv`` and the report, and go on (:mod:`.guards`).
     fields : laplacian, mass, solver, cleanup, components, normalize_area (override the
         option objects' fields)
+
+    Every option is checked before the manifest is read or anything is written.
 
     Returns
     -------
@@ -149,29 +161,43 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
     """
     from .._threads import solve_threads
     from .manifest import read_manifest, require_subjects
-    from .scheduling import check_workers, worker_count
+    from .guards import check_plugins_k, check_study_args, screen_rows
+    from .scheduling import worker_count
     from .tasks import study_options
 
     t_start = time.perf_counter()
-    manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
-    require_subjects(manifest, 2, "a study")
-    check_workers(workers)
-    out = None if out is None else Path(out)
-    if out is not None:
-        check_out_folder(out, force)
-    if resume is not True and resume is not False:
-        raise HwksError(f"resume must be True or False, got {resume!r}")
+    check_study_args(scheduler=scheduler, workers=workers, permutations=permutations,
+                     resamples=resamples, seed=seed, top=top, on_error=on_error, resume=resume)
     if cache is False or cache is None:
         raise HwksError("a study needs its cache (it is how pairs travel and how a study "
                         "resumes): give a cache folder")
     n_threads = solve_threads("auto" if threads is None else threads,
                               worker_count(scheduler, workers))
     options = study_options(k, mesh_options, spectrum_options, n_threads, **fields)
-    specs = study_descriptors(descriptor, manifest.modalities, presets)
-    store = resolve_cache(cache, resume)
     corr = resolve_correspondence(correspondence)
-    plans = {m: plan_modality(manifest, m, {n: per[m] for n, per in specs.items()}, options,
-                              corr, store, weighted) for m in manifest.modalities}
+    manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
+    require_subjects(manifest, 2, "a study")
+    specs = study_descriptors(descriptor, manifest.modalities, presets)
+    check_plugins_k(specs, corr, options.k)
+    out = None if out is None else Path(out)
+    if out is not None:
+        check_out_folder(out, force)
+    store = resolve_cache(cache, resume)
+
+    def plan_all(rows):
+        return {m: plan_modality(rows, m, {n: per[m] for n, per in specs.items()}, options,
+                                 corr, store, weighted) for m in rows.modalities}
+
+    plans = plan_all(manifest)
+    skipped = []
+    if on_error == "skip":
+        skipped = screen_rows(manifest, plans, options, store, scheduler, workers)
+        if skipped:
+            left = {s["row"] for s in skipped}
+            manifest = manifest.subset(i for i in range(len(manifest)) if i not in left)
+            require_subjects(manifest, 2, f"a study (after leaving out {len(skipped)} "
+                                          "row(s) that failed)")
+            plans = plan_all(manifest)
     results, t_tasks = _run_tasks(plans, scheduler, workers, progress)
     per_descriptor = {name: _descriptor_result(manifest, plans, results, name, permutations,
                                                seed, resamples) for name in specs}
@@ -182,11 +208,12 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
               "permutations": permutations, "seed": seed, "resamples": resamples,
               "scheduler": str(scheduler), "resume": resume, "cache": str(store.root),
               "mesh_options": options.key_params(), "threads_per_solve": n_threads,
-              "manifest": str(manifest.path)}
+              "manifest": str(manifest.path), "on_error": on_error,
+              "skipped": len(skipped)}
     result = StudyResult(first["matrices"], first["relationship"], first["cache"],
                          {"tasks": t_tasks, "statistics": first["seconds_statistics"]},
                          manifest, out, [], params,
-                         per_descriptor if len(specs) > 1 else {})
+                         per_descriptor if len(specs) > 1 else {}, skipped)
     if out is not None:
         t0 = time.perf_counter()
         _write_marker(result)  # first, so that a study killed while writing can write again
@@ -311,7 +338,8 @@ def _per_group(manifest, matrices, permutations, seed, resamples):
 # ---------------------------------------------------------------------------------------
 # with several descriptors, each one's files are in a folder named after it
 STUDY_NAMES = (r"([A-Za-z0-9_.-]+/)?((skull|face)_similarity\.csv|relationship\.json|"
-               r"rankings\.csv|index\.html|figures/[^/]+\.png)|descriptors\.csv|study\.json")
+               r"rankings\.csv|index\.html|figures/[^/]+\.png)|descriptors\.csv|study\.json|"
+               r"skipped\.csv")
 
 
 def check_out_folder(out: Path, force: bool = False) -> None:
@@ -325,7 +353,11 @@ def write_outputs(result: StudyResult, top: int = 5) -> list[str]:
     """Every output file into ``result.out`` (:mod:`hwks_lab.studies.outputs`)."""
     from .outputs import write_several, write_single
 
+    from .guards import write_skipped
+
     files = write_several(result, top) if result.descriptors else write_single(result, top)
+    if result.params.get("on_error") == "skip":
+        files.append(write_skipped(result.out, result.skipped))
     result.files = files
     return files
 

@@ -53,6 +53,41 @@ def check_workers(workers) -> None:
                         "(leave it out to use every core)")
 
 
+def check_scheduler(scheduler, option: str = "--scheduler") -> None:
+    """Refuse, before any work, a scheduler that is not known or an address nothing answers at.
+
+    An address is tried with a plain TCP connection (5 s), so that a study whose results the
+    cache already holds does not report success with a scheduler that could not have run it.
+    """
+    import socket
+    from urllib.parse import urlsplit
+
+    if isinstance(scheduler, Runner) or scheduler in (None, "sync", *SCHEDULERS):
+        return
+    try:
+        from distributed import Client
+    except ImportError:  # pragma: no cover - distributed is a dependency
+        Client = None
+    if Client is not None and isinstance(scheduler, Client):
+        return
+    if not isinstance(scheduler, str) or "://" not in scheduler:
+        raise HwksError(f"{option}: unknown scheduler {scheduler!r}: use serial, threads, "
+                        "processes or the address of a Dask scheduler (tcp://HOST:PORT)")
+    parts = urlsplit(scheduler)
+    try:
+        host, port = parts.hostname, parts.port
+    except ValueError:
+        host, port = None, None
+    if parts.scheme not in ("tcp", "tls") or not host or port is None:
+        raise HwksError(f"{option}: {scheduler!r} is not a Dask scheduler address "
+                        "(tcp://HOST:PORT or tls://HOST:PORT)")
+    try:
+        socket.create_connection((host, port), timeout=5).close()
+    except OSError as exc:
+        raise HwksError(f"{option}: cannot reach the Dask scheduler at {scheduler} "
+                        f"({exc.strerror or exc})") from None
+
+
 class Runner:
     """Runs a dict of named ``dask.delayed`` objects and returns their results by name."""
 
@@ -126,6 +161,7 @@ def open_scheduler(scheduler="serial", workers: int | None = None):
     ``workers``: threads or worker processes (default: every core of this machine).
     """
     check_workers(workers)
+    check_scheduler(scheduler)
     if isinstance(scheduler, Runner):
         yield scheduler
         return

@@ -179,8 +179,7 @@ def cross_validate(matrices: dict, subjects, criterion: str = "top1", folds: int
     uniq = np.unique(subjects)
     if len(uniq) < 2:
         raise ValueError("cross-validation by subject needs at least two subjects")
-    n_folds = folds or (len(uniq) if len(uniq) <= 10 else 5)
-    n_folds = min(n_folds, len(uniq))
+    n_folds = check_folds(folds, len(uniq))
     rng = np.random.default_rng(seed)
     shuffled = rng.permutation(uniq)
     assignment = {s: i % n_folds for i, s in enumerate(shuffled)}
@@ -212,8 +211,53 @@ def cross_validate(matrices: dict, subjects, criterion: str = "top1", folds: int
                         "chosen": json.loads(keys[best]), "train_score": float(train_scores[best]),
                         "test_score": float(test_score)})
     return {"criterion": criterion, "folds": records, "n_folds": n_folds,
-            "n_subjects": int(len(uniq)),
-            "cv_score": float(np.nanmean([r["test_score"] for r in records]))}
+            "n_subjects": int(len(uniq)), **_fold_mean([r["test_score"] for r in records])}
+
+
+def _fold_mean(scores) -> dict:
+    """The mean over the folds whose held-out rows could be scored, and how many those are.
+
+    A fold that holds out only subjects with a single row has no query (top-1, mean rank)
+    and no same-subject pair (separation): its score is undefined (NaN, null in JSON) and it
+    does not count; when no fold can be scored, the cross-validated score is NaN, never 0.
+    """
+    vals = np.asarray(scores, dtype=float)
+    ok = ~np.isnan(vals)
+    return {"cv_score": float(vals[ok].mean()) if ok.any() else float("nan"),
+            "scored_folds": int(ok.sum())}
+
+
+def check_folds(folds, n_subjects: int) -> int:
+    """``folds`` checked against the subjects (None: one per subject up to 10, else 5);
+    a value that does not fit is refused, never replaced."""
+    from .._checks import check_int
+
+    if folds is None:
+        return n_subjects if n_subjects <= 10 else 5
+    return check_int(folds, "--folds", minimum=2, maximum=n_subjects,
+                     hint=f"subject folds; the manifest has {n_subjects} subjects")
+
+
+def check_grid(grid, base) -> list:
+    """``grid`` as a non-empty list of settings, each of which ``base`` accepts."""
+    from ..errors import HwksError
+
+    if grid is None:
+        return default_grid(type(base))
+    if isinstance(grid, dict) or not hasattr(grid, "__iter__") or isinstance(grid, str):
+        raise HwksError(f"--grid must be a list of settings (objects), got {grid!r}")
+    grid = list(grid)
+    if not grid:
+        raise HwksError("--grid is empty: give at least one setting, or leave it out for the "
+                        "descriptor's default grid")
+    for i, g in enumerate(grid):
+        if not isinstance(g, dict) or not g:
+            raise HwksError(f"--grid entry {i + 1} must be an object of parameters, got {g!r}")
+        try:
+            base.set_params(**g)
+        except (TypeError, ValueError, HwksError) as exc:
+            raise HwksError(f"--grid entry {i + 1} {g!r}: {' '.join(str(exc).split())}") from None
+    return grid
 
 
 def _order_key(scores: dict, criterion: str) -> tuple:
@@ -237,7 +281,7 @@ def cv_score_of(matrices_one, subjects, criterion, folds_info, sequence=None, st
     for r in folds_info["folds"]:
         rows = np.flatnonzero(np.isin(subjects, r["test_subjects"]))
         vals.append(score(matrices_one, subjects, rows=rows, sequence=sequence, step=step)[criterion])
-    return float(np.nanmean(vals))
+    return _fold_mean(vals)["cv_score"]
 
 
 def tidy_sweep(matrices: dict, subjects, sequence=None, step=None):
@@ -290,10 +334,24 @@ def tune(manifest, descriptor: str = "hwks", modality: str = "face", grid=None,
     from .engine import prepare_modality, similarity_matrix
     from .manifest import read_manifest, require_subjects
 
+    from .._checks import check_choice, check_int, check_required_k
+    from .scheduling import check_scheduler
+
     t0 = time.perf_counter()
+    check_choice(criterion, "--criterion", sorted(CRITERIA))
+    check_int(seed, "--seed", minimum=0)
+    base = descriptors.for_modality(descriptor, modality)
+    grid = check_grid(grid, base)
     if prepared is None:
+        from .tasks import resolve_correspondence, study_options
+
+        check_scheduler(scheduler)
+        opts = study_options(k, mesh_options, spectrum_options, None, **fields)
+        check_required_k([base.set_params(**g) for g in grid]
+                         + [resolve_correspondence(correspondence)], opts.k)
         manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
         require_subjects(manifest, 2, "tuning")
+        check_folds(folds, len(set(manifest.subjects)))
         prepared = prepare_modality(manifest, modality, k=k, correspondence=correspondence,
                                     scheduler=scheduler, cache=cache, progress=progress,
                                     mesh_options=mesh_options,
@@ -303,9 +361,7 @@ def tune(manifest, descriptor: str = "hwks", modality: str = "face", grid=None,
     subjects = np.asarray(prepared.subjects)
     sequence, step = (_morph_columns(manifest, len(subjects)) if manifest is not None
                       else (None, None))
-    base = descriptors.for_modality(descriptor, modality)
     cls = type(base)
-    grid = list(grid) if grid is not None else default_grid(cls)
     defaults = PAPER_DEFAULTS.get(modality, {}) if cls.name == "hwks" else {}
     if defaults and setting_key(defaults) not in {setting_key(g) for g in grid}:
         grid.append(dict(defaults))
@@ -325,6 +381,7 @@ def tune(manifest, descriptor: str = "hwks", modality: str = "face", grid=None,
         "larger_is_better": larger,
         "chosen": json.loads(best_key), "chosen_in_sample_score": float(full[best_key]),
         "cross_validated_score": cv["cv_score"], "folds": cv["n_folds"],
+        "scored_folds": cv["scored_folds"],
         "subjects": cv["n_subjects"], "rows": int(len(subjects)), "fold_details": cv["folds"],
         "settings": len(grid), "k": int(prepared.spectra[0].k),
         "seconds": {"prepare": t_prepare, "sweep": t_sweep,
