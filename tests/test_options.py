@@ -209,3 +209,24 @@ def test_on_error_skip_still_needs_two_subjects(tmp_path):
     with pytest.raises(HwksError, match="after leaving out 1 row"):
         study(m, tmp_path / "out", cache=ArrayCache(tmp_path / "c"), on_error="skip")
     assert not (tmp_path / "out").exists()
+
+
+# ---------------------------------------------------------------------------------------
+# hostile manifests
+# ---------------------------------------------------------------------------------------
+def test_a_manifest_that_is_a_folder_is_named_as_such(tmp_path):
+    from hwks_lab.studies.manifest import ManifestError, read_manifest
+
+    (tmp_path / "m.csv").mkdir()
+    with pytest.raises(ManifestError, match="m.csv: is a folder, not a manifest"):
+        read_manifest(tmp_path / "m.csv")
+
+
+def test_two_subjects_with_the_same_mesh_file_are_warned_about(cohort, tmp_path):
+    root = cohort.parent
+    m = root / "same.csv"
+    m.write_text("subject,face\nS00,face_0.ply\nS01,face_1.ply\nS09,face_0.ply\n")
+    with pytest.warns(UserWarning, match=r"same.csv, line 4 \(subject S09, face mesh .*\) has "
+                                         "the same face mesh .* as subject S00"):
+        res = study(m, None, cache=ArrayCache(tmp_path / "c"))
+    assert res.matrices["face"].loc["S00", "S09"] == 1.0

@@ -48,6 +48,21 @@ def check_plugins_k(specs: dict, correspondence, k: int) -> None:
     check_required_k([p for per in specs.values() for p in per.values()] + [correspondence], k)
 
 
+def warn_shared_files(manifest) -> None:
+    """Warn when two different subjects list the same mesh (the same bytes): their
+    similarity is then exactly 1, which is rarely what a cohort means."""
+    import warnings
+
+    for m in manifest.modalities:
+        first = {}
+        for i, h in enumerate(manifest.file_hashes(m)):
+            j = first.setdefault(h, i)
+            if manifest.subjects[j] != manifest.subjects[i]:
+                warnings.warn(f"{manifest.where(i, m)} has the same {m} mesh (same bytes) as "
+                              f"subject {manifest.subjects[j]}: their {m} similarity is exactly 1",
+                              stacklevel=2)
+
+
 def located_mesh_task(where: str, *args):
     """:func:`~hwks_lab.studies.tasks.mesh_task`, its failure named by the manifest row."""
     from .tasks import mesh_task

@@ -130,6 +130,8 @@ def read_manifest(path) -> Manifest:
         exist, a duplicated row.
     """
     path = Path(path)
+    if path.is_dir():
+        raise ManifestError(f"{path}: is a folder, not a manifest (a CSV file)")
     if not path.is_file():
         raise ManifestError(f"{path}: manifest not found")
     try:

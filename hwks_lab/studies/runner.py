@@ -161,7 +161,8 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
     """
     from .._threads import solve_threads
     from .manifest import read_manifest, require_subjects
-    from .guards import check_plugins_k, check_study_args, screen_rows
+    from .guards import (check_plugins_k, check_study_args, screen_rows,
+                         warn_shared_files)
     from .scheduling import worker_count
     from .tasks import study_options
 
@@ -188,6 +189,7 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
         return {m: plan_modality(rows, m, {n: per[m] for n, per in specs.items()}, options,
                                  corr, store, weighted) for m in rows.modalities}
 
+    warn_shared_files(manifest)
     plans = plan_all(manifest)
     skipped = []
     if on_error == "skip":
