@@ -5,6 +5,10 @@ from __future__ import annotations
 from .errors import HwksError
 
 
+class OptionError(HwksError, ValueError):
+    """An option value that cannot be used (named in the message with the value)."""
+
+
 def check_int(value, option: str, minimum: int | None = 1, maximum: int | None = None,
               hint: str = "") -> int:
     """``value`` as an int in ``[minimum, maximum]``, or an error naming ``option`` and value.
@@ -25,14 +29,14 @@ def check_int(value, option: str, minimum: int | None = 1, maximum: int | None =
             want = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
         else:
             want = "an integer" if maximum is None else f"an integer <= {maximum}"
-        raise HwksError(f"{option} must be {want}, got {value!r}" + (f" ({hint})" if hint else ""))
+        raise OptionError(f"{option} must be {want}, got {value!r}" + (f" ({hint})" if hint else ""))
     return value
 
 
 def check_choice(value, option: str, choices) -> str:
     """``value`` when it is one of ``choices``, else an error naming the option and the value."""
     if value not in tuple(choices):
-        raise HwksError(f"{option} must be one of {', '.join(map(str, choices))}, got {value!r}")
+        raise OptionError(f"{option} must be one of {', '.join(map(str, choices))}, got {value!r}")
     return value
 
 
@@ -42,5 +46,5 @@ def check_required_k(plugins, k: int, option: str = "-k") -> None:
     for plugin in plugins:
         need = getattr(plugin, "required_k", lambda: None)()
         if need is not None and need > k:
-            raise HwksError(f"{plugin!r} needs {need} eigenpairs, {option} is {k}: use "
+            raise OptionError(f"{plugin!r} needs {need} eigenpairs, {option} is {k}: use "
                             f"{option} {need} or more, or a smaller setting")

@@ -230,3 +230,29 @@ def test_two_subjects_with_the_same_mesh_file_are_warned_about(cohort, tmp_path)
                                          "the same face mesh .* as subject S00"):
         res = study(m, None, cache=ArrayCache(tmp_path / "c"))
     assert res.matrices["face"].loc["S00", "S09"] == 1.0
+
+
+def test_morph_samples_and_describe_refuse_bad_values_before_writing(cohort, tmp_path):
+    a, b = cohort.parent / "face_0.ply", cohort.parent / "face_1.ply"
+    broken = tmp_path / "broken.ply"
+    broken.write_bytes(a.read_bytes()[:300])
+    o = tmp_path / "o"
+    cases = [
+        (("morph", a, b, "--out", o, "-k", 20, "--steps", 0), "--steps must be a positive"),
+        (("morph", a, b, "--out", o, "-k", 20, "--methods", "nosuch"), "unknown descriptor"),
+        (("morph", a, b, "--out", o, "-k", 20, "--correspondence", "nosuch"),
+         "unknown correspondence"),
+        (("morph", a, broken, "--out", o, "-k", 20), "broken.ply"),
+        (("samples", "--out", o, "--subjects", 1), "--subjects must be an integer >= 2"),
+        (("samples", "--out", o, "--seed", -1), "--seed must be an integer >= 0"),
+        (("samples", "--out", o, "--subjects", 4, "--expression-subjects", 9),
+         "--expression-subjects must be an integer from 0 to 4, got 9"),
+        (("samples", "--out", o, "--expression-subjects", -3), "--expression-subjects"),
+        (("describe", a, "-k", 20, "--column", 0, "--out", tmp_path / "x.ply"),
+         "--column must be a positive integer, got 0"),
+    ]
+    for args, message in cases:
+        r = _cli(*args)
+        assert r.returncode == 2 and message in r.stderr, (args, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert not o.exists() and not (tmp_path / "x.ply").exists(), args

@@ -61,8 +61,9 @@ def cmd_describe(args) -> int:
 
     out_path = check_out_file(args.out, suffixes=OUT_FORMATS)
     check_cmap(args.cmap)
-    from .._checks import check_required_k
+    from .._checks import check_int, check_required_k
 
+    check_int(args.column, "--column", hint="1-based")
     desc = descriptors.get(args.descriptor, preset=args.preset, **parse_params(args.param))
     check_required_k([desc], args.k)
     mesh = mesh_from_args(args.mesh, args)

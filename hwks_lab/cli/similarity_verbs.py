@@ -48,6 +48,19 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_morph)
 
 
+def _check_morph_options(args, modalities, k) -> list[str]:
+    """``--steps``, ``--methods`` and ``--correspondence`` checked before any work; returns
+    the method names."""
+    from .. import correspondence, descriptors
+    from .._checks import check_int, check_required_k
+
+    check_int(args.steps, "--steps", hint="morphs between S1 and S2")
+    methods = descriptors.parse_names(args.methods)
+    check_required_k([descriptors.for_modality(n, m) for n in methods for m in modalities], k)
+    correspondence.get(args.correspondence)
+    return methods
+
+
 MORPH_RUN = "morph.json"
 MORPH_NAMES = r"((skull|face)/)?M\d+\.ply|similarity\.(csv|png)|monotonicity\.csv|morph\.json"
 
@@ -105,13 +118,15 @@ def cmd_morph(args) -> int:
     cache = cache_from_args(args)
     mesh_options = mesh_options_from_args(args)
     spectrum_options = spectrum_options_from_args(args)
+    methods = _check_morph_options(args, [m for m, _, _ in pairs], spectrum_options.k)
     out = prepare_out(args.out, "morph", MORPH_RUN, MORPH_NAMES, force=args.force)
+    # every mesh read before the first file is written: a bad one leaves no folder behind
+    loaded = [(m, s1, s2, mesh_options.load(s1), mesh_options.load(s2)) for m, s1, s2 in pairs]
     record = [MORPH_RUN, "similarity.csv", "similarity.png", "monotonicity.csv"]
     write_text(out / MORPH_RUN, strict_json.dumps(run_record("morph", record, True)) + "\n")
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     tables, summary = [], []
-    for modality, s1, s2 in tqdm(pairs, desc="morphs", disable=len(pairs) < 2):
-        seq = morph.morph_sequence(mesh_options.load(s1), mesh_options.load(s2), steps=args.steps,
+    for modality, s1, s2, mesh1, mesh2 in tqdm(loaded, desc="morphs", disable=len(pairs) < 2):
+        seq = morph.morph_sequence(mesh1, mesh2, steps=args.steps,
                                    correspondence=args.correspondence, cache=cache,
                                    align=args.align)
         folder = out if len(pairs) == 1 else out / modality

@@ -325,11 +325,14 @@ def subject_ids(n: int) -> list[str]:
 def make_cohort(subjects: int = 8, seed: int = 0, relationship="strong",
                 expression_subjects: int = 2) -> Cohort:
     """Generate a cohort in memory (see the module docstring for the model)."""
-    subjects = int(subjects)
-    if subjects < 2:
-        raise ValueError(f"a cohort needs at least 2 subjects, got {subjects}")
+    from .._checks import check_int
+
+    subjects = check_int(subjects, "--subjects", minimum=2, hint="a cohort needs two or more")
+    check_int(seed, "--seed", minimum=0)
     rho = relationship_rho(relationship)
-    expression_subjects = max(0, min(int(expression_subjects), subjects))
+    # refused, not clamped: a cohort silently unlike the one asked for is a wrong result
+    expression_subjects = check_int(expression_subjects, "--expression-subjects", minimum=0,
+                                    maximum=subjects, hint=f"of the {subjects} subjects")
     rng = np.random.default_rng(seed)
     n_modes = len(SKULL_MODES)
     names = [m for m, _ in SKULL_MODES]

@@ -240,23 +240,24 @@ def check_folds(folds, n_subjects: int) -> int:
 
 def check_grid(grid, base) -> list:
     """``grid`` as a non-empty list of settings, each of which ``base`` accepts."""
+    from .._checks import OptionError
     from ..errors import HwksError
 
     if grid is None:
         return default_grid(type(base))
     if isinstance(grid, dict) or not hasattr(grid, "__iter__") or isinstance(grid, str):
-        raise HwksError(f"--grid must be a list of settings (objects), got {grid!r}")
+        raise OptionError(f"--grid must be a list of settings (objects), got {grid!r}")
     grid = list(grid)
     if not grid:
-        raise HwksError("--grid is empty: give at least one setting, or leave it out for the "
+        raise OptionError("--grid is empty: give at least one setting, or leave it out for the "
                         "descriptor's default grid")
     for i, g in enumerate(grid):
         if not isinstance(g, dict) or not g:
-            raise HwksError(f"--grid entry {i + 1} must be an object of parameters, got {g!r}")
+            raise OptionError(f"--grid entry {i + 1} must be an object of parameters, got {g!r}")
         try:
             base.set_params(**g)
         except (TypeError, ValueError, HwksError) as exc:
-            raise HwksError(f"--grid entry {i + 1} {g!r}: {' '.join(str(exc).split())}") from None
+            raise OptionError(f"--grid entry {i + 1} {g!r}: {' '.join(str(exc).split())}") from None
     return grid
 
 
