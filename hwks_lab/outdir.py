@@ -11,7 +11,7 @@ Every verb that writes a folder keeps, in the JSON of its run (``study.json``,
   (``foreign`` files), unless ``force``;
 - with ``force``, still refuses when a foreign file has the name of a file the verb writes
   (it would be replaced), naming those files; other foreign files are left alone, and
-  :func:`hwks_lab._atomic.atomic_path` refuses to replace any of them (a second guard).
+  ``hwks_lab._atomic.atomic_path`` refuses to replace any of them (a second guard).
 
 A run killed while writing leaves its JSON marked ``pending``: files with the verb's output
 names then count as its own, so that the next run can write them again.

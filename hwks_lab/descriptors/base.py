@@ -40,7 +40,7 @@ class Descriptor(Plugin):
     def required_k(self) -> int | None:
         """The eigenpairs (the zero one included) this setting needs, None when it uses
         whatever the spectrum has; checked against ``k`` before any work
-        (:func:`hwks_lab._checks.check_required_k`, as a correspondence's ``required_k``)."""
+        (``hwks_lab._checks.check_required_k``, as a correspondence's ``required_k``)."""
         return None
 
     def dim(self, spectrum) -> int | None:

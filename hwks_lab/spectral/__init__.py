@@ -42,7 +42,7 @@ def compute_spectrum(mesh, k: int = DEFAULT_K, *, laplacian_type: str = "cotange
         a second call on the same mesh costs a file read.
     threads : "auto", int or None
         BLAS threads during the solve. ``"auto"`` (default): ``HWKS_LAB_THREADS`` when set,
-        else every core (:func:`hwks_lab._threads.solve_threads`); None leaves them as they
+        else every core (``hwks_lab._threads.solve_threads``); None leaves them as they
         are. The result does not depend on it beyond rounding.
 
     Returns

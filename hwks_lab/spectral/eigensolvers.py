@@ -421,7 +421,7 @@ def eigenpairs(W, M, k, *, solver="auto", sigma=None, threads=1, source=None, **
     """The k smallest eigenpairs, M-orthonormal, ascending, with deterministic signs.
 
     ``threads`` limits BLAS threads around the solve (the dense solver always uses one);
-    ``None`` leaves them as they are. The callers' policy is :func:`hwks_lab._threads.solve_threads`.
+    ``None`` leaves them as they are. The callers' policy is ``hwks_lab._threads.solve_threads``.
     Returns ``(evals (k,), evecs (n, k), info)``; ``info["max_residual"]`` is the largest
     :func:`relative_residuals`.
     """

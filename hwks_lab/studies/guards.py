@@ -25,10 +25,13 @@ class RowError(HwksError):
 
 
 def check_study_args(*, scheduler, workers, permutations, resamples, seed, top, on_error,
-                     resume) -> None:
+                     resume, threads=None) -> None:
     """Refuse a bad study option before any work: one error naming the option and value."""
+    from .._threads import check_threads
     from .scheduling import check_scheduler, check_workers
 
+    if threads is not None:
+        check_threads(threads, "--threads")
     check_choice(on_error, "--on-error", ON_ERROR)
     check_int(permutations, "--permutations", hint="Mantel permutations")
     check_int(resamples, "--resamples", hint="bootstrap resamples")

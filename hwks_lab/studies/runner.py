@@ -168,7 +168,8 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
 
     t_start = time.perf_counter()
     check_study_args(scheduler=scheduler, workers=workers, permutations=permutations,
-                     resamples=resamples, seed=seed, top=top, on_error=on_error, resume=resume)
+                     resamples=resamples, seed=seed, top=top, on_error=on_error, resume=resume,
+                     threads=threads)
     if cache is False or cache is None:
         raise HwksError("a study needs its cache (it is how pairs travel and how a study "
                         "resumes): give a cache folder")
@@ -197,8 +198,10 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
         if skipped:
             left = {s["row"] for s in skipped}
             manifest = manifest.subset(i for i in range(len(manifest)) if i not in left)
+            first = skipped[0]
             require_subjects(manifest, 2, f"a study (after leaving out {len(skipped)} "
-                                          "row(s) that failed)")
+                                          f"row(s) that failed, the first, line "
+                                          f"{first['line']}: {first['reason']})")
             plans = plan_all(manifest)
     results, t_tasks = _run_tasks(plans, scheduler, workers, progress)
     per_descriptor = {name: _descriptor_result(manifest, plans, results, name, permutations,

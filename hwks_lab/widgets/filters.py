@@ -19,9 +19,9 @@ MAX_CURVES = 6
 def spectral_filters(descriptor, spectrum, at=None) -> tuple[np.ndarray, dict]:
     """``(evals (K,), {label: weights (K,)})`` for the non-zero eigenvalues of ``spectrum``.
 
-    The filters are the descriptor's own (:meth:`~hwks_lab.descriptors.Descriptor.
-    spectral_filters`: heat and band-pass weights, shown as they are, at most 1), evaluated
-    at ``at`` (an array of eigenvalues) when given, for smooth curves. A plugin without a
+    The filters are the descriptor's own
+    (:meth:`~hwks_lab.descriptors.Descriptor.spectral_filters`: heat and band-pass
+    weights, shown as they are, at most 1), evaluated at ``at`` (an array of eigenvalues) when given, for smooth curves. A plugin without a
     closed form is probed instead, scaled to a largest value of 1 per curve (only its shape
     matters); the probe exists only at the spectrum's own eigenvalues and ignores ``at``.
     """
