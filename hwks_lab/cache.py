@@ -175,6 +175,9 @@ def resolve(cache) -> ArrayCache | None:
         return None
     if isinstance(cache, ArrayCache):
         return cache
-    if cache is True or cache == "default":
-        return ArrayCache()
-    return ArrayCache(cache)
+    store = ArrayCache() if cache is True or cache == "default" else ArrayCache(cache)
+    if store.root.exists() and not store.root.is_dir():
+        from .errors import HwksError
+
+        raise HwksError(f"--cache {store.root}: exists and is not a folder")
+    return store

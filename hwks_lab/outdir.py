@@ -66,7 +66,7 @@ def prepare_out(out, verb: str, run_file: str, names: str, force: bool = False,
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise HwksError(f"{option} {out}: exists and is not a folder")
-    _check_writable(out, option)
+    check_writable(out, option)
     if not out.exists():
         return out
     present = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()}
@@ -105,12 +105,13 @@ def check_out_file(path, option: str = "--out", suffixes=None) -> Path | None:
         raise HwksError(f"{option} {path}: the file must end in {', '.join(suffixes)}")
     if path.is_dir():
         raise HwksError(f"{option} {path}: is a folder, not a file")
-    _check_writable(path.parent, option, shown=path)
+    check_writable(path.parent, option, shown=path)
     return path
 
 
-def _check_writable(out: Path, option: str, shown: Path | None = None) -> None:
-    """Create (and remove) a file in ``out`` or its nearest existing parent."""
+def check_writable(out: Path, option: str, shown: Path | None = None) -> None:
+    """Refuse a folder (or the nearest existing parent of one to be made) where no file can
+    be created: create and remove a file there."""
     where = out
     while not where.exists():
         if where.parent == where:

@@ -256,3 +256,37 @@ def test_morph_samples_and_describe_refuse_bad_values_before_writing(cohort, tmp
         assert r.returncode == 2 and message in r.stderr, (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert not o.exists() and not (tmp_path / "x.ply").exists(), args
+
+
+@pytest.mark.parametrize("params,message", [
+    ({"k_final": -1}, "zoomout: k_final must be an integer >= 2, got -1"),
+    ({"k_final": 50.5}, "zoomout: k_final must be an integer >= 2"),
+    ({"k_init": 60, "k_final": 50}, "zoomout: k_init must be an integer from 1 to 50, got 60"),
+    ({"step": 0}, "zoomout: step must be a positive integer"),
+    ({"n_samples": 0}, "zoomout: n_samples must be a positive integer"),
+    ({"n_jobs": 0}, "zoomout: n_jobs must be a positive integer, got 0 \\(or -1\\)"),
+    ({"alpha": float("nan")}, "zoomout: alpha must be a finite number"),
+    ({"init": "random"}, "zoomout: init must be one of"),
+    ({"search": "fast"}, "zoomout: search must be one of local, exact"),
+])
+def test_zoomout_parameters_are_checked_when_it_is_made(params, message):
+    from hwks_lab import correspondence as corr
+
+    with pytest.raises(HwksError, match=message):
+        corr.get("zoomout", **params)
+
+
+def test_similarity_refuses_a_bad_correspondence_parameter(cohort):
+    a, b = cohort.parent / "face_0.ply", cohort.parent / "face_1.ply"
+    r = _cli("similarity", a, b, "-k", 20, "--corr-param", "k_final=-1")
+    assert r.returncode == 2 and "zoomout: k_final must be an integer >= 2, got -1" in r.stderr
+
+
+def test_a_cache_that_is_a_file_is_refused_before_any_work(cohort, tmp_path, monkeypatch):
+    (tmp_path / "afile").write_text("mine\n")
+    _no_work(monkeypatch)
+    with pytest.raises(HwksError, match="--cache .*afile: exists and is not a folder"):
+        study(cohort, tmp_path / "out", cache=tmp_path / "afile")
+    assert not (tmp_path / "out").exists() and (tmp_path / "afile").read_text() == "mine\n"
+    r = _cli("describe", cohort.parent / "face_0.ply", "-k", 10, "--cache", tmp_path / "afile")
+    assert r.returncode == 2 and "exists and is not a folder" in r.stderr, r.stderr

@@ -249,6 +249,33 @@ class ZoomOut(Correspondence):
         self.flip_check = flip_check
         self.n_jobs = n_jobs
         self.seed = seed
+        self._check_params()
+
+    def _check_params(self) -> None:
+        """Every parameter checked when the plugin is made, before any work."""
+        import math
+
+        from .._checks import OptionError, check_choice, check_int
+
+        check_choice(self.init, "zoomout: init", INITS)
+        check_choice(self.flip_check, "zoomout: flip_check", ("fallback", "warn", "off"))
+        check_choice(self.search, "zoomout: search", ("local", "exact"))
+        check_int(self.k_final, "zoomout: k_final", minimum=2)
+        if self.k_init is not None:
+            check_int(self.k_init, "zoomout: k_init", minimum=1, maximum=self.k_final)
+        check_int(self.step, "zoomout: step")
+        check_int(self.n_neighbours, "zoomout: n_neighbours")
+        if self.n_samples not in ("auto", None):
+            check_int(self.n_samples, "zoomout: n_samples", hint="or 'auto' or None")
+        if self.n_jobs != -1:
+            check_int(self.n_jobs, "zoomout: n_jobs", hint="or -1")
+        check_int(self.seed, "zoomout: seed", minimum=0)
+        try:
+            ok = float(self.alpha) >= 0 and math.isfinite(float(self.alpha))
+        except (TypeError, ValueError):
+            ok = False
+        if not ok or isinstance(self.alpha, bool):
+            raise OptionError(f"zoomout: alpha must be a finite number >= 0, got {self.alpha!r}")
 
     def required_k(self) -> int:
         """Eigenpairs each spectrum must hold."""
@@ -271,21 +298,13 @@ class ZoomOut(Correspondence):
     def _check(self, spectrum_a, spectrum_b) -> None:
         from ..errors import PluginError
 
-        if self.init not in INITS:
-            raise PluginError(f"zoomout: init must be one of {INITS}, got {self.init!r}")
-        if self.flip_check not in ("fallback", "warn", "off"):
-            raise PluginError(f"zoomout: flip_check must be fallback, warn or off, "
-                              f"got {self.flip_check!r}")
+        self._check_params()  # a plugin whose attributes were changed after it was made
         if spectrum_a is None or spectrum_b is None:
             raise PluginError("zoomout needs the spectra of both meshes")
         need = self.required_k()
         if min(spectrum_a.k, spectrum_b.k) < need:
             raise PluginError(f"zoomout with k_final={self.k_final} needs {need} eigenpairs; "
                               f"the spectra have {spectrum_a.k} and {spectrum_b.k}")
-        if self.search not in ("local", "exact"):
-            raise PluginError(f"zoomout: search must be local or exact, got {self.search!r}")
-        if self.step < 1:
-            raise PluginError(f"zoomout: step must be >= 1, got {self.step}")
 
     # -- initial maps ------------------------------------------------------------------
     def _initial_fmap(self, init, mesh_a, spectrum_a, mesh_b, spectrum_b, info) -> np.ndarray:

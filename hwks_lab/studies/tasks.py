@@ -81,8 +81,11 @@ class WriteOnlyCache(ArrayCache):
 
 def resolve_cache(cache, resume: bool = True):
     """The study's :class:`ArrayCache` (write-only when ``resume`` is False), or None."""
+    from ..outdir import check_writable
+
     store = resolve(cache)
     if store is not None:
+        check_writable(store.root, "--cache")  # before any work, not in the first task
         store.clean_partials()  # temporary files of writers killed an hour ago or more
     if store is not None and not resume:
         store = WriteOnlyCache(store.root)
