@@ -21,8 +21,15 @@ def register(sub) -> None:
     p.add_argument("--face-preset", default=None,
                    help="descriptor preset for faces (default: 'face' when the descriptor has it)")
     p.add_argument("--correspondence", default="zoomout",
-                   help="zoomout (default), nearest, any registered one, or identity "
-                        "(meshes that share a topology)")
+                   help="zoomout (default), nearest, any registered one, identity "
+                        "(meshes that share a topology), or template (one map per subject "
+                        "to a template, pair maps composed through it)")
+    p.add_argument("--template", default=None, metavar="auto|mean|PATH",
+                   help="template studies: the shape-DNA medoid (auto, default), the "
+                        "cohort mean on it (mean), or a mesh file")
+    p.add_argument("--refine", type=int, default=None, metavar="STEPS",
+                   help="template studies: ZoomOut steps on each composed pair map "
+                        "(default 1)")
     p.add_argument("--scheduler", default="processes",
                    help="serial, threads, processes (default: a local Dask cluster) or the "
                         "address of a Dask scheduler, tcp://HOST:PORT")
@@ -62,7 +69,8 @@ def cmd_study(args) -> int:
                     progress=not args.no_progress, cache=args.cache, workers=args.workers,
                     weighted=args.weighted, force=args.force, resamples=args.resamples,
                     top=args.top, mesh_options=mesh_options_from_args(args),
-                    spectrum_options=spectrum_options_from_args(args), threads=args.threads)
+                    spectrum_options=spectrum_options_from_args(args), threads=args.threads,
+                    template=args.template, refine=args.refine)
     if args.json:
         print_json({"out": str(res.out), "files": res.files, "cache": res.cache,
                     "seconds": res.seconds, "relationship": res.relationship})

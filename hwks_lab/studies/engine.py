@@ -235,6 +235,7 @@ class ModalityPlan:
     cached: dict = field(default_factory=dict)
     delayeds: dict = field(default_factory=dict)    # task name -> Delayed
     n_pairs: int = 0
+    meshes: dict = field(default_factory=dict)      # file hash -> Delayed MeshData (needed ones)
 
     @property
     def correspondence(self):
@@ -274,6 +275,7 @@ def plan_modality(manifest, modality, descriptors, options: StudyOptions, corres
               if any(n in keys for keys in missing.values())}
     meshes = mesh_delayeds(manifest, modality, [uniq[u] for u in needed], options, cache,
                            wanted, maps)
+    plan.meshes = meshes
     for h, d in meshes.items():
         plan.delayeds[(modality, "mesh", h)] = dask.delayed(mesh_summary, pure=False)(
             d, dask_key_name=f"summary-{modality}-{h[:16]}")

@@ -53,6 +53,9 @@ class StudyResult:
     descriptors : dict
         Several descriptors only: ``name -> {"matrices", "relationship", "cache", "top1",
         "seconds"}`` (``matrices`` and ``relationship`` above are the first one's).
+    templates : dict
+        Template studies only: ``modality -> {"fields": {descriptor: array}, "positions":
+        array, ...}``, rows in the order of the matrices (:mod:`.template_maps`).
     """
 
     matrices: dict
@@ -64,6 +67,7 @@ class StudyResult:
     files: list = field(default_factory=list)
     params: dict = field(default_factory=dict)
     descriptors: dict = field(default_factory=dict)
+    templates: dict = field(default_factory=dict)
 
     def summary(self) -> str:
         lines = [f"study of {len(self.manifest)} rows ({', '.join(self.matrices)}) "
@@ -97,7 +101,8 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
               permutations: int = 999, seed: int = 0, progress=True, *, cache="default",
               workers: int | None = None, weighted: bool = False, force: bool = False,
               resamples: int = 999, top: int = 5, mesh_options=None, spectrum_options=None,
-              threads: int | None = None, **fields) -> StudyResult:
+              threads: int | None = None, template=None, refine: int | None = None,
+              **fields) -> StudyResult:
     """Compare every row of a manifest with every other, per modality, and relate them.
 
     Parameters
@@ -116,6 +121,9 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
     k : int, optional
         Eigenpairs per mesh (overrides ``spectrum_options.k``; default 300).
     correspondence : str or Correspondence
+        ``"template"``: one map per subject to a template per modality, pair maps composed
+        through it (:mod:`hwks_lab.studies.template_maps`); the outputs add
+        ``template_<modality>.ply`` and the cohort fields ``fields/*.npy``.
     scheduler : "serial", "threads", "processes" (default), "tcp://HOST:PORT" or a Client
     resume : bool
         Read what the cache already holds (default). False recomputes everything (and still
@@ -138,6 +146,10 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
     threads : int, optional
         BLAS threads of each solve (default ``HWKS_LAB_THREADS``, else
         ``max(1, cores // workers)``).
+    template : "auto" (default), "mean" or a mesh path; template studies only
+    refine : int, optional
+        ZoomOut steps on each composed map of a template study
+        (:data:`~hwks_lab.studies.template_maps.STUDY_REFINE` by default).
     fields : laplacian, mass, solver, cleanup, components, normalize_area (override the
         option objects' fields)
 
@@ -151,11 +163,13 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
     from .manifest import read_manifest, require_subjects
     from .scheduling import check_workers, worker_count
     from .tasks import study_options
+    from .template_maps import check_template_options
 
     t_start = time.perf_counter()
     manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
     require_subjects(manifest, 2, "a study")
     check_workers(workers)
+    template, refine = check_template_options(correspondence, template, refine)
     out = None if out is None else Path(out)
     if out is not None:
         check_out_folder(out, force)
@@ -169,24 +183,40 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
     options = study_options(k, mesh_options, spectrum_options, n_threads, **fields)
     specs = study_descriptors(descriptor, manifest.modalities, presets)
     store = resolve_cache(cache, resume)
-    corr = resolve_correspondence(correspondence)
+    planners, template_info = {}, None
+    if template is not None:
+        from . import template_maps as tm
+
+        planners, template_info = tm.plan_templates(manifest, options, store, scheduler,
+                                                    workers, progress, template, refine)
+        corr = "template"
+    else:
+        corr = resolve_correspondence(correspondence)
     plans = {m: plan_modality(manifest, m, {n: per[m] for n, per in specs.items()}, options,
-                              corr, store, weighted) for m in manifest.modalities}
+                              corr, store, weighted, maps=planners.get(m))
+             for m in manifest.modalities}
+    for plan in plans.values() if planners else ():
+        tm.add_field_tasks(plan, manifest, store)
     results, t_tasks = _run_tasks(plans, scheduler, workers, progress)
+    templates = {m: tm.collect_fields(plans[m], results) for m in planners}
     per_descriptor = {name: _descriptor_result(manifest, plans, results, name, permutations,
                                                seed, resamples) for name in specs}
     first = per_descriptor[next(iter(specs))]
     params = {"descriptor": {m: repr(specs[next(iter(specs))][m]) for m in plans},
               "descriptors": {n: {m: repr(p) for m, p in per.items()} for n, per in specs.items()},
-              "correspondence": repr(corr), "k": options.k, "weighted": weighted,
+              "correspondence": corr if isinstance(corr, str) else repr(corr), "k": options.k, "weighted": weighted,
               "permutations": permutations, "seed": seed, "resamples": resamples,
               "scheduler": str(scheduler), "resume": resume, "cache": str(store.root),
               "mesh_options": options.key_params(), "threads_per_solve": n_threads,
               "manifest": str(manifest.path)}
+    if template_info is not None:
+        params["template"] = {**template_info, **{m: {**template_info[m], **{
+            k: v for k, v in t.items() if k not in ("template", "fields", "positions")}}
+            for m, t in templates.items()}}
     result = StudyResult(first["matrices"], first["relationship"], first["cache"],
                          {"tasks": t_tasks, "statistics": first["seconds_statistics"]},
                          manifest, out, [], params,
-                         per_descriptor if len(specs) > 1 else {})
+                         per_descriptor if len(specs) > 1 else {}, templates)
     if out is not None:
         t0 = time.perf_counter()
         _write_marker(result)  # first, so that a study killed while writing can write again
@@ -311,7 +341,8 @@ def _per_group(manifest, matrices, permutations, seed, resamples):
 # ---------------------------------------------------------------------------------------
 # with several descriptors, each one's files are in a folder named after it
 STUDY_NAMES = (r"([A-Za-z0-9_.-]+/)?((skull|face)_similarity\.csv|relationship\.json|"
-               r"rankings\.csv|index\.html|figures/[^/]+\.png)|descriptors\.csv|study\.json")
+               r"rankings\.csv|index\.html|figures/[^/]+\.png)|descriptors\.csv|study\.json|"
+               r"template_(skull|face)\.ply|fields/(skull|face)_[A-Za-z0-9_.-]+\.npy")
 
 
 def check_out_folder(out: Path, force: bool = False) -> None:
@@ -326,6 +357,10 @@ def write_outputs(result: StudyResult, top: int = 5) -> list[str]:
     from .outputs import write_several, write_single
 
     files = write_several(result, top) if result.descriptors else write_single(result, top)
+    if result.templates:
+        from .template_maps import write_template_outputs
+
+        files += write_template_outputs(result.out, result.templates)
     result.files = files
     return files
 

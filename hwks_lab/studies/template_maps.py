@@ -1,0 +1,335 @@
+"""The template map planner of a study: one map per subject, pair maps composed through it.
+
+``hwks-lab study --correspondence template`` replaces the N(N-1)/2 ZoomOut maps of a
+modality by N subject <-> template maps (:mod:`hwks_lab.correspondence.template`):
+
+1. **Template** (:func:`plan_templates`, before the study's tasks): ``auto`` runs one task
+   per distinct file that solves (or reads) its spectrum and returns its shape-DNA (a few
+   numbers), and takes the medoid; ``mean`` then maps every subject to that medoid (one
+   task each, returning its aligned template-vertex positions), averages them and solves
+   the mean mesh; a path is read with the study's mesh options and solved once.
+2. **Maps** (:meth:`TemplateMaps.prepare_mesh`, at the end of each mesh task): the
+   subject's two-way map to the template by ZoomOut (rigid pre-alignment, flip check;
+   cached like any pair map), and its 3D neighbour graph for the refinement.
+3. **Pairs** (:meth:`TemplateMaps.pair_map`, in each pair task): the composed map
+   A -> T -> B, refined by ``refine`` ZoomOut steps, in the pair's canonical order; the
+   pair is then compared by the unchanged :func:`hwks_lab.measure.compare_pair`, so that
+   template and pairwise studies measure the same symmetric distance.
+4. **Fields** (:func:`add_field_tasks`, one task per distinct file): every descriptor field
+   pulled back onto the template vertices and the rigidly aligned positions, written by
+   :func:`write_template_outputs` as ``fields/<modality>_<descriptor>.npy`` and
+   ``fields/<modality>_positions.npy`` beside ``template_<modality>.ply``.
+
+What crosses between processes: the pair tasks get both subjects' mesh task results
+(mesh, spectrum, fields, template map), as in a pairwise study; the client receives
+shape-DNAs, per-subject timings and the pulled-back fields (O(N) arrays of the template's
+size), never a spectrum.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import HwksError
+from .scheduling import one_blas_thread
+from .tasks import MeshData, mesh_task
+
+#: ZoomOut steps on each composed pair map in a study (``--refine``). One step: with none,
+#: the worst composed/direct geodesic error ratio of the first part's accuracy benchmark was
+#: 1.61 (above the 1.25 target), with one 1.13 and with three 1.09; one step costs a third
+#: of three, and agreement with the identity-map matrix was no better with three (see the
+#: "Template studies" section of benchmarks/README.md).
+STUDY_REFINE = 1
+#: The correspondence of the subject <-> template maps.
+TEMPLATE_CORRESPONDENCE = "zoomout"
+#: 3D neighbours of the refinement's local search (as ZoomOut's).
+N_NEIGHBOURS = 16
+
+_SPECTRA: dict = {}     # per process: (template hash, options) -> the template's Spectrum
+
+
+@dataclass
+class TemplateMeshData(MeshData):
+    """A mesh task's result with the subject's map to the template and its neighbour graph."""
+
+    tmap: object = None         # TemplateMap
+    neighbours: object = None   # (n, K) int array, or None when refine == 0
+
+
+def check_template_options(correspondence, template, refine):
+    """``(template, refine)`` checked before any work (defaults filled in for template studies).
+
+    ``template`` and ``refine`` belong to ``correspondence="template"`` only.
+    """
+    from pathlib import Path
+
+    from ..correspondence.template import TEMPLATE_CHOICES
+
+    if correspondence != "template":
+        if template is not None or refine is not None:
+            raise HwksError("template and refine choose how a template study maps its pairs: "
+                            f"give correspondence='template' (got {correspondence!r})")
+        return None, None
+    template = "auto" if template is None else template
+    if not (isinstance(template, str) and template in TEMPLATE_CHOICES) and \
+            not Path(str(template)).is_file():
+        raise HwksError(f"template must be one of {TEMPLATE_CHOICES} or the path of a mesh file; "
+                        f"{template!r} is neither")
+    refine = STUDY_REFINE if refine is None else refine
+    if isinstance(refine, bool) or not isinstance(refine, (int, np.integer)) or refine < 0:
+        raise HwksError(f"refine must be a whole number of ZoomOut steps >= 0, got {refine!r}")
+    return template, int(refine)
+
+
+class TemplateMaps:
+    """The map planner of a template study (the hooks of :class:`~.tasks.PairwiseMaps`).
+
+    Parameters
+    ----------
+    template : Mesh
+        The modality's template (a subject, a given mesh or the cohort mean).
+    template_key : str
+        The file hash of the subject that is the template (its own map is the identity),
+        or the template's content hash when no subject is.
+    options : StudyOptions
+        The template's spectrum is solved (or read) with the subjects' options.
+    refine : int
+        ZoomOut steps on each composed map.
+    kind : {"auto", "mean", "given"}
+    """
+
+    name = "template"
+
+    def __init__(self, template, template_key, options, refine=STUDY_REFINE, kind="auto",
+                 correspondence=TEMPLATE_CORRESPONDENCE):
+        from .tasks import resolve_correspondence
+
+        self.template = template
+        self.template_key = template_key
+        self.options = options
+        self.refine = int(refine)
+        self.kind = kind
+        self.correspondence = resolve_correspondence(correspondence)
+
+    def __repr__(self) -> str:  # enters the pair cache keys
+        return (f"TemplateMaps(template={self.template.content_hash()[:16]}, "
+                f"correspondence={self.correspondence!r}, refine={self.refine})")
+
+    def template_spectrum(self, cache):
+        """The template's spectrum, solved (or read) once per process."""
+        key = (self.template.content_hash(), repr(self.options.key_params()))
+        if key not in _SPECTRA:
+            _SPECTRA[key] = self.options.spectrum.compute(
+                self.template, cache if cache is not None else False, threads=self.options.threads)
+        return _SPECTRA[key]
+
+    def prepare_mesh(self, md: MeshData, cache) -> TemplateMeshData:
+        """Map the subject to the template (cached) and build its neighbour graph."""
+        from ..correspondence import template as tp
+        from ..correspondence.fmaps import neighbour_graph
+
+        t0 = time.perf_counter()
+        with one_blas_thread():
+            if md.key == self.template_key:
+                tmap = tp.identity_template_map(md.mesh)
+            else:
+                tmap = tp.map_to_template(md.mesh, md.spectrum, self.template,
+                                          self.template_spectrum(cache), self.correspondence,
+                                          cache if cache is not None else False)
+            nb = neighbour_graph(md.mesh.vertices, N_NEIGHBOURS) if self.refine else None
+        info = {**md.info, "template_map_seconds": time.perf_counter() - t0,
+                "template_map_from_cache": bool(tmap.info.get("from_cache", False)),
+                "flip_detected": bool(tmap.info.get("flip_detected", False))}
+        return TemplateMeshData(md.key, md.mesh, md.spectrum, md.fields, info, tmap, nb)
+
+    def pair_map(self, md_i, md_j, cache):
+        """The composed, refined map from row i's mesh to row j's (canonical order inside)."""
+        from ..correspondence.template import composed_map
+        from ..measure import canonical
+
+        a, b, swapped = canonical(md_i, md_j)
+        t0 = time.perf_counter()
+        with one_blas_thread():
+            pm = composed_map(a.tmap, b.tmap, a.mesh, a.spectrum, b.mesh, b.spectrum,
+                              refine=self.refine, neighbours=(a.neighbours, b.neighbours)
+                              if self.refine else None)
+        pm.info["seconds"] = time.perf_counter() - t0
+        return pm.reversed() if swapped else pm
+
+
+# ---------------------------------------------------------------------------------------
+# choosing the template (tasks run before the study's own)
+# ---------------------------------------------------------------------------------------
+def dna_task(path, file_hash, options, cache) -> np.ndarray:
+    """One subject's shape-DNA (its spectrum solved or read, and stored in the cache)."""
+    from ..correspondence.template import shape_dna
+
+    md = mesh_task(path, file_hash, options, cache)
+    return shape_dna(md.spectrum, md.mesh.area)
+
+
+def positions_task(path, file_hash, options, cache, planner) -> np.ndarray:
+    """One subject's aligned positions on the medoid template (the first round of ``mean``)."""
+    from ..correspondence.template import aligned_positions
+
+    md = planner.prepare_mesh(mesh_task(path, file_hash, options, cache), cache)
+    return aligned_positions(md.mesh, planner.template, md.tmap)
+
+
+def _distinct_paths(manifest, modality) -> dict:
+    paths = {}
+    for h, p in zip(manifest.file_hashes(modality), manifest.meshes[modality]):
+        paths.setdefault(h, str(p))
+    return paths
+
+
+def _run(runner, tasks, desc, progress):
+    from .scheduling import progress_bar
+
+    bar = progress_bar(len(tasks), desc, progress)
+    out = runner.run(tasks, None if bar is None else (lambda n, v: bar.update(1)))
+    if bar is not None and progress is True:
+        bar.close()
+    return out
+
+
+def plan_templates(manifest, options, cache, scheduler, workers, progress, template="auto",
+                   refine=STUDY_REFINE) -> tuple[dict, dict]:
+    """``({modality: TemplateMaps}, {modality: choice info})`` for every modality of a study.
+
+    The shape-DNA (and, for ``mean``, first-round map) tasks of both modalities run on the
+    study's scheduler; only a few numbers per subject (and, for ``mean``, its positions on
+    the medoid) come back.
+    """
+    import dask
+
+    from ..correspondence.template import choose_from_dna
+    from .scheduling import open_scheduler
+
+    given = not (isinstance(template, str) and template in ("auto", "mean"))
+    paths = {m: _distinct_paths(manifest, m) for m in manifest.modalities}
+    planners, info = {}, {}
+    t0 = time.perf_counter()
+    with open_scheduler(scheduler, workers) as runner:
+        if given:
+            mesh_t = options.mesh.load(str(template))
+            for m in manifest.modalities:
+                planners[m] = TemplateMaps(mesh_t, mesh_t.content_hash(), options, refine,
+                                           "given")
+                info[m] = {"kind": "given", "path": str(template)}
+        else:
+            tasks = {(m, h): dask.delayed(dna_task, pure=False)(
+                        p, h, options, cache, dask_key_name=f"dna-{m}-{h[:16]}")
+                     for m in paths for h, p in paths[m].items()}
+            dna = _run(runner, tasks, "study: spectra for the template", progress)
+            for m in manifest.modalities:
+                hashes = list(paths[m])
+                choice = choose_from_dna([dna[(m, h)] for h in hashes], hashes)
+                h_t = hashes[choice.index]
+                mesh_t = options.mesh.load(paths[m][h_t])
+                planners[m] = TemplateMaps(mesh_t, h_t, options, refine, "auto")
+                label = manifest.labels[manifest.file_hashes(m).index(h_t)]
+                info[m] = {"kind": "auto", "criterion": choice.criterion, "row": label,
+                           "file": paths[m][h_t]}
+            if template == "mean":
+                _mean_round(runner, paths, planners, options, cache, progress)
+                for m in manifest.modalities:
+                    info[m]["kind"] = "mean"
+    for m, p in planners.items():
+        info[m].update(vertices=int(p.template.n_vertices), refine=p.refine,
+                       correspondence=repr(p.correspondence))
+    info["seconds"] = time.perf_counter() - t0
+    return planners, info
+
+
+def _mean_round(runner, paths, planners, options, cache, progress):
+    """Replace each modality's medoid template by the mean of the subjects mapped onto it
+    (:func:`hwks_lab.correspondence.template.mean_shape`, from task results)."""
+    import dask
+
+    from ..mesh import Mesh
+
+    tasks = {(m, h): dask.delayed(positions_task, pure=False)(
+                p, h, options, cache, planners[m], dask_key_name=f"meanpos-{m}-{h[:16]}")
+             for m in paths for h, p in paths[m].items()}
+    pos = _run(runner, tasks, "study: first round of maps (mean template)", progress)
+    for m, planner in planners.items():
+        total = sum(pos[(m, h)] for h in paths[m])
+        t = planner.template
+        mean = Mesh(total / len(paths[m]), t.faces, name=f"mean-on-{t.name}")
+        planners[m] = TemplateMaps(mean, mean.content_hash(), options, planner.refine, "mean")
+
+
+# ---------------------------------------------------------------------------------------
+# cohort fields: one task per distinct file, results written by the client
+# ---------------------------------------------------------------------------------------
+def subject_fields(md: TemplateMeshData, descriptors: dict, template) -> dict:
+    """Every descriptor field on the template vertices, and the aligned positions."""
+    from ..correspondence.template import aligned_positions, pull_back
+    from ..measure import descriptor_field
+
+    out = {}
+    with one_blas_thread():
+        for name, plugin in descriptors.items():
+            values = md.fields.get(name)
+            if values is None:
+                values = descriptor_field(plugin, md.spectrum, md.mesh)
+            out[name] = pull_back(values, md.tmap)
+        positions = aligned_positions(md.mesh, template, md.tmap)
+    return {"fields": out, "positions": positions, "flip_detected": md.info["flip_detected"],
+            "template_map_seconds": md.info["template_map_seconds"],
+            "template_map_from_cache": md.info["template_map_from_cache"]}
+
+
+def add_field_tasks(plan, manifest, cache) -> None:
+    """A fields task for every distinct file of ``plan`` (reusing its mesh tasks)."""
+    import dask
+
+    from .engine import mesh_delayeds
+
+    missing = [h for h in plan.uniq if h not in plan.meshes]
+    meshes = {**plan.meshes, **mesh_delayeds(manifest, plan.modality, missing, plan.options,
+                                             cache, plan.descriptors, plan.maps)}
+    for h in plan.uniq:
+        plan.delayeds[(plan.modality, "fields", h)] = dask.delayed(subject_fields, pure=False)(
+            meshes[h], plan.descriptors, plan.maps.template,
+            dask_key_name=f"fields-{plan.modality}-{h[:16]}")
+
+
+def collect_fields(plan, results) -> dict:
+    """``{"fields": {name: array}, "positions": array, ...}`` in the rows' order."""
+    per = [results[(plan.modality, "fields", plan.uniq[u])] for u in plan.row_of]
+    fields = {}
+    for name in plan.descriptors:
+        stack = np.stack([r["fields"][name] for r in per])
+        fields[name] = stack[..., 0] if stack.ndim == 3 and stack.shape[2] == 1 else stack
+    distinct = [results[(plan.modality, "fields", h)] for h in plan.uniq]
+    return {"template": plan.maps.template, "fields": fields,
+            "positions": np.stack([r["positions"] for r in per]),
+            "flips": int(sum(r["flip_detected"] for r in distinct)),
+            "template_map_seconds": float(sum(r["template_map_seconds"] for r in distinct)),
+            "template_maps_from_cache": int(sum(r["template_map_from_cache"] for r in distinct))}
+
+
+def write_template_outputs(out, collected) -> list[str]:
+    """``template_<modality>.ply`` and ``fields/*.npy`` into ``out`` from
+    ``{modality: collect_fields(...)}``; returns the files written, relative to ``out``."""
+    from .._atomic import atomic_path
+    from ..mesh.io import write_ply
+
+    files = []
+    for m, c in collected.items():
+        t = c["template"]
+        write_ply(out / f"template_{m}.ply", t.vertices, t.faces)
+        files.append(f"template_{m}.ply")
+        arrays = {**{f"{m}_{name}": a for name, a in c["fields"].items()},
+                  f"{m}_positions": c["positions"]}
+        for stem, a in arrays.items():
+            with atomic_path(out / "fields" / f"{stem}.npy") as tmp:
+                np.save(tmp, np.ascontiguousarray(a))
+            files.append(f"fields/{stem}.npy")
+    return files
+
