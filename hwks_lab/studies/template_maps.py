@@ -99,12 +99,14 @@ class TemplateMaps:
     refine : int
         ZoomOut steps on each composed map.
     kind : {"auto", "mean", "given"}
+    correspondence : str or Correspondence, optional
+        Of the subject <-> template maps (default :data:`TEMPLATE_CORRESPONDENCE`).
     """
 
     name = "template"
 
     def __init__(self, template, template_key, options, refine=STUDY_REFINE, kind="auto",
-                 correspondence=TEMPLATE_CORRESPONDENCE):
+                 correspondence=None):
         from .tasks import resolve_correspondence
 
         self.template = template
@@ -112,7 +114,7 @@ class TemplateMaps:
         self.options = options
         self.refine = int(refine)
         self.kind = kind
-        self.correspondence = resolve_correspondence(correspondence)
+        self.correspondence = resolve_correspondence(correspondence or TEMPLATE_CORRESPONDENCE)
 
     def __repr__(self) -> str:  # enters the pair cache keys
         return (f"TemplateMaps(template={self.template.content_hash()[:16]}, "

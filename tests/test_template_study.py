@@ -1,0 +1,195 @@
+"""Template studies (``--correspondence template``) against truths that do not come from them.
+
+The sample cohort shares one topology per modality (vertex ``i`` is the same point in every
+subject), so the identity is the true map of every pair and of every subject to the template:
+
+- through identity template maps the study must give exactly the identity-map study's
+  matrices, and its cohort fields must be exactly each row's descriptor field;
+- through ZoomOut template maps, the fields and positions must be close to those truths and
+  the matrix close to the identity-map study's;
+- a template study resumed from its cache writes the same bytes, and a Dask cluster of two
+  processes gives the serial result bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import spearmanr
+
+from hwks_lab.cache import ArrayCache
+from hwks_lab.errors import HwksError
+from hwks_lab.studies import template_maps as tm
+from hwks_lab.studies.manifest import read_manifest
+
+K = 100   # ZoomOut's k_final
+
+OUTPUTS = ("skull_similarity.csv", "face_similarity.csv", "template_skull.ply",
+           "template_face.ply", "fields/skull_hwks.npy", "fields/face_hwks.npy",
+           "fields/skull_positions.npy", "fields/face_positions.npy")
+
+
+def study(manifest, out=None, **kw):
+    from hwks_lab.studies.runner import run_study
+
+    kw = {"k": K, "correspondence": "template", "scheduler": "serial", "progress": False,
+          "permutations": 99, "resamples": 99, **kw}
+    return run_study(manifest, out, **kw)
+
+
+@pytest.fixture(scope="module")
+def cohort(tmp_path_factory):
+    from hwks_lab.studies.samples import write_samples
+
+    root = tmp_path_factory.mktemp("samples")
+    write_samples(root, subjects=4, expression_subjects=1)
+    return root / "manifest.csv"
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return ArrayCache(tmp_path_factory.mktemp("cache"))
+
+
+@pytest.fixture(scope="module")
+def template_run(cohort, cache, tmp_path_factory):
+    out = tmp_path_factory.mktemp("template") / "out"
+    return study(cohort, out, cache=cache)
+
+
+@pytest.fixture(scope="module")
+def identity_run(cohort, cache):
+    return study(cohort, correspondence="identity", cache=cache)
+
+
+def _direct_fields(manifest, modality, k=K):
+    """Each row's HWKS field straight from its own mesh and spectrum (no map at all)."""
+    from hwks_lab import descriptors
+    from hwks_lab.measure import descriptor_field
+    from hwks_lab.studies.tasks import study_options
+
+    opts = study_options(k)
+    plugin = descriptors.for_modality("hwks", modality)
+    rows, verts = [], []
+    for path in manifest.meshes[modality]:
+        mesh = opts.mesh.load(path)
+        spec = opts.spectrum.compute(mesh, False)
+        rows.append(descriptor_field(plugin, spec, mesh)[:, 0])
+        verts.append(mesh.vertices)
+    return np.stack(rows), np.stack(verts)
+
+
+def _kabsch_onto(points, target):
+    from hwks_lab.correspondence.nearest import _kabsch
+
+    tf = _kabsch(points, target)
+    return points @ tf[:3, :3].T + tf[:3, 3]
+
+
+def _off_diagonal(S):
+    S = np.asarray(S)
+    return S[~np.eye(len(S), dtype=bool)]
+
+
+def test_identity_template_maps_give_the_identity_study_and_the_fields_exactly(
+        cohort, identity_run, tmp_path, monkeypatch):
+    monkeypatch.setattr(tm, "TEMPLATE_CORRESPONDENCE", "identity")
+    res = study(cohort, tmp_path / "out", cache=ArrayCache(tmp_path / "c"), refine=0)
+    manifest = read_manifest(cohort)
+    for m in ("skull", "face"):
+        np.testing.assert_array_equal(res.matrices[m].to_numpy(),
+                                      identity_run.matrices[m].to_numpy())
+        fields, verts = _direct_fields(manifest, m)
+        np.testing.assert_allclose(np.load(tmp_path / "out" / "fields" / f"{m}_hwks.npy"),
+                                   fields, rtol=1e-12, atol=0)
+        pos = np.load(tmp_path / "out" / "fields" / f"{m}_positions.npy")
+        template = res.templates[m]["template"].vertices
+        for row, v in zip(pos, verts):
+            np.testing.assert_allclose(row, _kabsch_onto(v, template), atol=1e-9)
+
+
+def test_outputs_are_written_named_and_listed(template_run):
+    import json
+
+    out = template_run.out
+    listed = json.loads((out / "study.json").read_text())["files"]
+    n_rows = len(template_run.manifest)
+    for name in OUTPUTS:
+        assert (out / name).is_file() and name in listed
+    from hwks_lab.mesh import load_mesh
+
+    for m in ("skull", "face"):
+        n_t = load_mesh(out / f"template_{m}.ply").n_vertices
+        assert np.load(out / "fields" / f"{m}_hwks.npy").shape == (n_rows, n_t)
+        assert np.load(out / "fields" / f"{m}_positions.npy").shape == (n_rows, n_t, 3)
+    params = template_run.params["template"]
+    assert params["face"]["kind"] == "auto" and params["face"]["flips"] == 0
+
+
+def test_zoomout_template_fields_and_positions_are_close_to_the_truth(template_run):
+    """Positions within 0.02 sqrt(area) of the truth on average (the bound of the template
+    maps' own tests), fields within a quarter of their spread (a field this sharp changes
+    that much when the map slides by about one vertex, as on one skull here)."""
+    manifest = template_run.manifest
+    for m in ("skull", "face"):
+        fields, verts = _direct_fields(manifest, m)
+        got = template_run.templates[m]["fields"]["hwks"]
+        rel = np.sqrt(((got - fields) ** 2).mean(axis=1)) / fields.std()
+        assert rel.max() < 0.25, (m, rel)
+        # the template's own row is its field (its map is the identity; the spectra here are
+        # solved without the study's thread policy, hence the last-bit tolerance)
+        row_t = manifest.labels.index(template_run.params["template"][m]["row"])
+        np.testing.assert_allclose(got[row_t], fields[row_t], rtol=1e-12, atol=0)
+        template = template_run.templates[m]["template"]
+        pos = template_run.templates[m]["positions"]
+        for row, v in zip(pos, verts):
+            err = np.linalg.norm(row - _kabsch_onto(v, template.vertices), axis=1)
+            assert err.mean() < 0.02 * np.sqrt(template.area), (m, err.mean())
+
+
+def test_matrix_is_close_to_the_identity_study(template_run, identity_run):
+    for m in ("skull", "face"):
+        a = _off_diagonal(template_run.matrices[m].to_numpy())
+        b = _off_diagonal(identity_run.matrices[m].to_numpy())
+        assert spearmanr(a, b).statistic > 0.9, m
+        da, db = 1 / a - 1, 1 / b - 1     # D from D_cosine = 1 / (1 + D)
+        assert np.abs(da - db).mean() < 0.25 * db.mean(), m
+
+
+def test_resume_from_the_cache_writes_the_same_bytes(cohort, cache, template_run, tmp_path):
+    again = study(cohort, tmp_path / "out", cache=cache)
+    for m in ("skull", "face"):
+        assert again.cache[m]["pairs_computed"] == 0
+        assert again.params["template"][m]["template_maps_from_cache"] >= 1
+    for name in OUTPUTS:
+        assert (tmp_path / "out" / name).read_bytes() == (template_run.out / name).read_bytes()
+
+
+def test_dask_processes_give_the_serial_bits(cohort, template_run, tmp_path):
+    res = study(cohort, tmp_path / "out", cache=ArrayCache(tmp_path / "c"),
+                scheduler="processes", workers=2)
+    for name in OUTPUTS:
+        assert (tmp_path / "out" / name).read_bytes() == (template_run.out / name).read_bytes()
+    assert res.cache["face"]["pairs_computed"] == template_run.cache["face"]["pairs_computed"]
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"template": "auto", "correspondence": "zoomout"}, "correspondence='template'"),
+    ({"refine": 2, "correspondence": "identity"}, "correspondence='template'"),
+    ({"template": "no/such/mesh.ply"}, "no/such/mesh.ply"),
+    ({"refine": -1}, "refine must be"),
+    ({"refine": 1.5}, "refine must be"),
+])
+def test_bad_template_options_are_refused_before_any_work(cohort, tmp_path, kw, message):
+    with pytest.raises(HwksError, match=message.replace("(", r"\(")):
+        study(cohort, tmp_path / "out", cache=ArrayCache(tmp_path / "c"), **kw)
+    assert not (tmp_path / "out").exists() and not (tmp_path / "c").exists()
+
+
+def test_study_verb_refuses_a_negative_refine_in_one_line(cohort, tmp_path, capsys):
+    from hwks_lab.cli import main
+
+    rc = main(["study", str(cohort), "--out", str(tmp_path / "out"), "--cache",
+               str(tmp_path / "c"), "--correspondence", "template", "--refine", "-1"])
+    err = capsys.readouterr().err.strip()
+    assert rc != 0 and "refine must be" in err and len(err.splitlines()) == 1
