@@ -31,6 +31,9 @@ EXAMPLES = {
     "study": ["study", "{S}/manifest.csv", "--out", "{O}", "-k", "60", "--scheduler", "serial",
               "--correspondence", "identity", "--permutations", "199", "--resamples", "199",
               "--no-progress"],
+    "study-template": ["study", "{S}/manifest.csv", "--out", "{O}", "-k", "100", "--scheduler",
+                       "serial", "--correspondence", "template", "--permutations", "199",
+                       "--resamples", "199", "--no-progress"],
     "tune": ["tune", "{S}/manifest.csv", "--modality", "face", "--out", "{O}", "-k", "60",
              "--correspondence", "identity",
              "--grid", '[{"H": 80, "L": 30}, {"H": 60, "L": 10}, {"H": 70, "L": 20}, '
