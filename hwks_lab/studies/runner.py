@@ -316,6 +316,7 @@ def _assemble(manifest, plan, results, name):
            "maps_from_cache": sum(v["map_from_cache"] for _, v in pairs),
            "mesh_seconds": sum(m["seconds"] for m in meshes),
            "pair_seconds": sum(v["seconds"] for _, v in pairs),
+           "pair_map_seconds": sum(v["map_seconds"] for _, v in pairs),
            "descriptor_seconds": sum(m["descriptor_seconds"].get(name, 0.0) for m in meshes)
            + sum(v["descriptor_seconds"].get(name, 0.0) for _, v in pairs)}
     return frame, use

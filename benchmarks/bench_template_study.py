@@ -1,0 +1,179 @@
+"""Whole studies through a template against pairwise ZoomOut, on sample cohorts of N subjects.
+
+For every (method, N) a fresh process generates ``hwks-lab samples --subjects N`` (two
+subjects with smile and jaw_open faces, as the sample cohort) and runs ``run_study`` on it
+with an empty cache, and reports the wall time of the whole study and where the time goes:
+
+- ``spectra``: the O(N) spectrum tasks (summed task seconds; for the template method the
+  wall time of the shape-DNA phase, which solves them);
+- ``maps``: template: the subject <-> template ZoomOut maps (summed) plus the composed and
+  refined pair maps (summed over pair tasks); pairwise: the ZoomOut pair maps (summed);
+- ``distances``: the descriptor distances of the pair tasks (summed);
+- ``statistics`` and ``report``: wall time in the client;
+
+and the peak resident memory of the run's process. Then ``T(N) = a + b * meshes + c * pairs``
+is fitted per method by least squares on the measured runs (``meshes`` the distinct files of
+both modalities, ``pairs`` the pairs of distinct files) and predicts N = 140 and N = 1000,
+serially and on W workers (summed task time / W, which assumes the pair tasks spread evenly;
+the statistics stay in the client).
+
+Usage (the numbers of benchmarks/README.md)::
+
+    python benchmarks/bench_template_study.py --template-sizes 8 16 24 32 --pairwise-sizes 8 24
+
+Both methods use the serial scheduler, so that the ratio is that of the work done, not of
+how many cores a loaded machine happened to give each run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+
+def run_one(method: str, n: int, k: int, refine: int | None) -> dict:
+    """One study in this process (called in a fresh process by :func:`measure`)."""
+    from hwks_lab.studies.runner import run_study
+    from hwks_lab.studies.samples import write_samples
+
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        write_samples(root / "samples", subjects=n)
+        kw = {"refine": refine} if method == "template" else {}
+        t0 = time.perf_counter()
+        res = run_study(root / "samples" / "manifest.csv", root / "out", k=k,
+                        correspondence="template" if method == "template" else "zoomout",
+                        scheduler="serial", progress=False, permutations=999, resamples=999,
+                        cache=root / "cache", **kw)
+        wall = time.perf_counter() - t0
+    c = res.cache
+    meshes = sum(v["meshes"] for v in c.values())
+    pairs = sum(v["pairs"] for v in c.values())
+    pair_map = sum(v["pair_map_seconds"] for v in c.values())
+    distances = sum(v["pair_seconds"] for v in c.values()) - pair_map
+    if method == "template":
+        t = res.params["template"]
+        spectra = t["seconds"]
+        maps = pair_map + sum(t[m]["template_map_seconds"] for m in c)
+    else:
+        spectra = sum(v["mesh_seconds"] for v in c.values())
+        maps = pair_map
+    return {"method": method, "n": n, "k": k, "meshes": meshes, "pairs": pairs, "wall": wall,
+            "spectra": spectra, "maps": maps, "distances": distances,
+            "statistics": res.seconds["statistics"], "report": res.seconds.get("report", 0.0),
+            "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "refine": res.params.get("template", {}).get("face", {}).get("refine")}
+
+
+def measure(method, n, k, refine) -> dict:
+    cmd = [sys.executable, __file__, "--one", method, str(n), "--k", str(k)]
+    if refine is not None:
+        cmd += ["--refine", str(refine)]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if out.returncode:
+        raise RuntimeError(f"{method} N={n} failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+COLUMNS = ("method", "n", "meshes", "pairs", "wall", "spectra", "maps", "distances",
+           "statistics", "report", "peak_mb")
+
+
+def table(rows) -> str:
+    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    for r in rows:
+        lines.append("| " + " | ".join(f"{r[c]:.1f}" if isinstance(r[c], float) else str(r[c])
+                                       for c in COLUMNS) + " |")
+    return "\n".join(lines)
+
+
+def fit(rows):
+    """Least squares ``wall = a + b * meshes + c * pairs`` (non-negative where it can be)."""
+    A = np.array([[1.0, r["meshes"], r["pairs"]] for r in rows])
+    y = np.array([r["wall"] - r["statistics"] - r["report"] for r in rows])
+    if len(rows) < 3:  # two sizes: no constant
+        A = A[:, 1:]
+        coef = np.concatenate([[0.0], np.linalg.lstsq(A, y, rcond=None)[0]])
+    else:
+        coef = np.linalg.lstsq(A, y, rcond=None)[0]
+    stats = float(np.mean([r["statistics"] + r["report"] for r in rows]))
+    return coef, stats
+
+
+def cohort_size(n: int) -> tuple[int, int]:
+    """Distinct meshes and pairs (both modalities) of ``samples --subjects n``."""
+    faces = n + 2 * 2
+    return n + faces, n * (n - 1) // 2 + faces * (faces - 1) // 2
+
+
+def predictions(rows, workers) -> str:
+    lines = ["| method | N | meshes | pairs | serial (h) | " +
+             " | ".join(f"{w} workers (h)" for w in workers) + " |",
+             "|" + "---|" * (5 + len(workers))]
+    for method in sorted({r["method"] for r in rows}):
+        mine = [r for r in rows if r["method"] == method]
+        if len(mine) < 2:
+            continue
+        (a, b, c), stats = fit(mine)
+        for n in (140, 1000):
+            meshes, pairs = cohort_size(n)
+            work = a + b * meshes + c * pairs
+            cells = [f"{(work / w + stats) / 3600:.2f}" for w in workers]
+            lines.append(f"| {method} | {n} | {meshes} | {pairs} | {(work + stats) / 3600:.2f} | "
+                         + " | ".join(cells) + " |")
+        lines.append(f"| {method} fit | | a = {a:.1f} s | b = {b:.2f} s/mesh | "
+                     f"c = {c:.3f} s/pair | |" + " |" * (len(workers) - 1))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--template-sizes", type=int, nargs="*", default=[8, 16, 24, 32])
+    p.add_argument("--pairwise-sizes", type=int, nargs="*", default=[8, 24])
+    p.add_argument("--k", type=int, default=100, help="eigenpairs (default 100, ZoomOut's k_final)")
+    p.add_argument("--refine", type=int, default=None, help="template studies' refine")
+    p.add_argument("--workers", type=int, nargs="*", default=[2, 16, 64])
+    p.add_argument("--json", help="also write the rows to this file")
+    p.add_argument("--from-json", help="print the tables of a saved run")
+    p.add_argument("--one", nargs=2, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.one:
+        print(json.dumps(run_one(args.one[0], int(args.one[1]), args.k, args.refine)))
+        return 0
+    if args.from_json:
+        rows = json.loads(Path(args.from_json).read_text())
+    else:
+        rows = []
+        print(f"load average before: {open('/proc/loadavg').read().split()[:3]}", flush=True)
+        plan = ([("template", n) for n in args.template_sizes]
+                + [("pairwise", n) for n in args.pairwise_sizes])
+        for method, n in plan:
+            rows.append(measure(method, n, args.k, args.refine))
+            print(table(rows[-1:]).splitlines()[-1], flush=True)
+            if args.json:
+                Path(args.json).write_text(json.dumps(rows, indent=1))
+        print(f"load average after: {open('/proc/loadavg').read().split()[:3]}")
+    print(table(rows))
+    for n in sorted({r["n"] for r in rows}):
+        by = {r["method"]: r for r in rows if r["n"] == n}
+        if len(by) == 2:
+            print(f"N = {n}: pairwise / template whole-study wall time = "
+                  f"{by['pairwise']['wall'] / by['template']['wall']:.1f}x")
+    print()
+    print(predictions(rows, args.workers))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
