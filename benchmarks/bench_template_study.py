@@ -11,11 +11,13 @@ with an empty cache, and reports the wall time of the whole study and where the 
 - ``distances``: the descriptor distances of the pair tasks (summed);
 - ``statistics`` and ``report``: wall time in the client;
 
-and the peak resident memory of the run's process. Then ``T(N) = a + b * meshes + c * pairs``
-is fitted per method by least squares on the measured runs (``meshes`` the distinct files of
-both modalities, ``pairs`` the pairs of distinct files) and predicts N = 140 and N = 1000,
-serially and on W workers (summed task time / W, which assumes the pair tasks spread evenly;
-the statistics stay in the client).
+and the peak resident memory of the run's process. Then a cost model per method, built
+from those parts (:func:`rates`: seconds per mesh for spectra and subject maps, per pair of
+distinct files for pair maps and distances, per pair of rows for statistics and report,
+pooled over the measured N), is checked against each measured run and predicts N = 24, 140
+and 1000, serially and on W workers (task time / W, which assumes the tasks spread evenly;
+statistics and report stay in the client). The meshes are the samples' (about 2,500
+vertices); a cost per mesh or pair at another mesh size must be measured at that size.
 
 Usage (the numbers of benchmarks/README.md)::
 
@@ -65,12 +67,13 @@ def run_one(method: str, n: int, k: int, refine: int | None) -> dict:
     if method == "template":
         t = res.params["template"]
         spectra = t["seconds"]
-        maps = pair_map + sum(t[m]["template_map_seconds"] for m in c)
+        subject_maps = sum(t[m]["template_map_seconds"] for m in c)
     else:
         spectra = sum(v["mesh_seconds"] for v in c.values())
-        maps = pair_map
+        subject_maps = 0.0
     return {"method": method, "n": n, "k": k, "meshes": meshes, "pairs": pairs, "wall": wall,
-            "spectra": spectra, "maps": maps, "distances": distances,
+            "spectra": spectra, "maps": subject_maps + pair_map, "subject_maps": subject_maps,
+            "pair_maps": pair_map, "distances": distances,
             "statistics": res.seconds["statistics"], "report": res.seconds.get("report", 0.0),
             "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "refine": res.params.get("template", {}).get("face", {}).get("refine")}
@@ -98,17 +101,33 @@ def table(rows) -> str:
     return "\n".join(lines)
 
 
-def fit(rows):
-    """Least squares ``wall = a + b * meshes + c * pairs`` (non-negative where it can be)."""
-    A = np.array([[1.0, r["meshes"], r["pairs"]] for r in rows])
-    y = np.array([r["wall"] - r["statistics"] - r["report"] for r in rows])
-    if len(rows) < 3:  # two sizes: no constant
-        A = A[:, 1:]
-        coef = np.concatenate([[0.0], np.linalg.lstsq(A, y, rcond=None)[0]])
-    else:
-        coef = np.linalg.lstsq(A, y, rcond=None)[0]
-    stats = float(np.mean([r["statistics"] + r["report"] for r in rows]))
-    return coef, stats
+def rates(rows) -> dict:
+    """Seconds per unit of each part, pooled over the runs (sum of part / sum of units):
+    spectra and subject maps per mesh, pair maps and distances per pair, statistics and
+    report per pair of rows (the Mantel permutations and the report's tables grow so)."""
+    tot = {key: sum(r[key] for r in rows) for key in ("spectra", "maps", "distances",
+                                                      "statistics", "report")}
+    meshes = sum(r["meshes"] for r in rows)
+    pairs = sum(r["pairs"] for r in rows)
+    row_pairs = sum(_row_pairs(r["n"]) for r in rows)
+    out = {"spectra": tot["spectra"] / meshes, "distances": tot["distances"] / pairs,
+           "client": (tot["statistics"] + tot["report"]) / row_pairs}
+    out.update(map_per_mesh=sum(r.get("subject_maps", 0.0) for r in rows) / meshes,
+               map_per_pair=sum(r.get("pair_maps", r["maps"]) for r in rows) / pairs)
+    return out
+
+
+def _row_pairs(n: int) -> int:
+    rows = n + 4  # face rows of samples --subjects n (two subjects with two expressions)
+    return rows * (rows - 1) // 2
+
+
+def predict(rt: dict, n: int, workers: int = 1) -> float:
+    """Seconds of a whole study of ``samples --subjects n`` on ``workers`` (tasks / W)."""
+    meshes, pairs = cohort_size(n)
+    tasks = (meshes * (rt["spectra"] + rt["map_per_mesh"])
+             + pairs * (rt["map_per_pair"] + rt["distances"]))
+    return tasks / workers + rt["client"] * _row_pairs(n)
 
 
 def cohort_size(n: int) -> tuple[int, int]:
@@ -118,22 +137,25 @@ def cohort_size(n: int) -> tuple[int, int]:
 
 
 def predictions(rows, workers) -> str:
-    lines = ["| method | N | meshes | pairs | serial (h) | " +
-             " | ".join(f"{w} workers (h)" for w in workers) + " |",
-             "|" + "---|" * (5 + len(workers))]
+    lines = []
     for method in sorted({r["method"] for r in rows}):
         mine = [r for r in rows if r["method"] == method]
-        if len(mine) < 2:
-            continue
-        (a, b, c), stats = fit(mine)
-        for n in (140, 1000):
+        rt = rates(mine)
+        lines.append(f"{method}: spectra {rt['spectra']:.2f} s/mesh, subject maps "
+                     f"{rt['map_per_mesh']:.2f} s/mesh, pair maps {rt['map_per_pair']:.3f} s/pair, "
+                     f"distances {rt['distances']:.4f} s/pair, statistics and report "
+                     f"{rt['client'] * 1000:.2f} ms per pair of rows")
+        for r in mine:
+            lines.append(f"  N = {r['n']}: measured {r['wall']:.0f} s, model {predict(rt, r['n']):.0f} s")
+    lines += ["", "| method | N | meshes | pairs | serial (h) | "
+              + " | ".join(f"{w} workers (h)" for w in workers) + " |",
+              "|" + "---|" * (5 + len(workers))]
+    for method in sorted({r["method"] for r in rows}):
+        rt = rates([r for r in rows if r["method"] == method])
+        for n in (24, 140, 1000):
             meshes, pairs = cohort_size(n)
-            work = a + b * meshes + c * pairs
-            cells = [f"{(work / w + stats) / 3600:.2f}" for w in workers]
-            lines.append(f"| {method} | {n} | {meshes} | {pairs} | {(work + stats) / 3600:.2f} | "
-                         + " | ".join(cells) + " |")
-        lines.append(f"| {method} fit | | a = {a:.1f} s | b = {b:.2f} s/mesh | "
-                     f"c = {c:.3f} s/pair | |" + " |" * (len(workers) - 1))
+            cells = [f"{predict(rt, n, w) / 3600:.2f}" for w in [1] + list(workers)]
+            lines.append(f"| {method} | {n} | {meshes} | {pairs} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -145,14 +167,14 @@ def main(argv=None) -> int:
     p.add_argument("--refine", type=int, default=None, help="template studies' refine")
     p.add_argument("--workers", type=int, nargs="*", default=[2, 16, 64])
     p.add_argument("--json", help="also write the rows to this file")
-    p.add_argument("--from-json", help="print the tables of a saved run")
+    p.add_argument("--from-json", nargs="+", help="print the tables of saved runs")
     p.add_argument("--one", nargs=2, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.one:
         print(json.dumps(run_one(args.one[0], int(args.one[1]), args.k, args.refine)))
         return 0
     if args.from_json:
-        rows = json.loads(Path(args.from_json).read_text())
+        rows = [r for f in args.from_json for r in json.loads(Path(f).read_text())]
     else:
         rows = []
         print(f"load average before: {open('/proc/loadavg').read().split()[:3]}", flush=True)

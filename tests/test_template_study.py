@@ -193,3 +193,55 @@ def test_study_verb_refuses_a_negative_refine_in_one_line(cohort, tmp_path, caps
                str(tmp_path / "c"), "--correspondence", "template", "--refine", "-1"])
     err = capsys.readouterr().err.strip()
     assert rc != 0 and "refine must be" in err and len(err.splitlines()) == 1
+
+
+@pytest.fixture(scope="module")
+def faces_only(tmp_path_factory):
+    from hwks_lab.studies.manifest import write_manifest
+    from hwks_lab.studies.samples import write_samples
+
+    root = tmp_path_factory.mktemp("faces")
+    write_samples(root / "s", subjects=3, expression_subjects=0)
+    rows = [{"subject": f"S0{i}", "face": f"s/faces/S0{i}.ply"} for i in (1, 2, 3)]
+    return write_manifest(root / "manifest.csv", rows)
+
+
+def _positions_near_truth(res, manifest):
+    template = res.templates["face"]["template"]
+    _, verts = _direct_fields(manifest, "face")
+    for row, v in zip(res.templates["face"]["positions"], verts):
+        err = np.linalg.norm(row - _kabsch_onto(v, template.vertices), axis=1)
+        assert err.mean() < 0.02 * np.sqrt(template.area)
+    return template, verts
+
+
+def test_given_template_mesh(faces_only, tmp_path):
+    manifest = read_manifest(faces_only)
+    path = manifest.meshes["face"][1]
+    res = study(faces_only, tmp_path / "out", cache=ArrayCache(tmp_path / "c"),
+                template=str(path))
+    assert res.params["template"]["face"]["kind"] == "given"
+    template, verts = _positions_near_truth(res, manifest)
+    np.testing.assert_array_equal(template.vertices, verts[1])
+
+
+def test_mean_template_is_the_mean_shape_in_the_medoid_topology(faces_only, tmp_path):
+    manifest = read_manifest(faces_only)
+    res = study(faces_only, tmp_path / "out", cache=ArrayCache(tmp_path / "c"), template="mean")
+    info = res.params["template"]["face"]
+    assert info["kind"] == "mean"
+    template, verts = _positions_near_truth(res, manifest)
+    medoid = verts[manifest.labels.index(info["row"])]
+    truth = np.mean([_kabsch_onto(v, medoid) for v in verts], axis=0)   # shared topology
+    err = np.linalg.norm(template.vertices - truth, axis=1)
+    assert err.mean() < 0.02 * np.sqrt(template.area)
+    assert not any(np.array_equal(template.vertices, v) for v in verts)
+
+
+def test_one_template_mesh_for_two_modalities_is_refused(cohort, tmp_path):
+    path = read_manifest(cohort).meshes["face"][0]
+    with pytest.raises(HwksError, match="one per modality"):
+        study(cohort, tmp_path / "out", cache=ArrayCache(tmp_path / "c"), template=str(path))
+    with pytest.raises(HwksError, match="not among"):
+        study(cohort, tmp_path / "out", cache=ArrayCache(tmp_path / "c"),
+              template=f"head={path}")

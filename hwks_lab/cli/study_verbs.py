@@ -26,7 +26,8 @@ def register(sub) -> None:
                         "to a template, pair maps composed through it)")
     p.add_argument("--template", default=None, metavar="auto|mean|PATH",
                    help="template studies: the shape-DNA medoid (auto, default), the "
-                        "cohort mean on it (mean), or a mesh file")
+                        "cohort mean on it (mean), or a mesh file; per modality: "
+                        "skull=PATH,face=auto")
     p.add_argument("--refine", type=int, default=None, metavar="STEPS",
                    help="template studies: ZoomOut steps on each composed pair map "
                         "(default 1)")

@@ -146,7 +146,8 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
     threads : int, optional
         BLAS threads of each solve (default ``HWKS_LAB_THREADS``, else
         ``max(1, cores // workers)``).
-    template : "auto" (default), "mean" or a mesh path; template studies only
+    template : "auto" (default), "mean", a mesh path (one modality), or per modality
+        (``{"skull": ..., "face": ...}`` or ``"skull=PATH,face=auto"``); template studies only
     refine : int, optional
         ZoomOut steps on each composed map of a template study
         (:data:`~hwks_lab.studies.template_maps.STUDY_REFINE` by default).
@@ -168,8 +169,9 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
     t_start = time.perf_counter()
     manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
     require_subjects(manifest, 2, "a study")
+    template, refine = check_template_options(correspondence, template, refine,
+                                              manifest.modalities)
     check_workers(workers)
-    template, refine = check_template_options(correspondence, template, refine)
     out = None if out is None else Path(out)
     if out is not None:
         check_out_folder(out, force)

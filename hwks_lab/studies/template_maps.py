@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -59,13 +60,13 @@ class TemplateMeshData(MeshData):
     neighbours: object = None   # (n, K) int array, or None when refine == 0
 
 
-def check_template_options(correspondence, template, refine):
-    """``(template, refine)`` checked before any work (defaults filled in for template studies).
+def check_template_options(correspondence, template, refine, modalities=("skull", "face")):
+    """``({modality: template}, refine)`` checked before any work, or ``(None, None)``.
 
-    ``template`` and ``refine`` belong to ``correspondence="template"`` only.
+    ``template``: ``"auto"`` (default), ``"mean"``, a mesh path (a study of one modality
+    only), ``{modality: choice}``, or the text ``"skull=PATH,face=auto"``. ``template`` and
+    ``refine`` belong to ``correspondence="template"`` only.
     """
-    from pathlib import Path
-
     from ..correspondence.template import TEMPLATE_CHOICES
 
     if correspondence != "template":
@@ -73,15 +74,36 @@ def check_template_options(correspondence, template, refine):
             raise HwksError("template and refine choose how a template study maps its pairs: "
                             f"give correspondence='template' (got {correspondence!r})")
         return None, None
-    template = "auto" if template is None else template
-    if not (isinstance(template, str) and template in TEMPLATE_CHOICES) and \
-            not Path(str(template)).is_file():
-        raise HwksError(f"template must be one of {TEMPLATE_CHOICES} or the path of a mesh file; "
-                        f"{template!r} is neither")
+    per = _per_modality(template, list(modalities))
+    for m, t in per.items():
+        if not (isinstance(t, str) and t in TEMPLATE_CHOICES) and not Path(str(t)).is_file():
+            raise HwksError(f"template for {m}: must be one of {TEMPLATE_CHOICES} or the path "
+                            f"of a mesh file; {t!r} is neither")
     refine = STUDY_REFINE if refine is None else refine
     if isinstance(refine, bool) or not isinstance(refine, (int, np.integer)) or refine < 0:
         raise HwksError(f"refine must be a whole number of ZoomOut steps >= 0, got {refine!r}")
-    return template, int(refine)
+    return per, int(refine)
+
+
+def _per_modality(template, modalities) -> dict:
+    from ..correspondence.template import TEMPLATE_CHOICES
+
+    if template is None:
+        template = "auto"
+    if isinstance(template, str) and "=" in template:
+        pairs = [part.split("=", 1) for part in template.split(",") if part.strip()]
+        template = {k.strip(): v.strip() for k, v in pairs}
+    if isinstance(template, dict):
+        unknown = set(template) - set(modalities)
+        if unknown:
+            raise HwksError(f"template: {sorted(unknown)} not among the manifest's modalities "
+                            f"{modalities}")
+        return {m: template.get(m, "auto") for m in modalities}
+    if not (isinstance(template, str) and template in TEMPLATE_CHOICES) and len(modalities) > 1:
+        raise HwksError(f"template {template!r}: one mesh cannot be the template of "
+                        f"{' and '.join(modalities)}; give one per modality "
+                        "(skull=PATH,face=PATH, or auto for either)")
+    return {m: template for m in modalities}
 
 
 class TemplateMaps:
@@ -198,11 +220,12 @@ def _run(runner, tasks, desc, progress):
     return out
 
 
-def plan_templates(manifest, options, cache, scheduler, workers, progress, template="auto",
+def plan_templates(manifest, options, cache, scheduler, workers, progress, template,
                    refine=STUDY_REFINE) -> tuple[dict, dict]:
-    """``({modality: TemplateMaps}, {modality: choice info})`` for every modality of a study.
+    """``({modality: TemplateMaps}, {modality: choice info, "seconds": ...})``.
 
-    The shape-DNA (and, for ``mean``, first-round map) tasks of both modalities run on the
+    ``template``: ``{modality: "auto" | "mean" | path}`` (:func:`check_template_options`).
+    The shape-DNA (and, for ``mean``, first-round map) tasks of every modality run on the
     study's scheduler; only a few numbers per subject (and, for ``mean``, its positions on
     the medoid) come back.
     """
@@ -211,35 +234,33 @@ def plan_templates(manifest, options, cache, scheduler, workers, progress, templ
     from ..correspondence.template import choose_from_dna
     from .scheduling import open_scheduler
 
-    given = not (isinstance(template, str) and template in ("auto", "mean"))
-    paths = {m: _distinct_paths(manifest, m) for m in manifest.modalities}
+    chosen = [m for m in manifest.modalities if template[m] in ("auto", "mean")]
+    paths = {m: _distinct_paths(manifest, m) for m in chosen}
     planners, info = {}, {}
     t0 = time.perf_counter()
+    for m in manifest.modalities:
+        if m not in chosen:
+            mesh_t = options.mesh.load(str(template[m]))
+            planners[m] = TemplateMaps(mesh_t, mesh_t.content_hash(), options, refine, "given")
+            info[m] = {"kind": "given", "path": str(template[m])}
     with open_scheduler(scheduler, workers) as runner:
-        if given:
-            mesh_t = options.mesh.load(str(template))
-            for m in manifest.modalities:
-                planners[m] = TemplateMaps(mesh_t, mesh_t.content_hash(), options, refine,
-                                           "given")
-                info[m] = {"kind": "given", "path": str(template)}
-        else:
-            tasks = {(m, h): dask.delayed(dna_task, pure=False)(
-                        p, h, options, cache, dask_key_name=f"dna-{m}-{h[:16]}")
-                     for m in paths for h, p in paths[m].items()}
-            dna = _run(runner, tasks, "study: spectra for the template", progress)
-            for m in manifest.modalities:
-                hashes = list(paths[m])
-                choice = choose_from_dna([dna[(m, h)] for h in hashes], hashes)
-                h_t = hashes[choice.index]
-                mesh_t = options.mesh.load(paths[m][h_t])
-                planners[m] = TemplateMaps(mesh_t, h_t, options, refine, "auto")
-                label = manifest.labels[manifest.file_hashes(m).index(h_t)]
-                info[m] = {"kind": "auto", "criterion": choice.criterion, "row": label,
-                           "file": paths[m][h_t]}
-            if template == "mean":
-                _mean_round(runner, paths, planners, options, cache, progress)
-                for m in manifest.modalities:
-                    info[m]["kind"] = "mean"
+        tasks = {(m, h): dask.delayed(dna_task, pure=False)(
+                    p, h, options, cache, dask_key_name=f"dna-{m}-{h[:16]}")
+                 for m in paths for h, p in paths[m].items()}
+        dna = _run(runner, tasks, "study: spectra for the template", progress)
+        for m in chosen:
+            hashes = list(paths[m])
+            choice = choose_from_dna([dna[(m, h)] for h in hashes], hashes)
+            h_t = hashes[choice.index]
+            planners[m] = TemplateMaps(options.mesh.load(paths[m][h_t]), h_t, options, refine)
+            label = manifest.labels[manifest.file_hashes(m).index(h_t)]
+            info[m] = {"kind": "auto", "criterion": choice.criterion, "row": label,
+                       "file": paths[m][h_t]}
+        mean = {m: paths[m] for m in chosen if template[m] == "mean"}
+        if mean:
+            _mean_round(runner, mean, planners, options, cache, progress)
+            for m in mean:
+                info[m]["kind"] = "mean"
     for m, p in planners.items():
         info[m].update(vertices=int(p.template.n_vertices), refine=p.refine,
                        correspondence=repr(p.correspondence))
@@ -258,7 +279,8 @@ def _mean_round(runner, paths, planners, options, cache, progress):
                 p, h, options, cache, planners[m], dask_key_name=f"meanpos-{m}-{h[:16]}")
              for m in paths for h, p in paths[m].items()}
     pos = _run(runner, tasks, "study: first round of maps (mean template)", progress)
-    for m, planner in planners.items():
+    for m in paths:
+        planner = planners[m]
         total = sum(pos[(m, h)] for h in paths[m])
         t = planner.template
         mean = Mesh(total / len(paths[m]), t.faces, name=f"mean-on-{t.name}")
