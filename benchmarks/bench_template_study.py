@@ -16,7 +16,7 @@ from those parts (:func:`rates`: seconds per mesh for spectra and subject maps, 
 distinct files for pair maps and distances, per pair of rows for statistics and report,
 pooled over the measured N), is checked against each measured run and predicts N = 24, 140
 and 1000, serially and on W workers (task time / W, which assumes the tasks spread evenly;
-statistics and report stay in the client). The meshes are the samples' (about 2,500
+statistics and report stay in the client, at their measured mean). The meshes are the samples' (about 2,500
 vertices); a cost per mesh or pair at another mesh size must be measured at that size.
 
 Usage (the numbers of benchmarks/README.md)::
@@ -103,23 +103,18 @@ def table(rows) -> str:
 
 def rates(rows) -> dict:
     """Seconds per unit of each part, pooled over the runs (sum of part / sum of units):
-    spectra and subject maps per mesh, pair maps and distances per pair, statistics and
-    report per pair of rows (the Mantel permutations and the report's tables grow so)."""
+    spectra and subject maps per mesh, pair maps and distances per pair; statistics and
+    report as their mean (at the measured N they are mostly figures and fixed costs: the
+    model does not extrapolate them, the Mantel permutations' growth with N^2 is not in it)."""
     tot = {key: sum(r[key] for r in rows) for key in ("spectra", "maps", "distances",
                                                       "statistics", "report")}
     meshes = sum(r["meshes"] for r in rows)
     pairs = sum(r["pairs"] for r in rows)
-    row_pairs = sum(_row_pairs(r["n"]) for r in rows)
     out = {"spectra": tot["spectra"] / meshes, "distances": tot["distances"] / pairs,
-           "client": (tot["statistics"] + tot["report"]) / row_pairs}
+           "client": (tot["statistics"] + tot["report"]) / len(rows)}
     out.update(map_per_mesh=sum(r.get("subject_maps", 0.0) for r in rows) / meshes,
                map_per_pair=sum(r.get("pair_maps", r["maps"]) for r in rows) / pairs)
     return out
-
-
-def _row_pairs(n: int) -> int:
-    rows = n + 4  # face rows of samples --subjects n (two subjects with two expressions)
-    return rows * (rows - 1) // 2
 
 
 def predict(rt: dict, n: int, workers: int = 1) -> float:
@@ -127,7 +122,7 @@ def predict(rt: dict, n: int, workers: int = 1) -> float:
     meshes, pairs = cohort_size(n)
     tasks = (meshes * (rt["spectra"] + rt["map_per_mesh"])
              + pairs * (rt["map_per_pair"] + rt["distances"]))
-    return tasks / workers + rt["client"] * _row_pairs(n)
+    return tasks / workers + rt["client"]
 
 
 def cohort_size(n: int) -> tuple[int, int]:
@@ -144,7 +139,7 @@ def predictions(rows, workers) -> str:
         lines.append(f"{method}: spectra {rt['spectra']:.2f} s/mesh, subject maps "
                      f"{rt['map_per_mesh']:.2f} s/mesh, pair maps {rt['map_per_pair']:.3f} s/pair, "
                      f"distances {rt['distances']:.4f} s/pair, statistics and report "
-                     f"{rt['client'] * 1000:.2f} ms per pair of rows")
+                     f"{rt['client']:.1f} s")
         for r in mine:
             lines.append(f"  N = {r['n']}: measured {r['wall']:.0f} s, model {predict(rt, r['n']):.0f} s")
     lines += ["", "| method | N | meshes | pairs | serial (h) | "
