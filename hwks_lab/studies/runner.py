@@ -55,6 +55,9 @@ class StudyResult:
         "seconds"}`` (``matrices`` and ``relationship`` above are the first one's).
     skipped : list of dict
         ``on_error="skip"``: the rows left out (line, subject, modality, file, reason).
+    templates : dict
+        Template studies only: ``modality -> {"fields": {descriptor: array}, "positions":
+        array, ...}``, rows in the order of the matrices (:mod:`.template_maps`).
     """
 
     matrices: dict
@@ -68,6 +71,7 @@ class StudyResult:
     descriptors: dict = field(default_factory=dict)
     covariation: dict | None = None  # covariation.json, when the folder has cohort fields
     skipped: list = field(default_factory=list)
+    templates: dict = field(default_factory=dict)
 
     def summary(self) -> str:
         lines = [f"study of {len(self.manifest)} rows ({', '.join(self.matrices)}) "
@@ -104,7 +108,8 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
               permutations: int = 999, seed: int = 0, progress=True, *, cache="default",
               workers: int | None = None, weighted: bool = False, force: bool = False,
               resamples: int = 999, top: int = 5, mesh_options=None, spectrum_options=None,
-              threads: int | None = None, on_error: str = "stop", **fields) -> StudyResult:
+              threads: int | None = None, on_error: str = "stop", template=None,
+              refine: int | None = None, **fields) -> StudyResult:
     """Compare every row of a manifest with every other, per modality, and relate them.
 
     Parameters
@@ -123,6 +128,9 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
     k : int, optional
         Eigenpairs per mesh (overrides ``spectrum_options.k``; default 300).
     correspondence : str or Correspondence
+        ``"template"``: one map per subject to a template per modality, pair maps composed
+        through it (:mod:`hwks_lab.studies.template_maps`); the outputs add
+        ``template_<modality>.ply`` and the cohort fields ``fields/*.npy``.
     scheduler : "serial", "threads", "processes" (default), "tcp://HOST:PORT" or a Client
     resume : bool
         Read what the cache already holds (default). False recomputes everything (and still
@@ -149,6 +157,11 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
         A row whose mesh cannot be read or cleaned, or whose spectrum or descriptor fails:
         stop with an error naming its manifest line, subject and file (default), or leave it
         out, list it in ``skipped.csv`` and the report, and go on (:mod:`.guards`).
+    template : "auto" (default), "mean", a mesh path (one modality), or per modality
+        (``{"skull": ..., "face": ...}`` or ``"skull=PATH,face=auto"``); template studies only
+    refine : int, optional
+        ZoomOut steps on each composed map of a template study
+        (:data:`~hwks_lab.studies.template_maps.STUDY_REFINE` by default).
     fields : laplacian, mass, solver, cleanup, components, normalize_area (override the
         option objects' fields)
 
@@ -166,35 +179,35 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
                          warn_shared_files)
     from .scheduling import worker_count
     from .tasks import study_options
+    from .template_maps import check_template_options
 
     t_start = time.perf_counter()
     check_study_args(scheduler=scheduler, workers=workers, permutations=permutations,
                      resamples=resamples, seed=seed, top=top, on_error=on_error, resume=resume,
                      threads=threads)
+    manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
+    require_subjects(manifest, 2, "a study")
+    template, refine = check_template_options(correspondence, template, refine,
+                                              manifest.modalities)
     if cache is False or cache is None:
         raise HwksError("a study needs its cache (it is how pairs travel and how a study "
                         "resumes): give a cache folder")
     n_threads = solve_threads("auto" if threads is None else threads,
                               worker_count(scheduler, workers))
     options = study_options(k, mesh_options, spectrum_options, n_threads, **fields)
-    corr = resolve_correspondence(correspondence)
-    manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
-    require_subjects(manifest, 2, "a study")
+    corr = None if template is not None else resolve_correspondence(correspondence)
     specs = study_descriptors(descriptor, manifest.modalities, presets)
     check_plugins_k(specs, corr, options.k)
     out = None if out is None else Path(out)
     if out is not None:
         check_out_folder(out, force)
     store = resolve_cache(cache, resume)
-
-    def plan_all(rows):
-        return {m: plan_modality(rows, m, {n: per[m] for n, per in specs.items()}, options,
-                                 corr, store, weighted) for m in rows.modalities}
-
     warn_shared_files(manifest)
-    plans = plan_all(manifest)
     skipped = []
     if on_error == "skip":
+        screen = corr if corr is not None else resolve_correspondence("zoomout")
+        plans = {m: plan_modality(manifest, m, {n: per[m] for n, per in specs.items()}, options,
+                                  screen, store, weighted) for m in manifest.modalities}
         skipped = screen_rows(manifest, plans, options, store, scheduler, workers)
         if skipped:
             left = {s["row"] for s in skipped}
@@ -203,23 +216,40 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
             require_subjects(manifest, 2, f"a study (after leaving out {len(skipped)} "
                                           f"row(s) that failed, the first, line "
                                           f"{first['line']}: {first['reason']})")
-            plans = plan_all(manifest)
+    planners, template_info = {}, None
+    if template is not None:
+        from . import template_maps as tm
+
+        planners, template_info = tm.plan_templates(manifest, options, store, scheduler,
+                                                    workers, progress, template, refine)
+        corr = "template"
+    plans = {m: plan_modality(manifest, m, {n: per[m] for n, per in specs.items()}, options,
+                              corr, store, weighted, maps=planners.get(m))
+             for m in manifest.modalities}
+    for plan in plans.values() if planners else ():
+        tm.add_field_tasks(plan, manifest, store)
     results, t_tasks = _run_tasks(plans, scheduler, workers, progress)
+    templates = {m: tm.collect_fields(plans[m], results) for m in planners}
     per_descriptor = {name: _descriptor_result(manifest, plans, results, name, permutations,
                                                seed, resamples) for name in specs}
     first = per_descriptor[next(iter(specs))]
     params = {"descriptor": {m: repr(specs[next(iter(specs))][m]) for m in plans},
               "descriptors": {n: {m: repr(p) for m, p in per.items()} for n, per in specs.items()},
-              "correspondence": repr(corr), "k": options.k, "weighted": weighted,
+              "correspondence": corr if isinstance(corr, str) else repr(corr), "k": options.k, "weighted": weighted,
               "permutations": permutations, "seed": seed, "resamples": resamples,
               "scheduler": str(scheduler), "resume": resume, "cache": str(store.root),
               "mesh_options": options.key_params(), "threads_per_solve": n_threads,
               "manifest": str(manifest.path), "on_error": on_error,
               "skipped": len(skipped)}
+    if template_info is not None:
+        params["template"] = {**template_info, **{m: {**template_info[m], **{
+            k: v for k, v in t.items() if k not in ("template", "fields", "positions")}}
+            for m, t in templates.items()}}
     result = StudyResult(first["matrices"], first["relationship"], first["cache"],
                          {"tasks": t_tasks, "statistics": first["seconds_statistics"]},
                          manifest, out, [], params,
-                         per_descriptor if len(specs) > 1 else {}, skipped)
+                         per_descriptor if len(specs) > 1 else {}, skipped=skipped,
+                         templates=templates)
     if out is not None:
         t0 = time.perf_counter()
         _write_marker(result)  # first, so that a study killed while writing can write again
@@ -319,6 +349,7 @@ def _assemble(manifest, plan, results, name):
            "maps_from_cache": sum(v["map_from_cache"] for _, v in pairs),
            "mesh_seconds": sum(m["seconds"] for m in meshes),
            "pair_seconds": sum(v["seconds"] for _, v in pairs),
+           "pair_map_seconds": sum(v["map_seconds"] for _, v in pairs),
            "descriptor_seconds": sum(m["descriptor_seconds"].get(name, 0.0) for m in meshes)
            + sum(v["descriptor_seconds"].get(name, 0.0) for _, v in pairs)}
     return frame, use
@@ -345,7 +376,8 @@ def _per_group(manifest, matrices, permutations, seed, resamples):
 # with several descriptors, each one's files are in a folder named after it
 STUDY_NAMES = (r"([A-Za-z0-9_.-]+/)?((skull|face)_similarity\.csv|relationship\.json|"
                r"rankings\.csv|covariation\.json|index\.html|figures/[^/]+\.png)|descriptors\.csv|"
-               r"study\.json|skipped\.csv")
+               r"study\.json|skipped\.csv|"
+               r"template_(skull|face)\.ply|fields/(skull|face)_[A-Za-z0-9_.-]+\.npy")
 
 
 def check_out_folder(out: Path, force: bool = False) -> None:
@@ -362,7 +394,12 @@ def write_outputs(result: StudyResult, top: int = 5) -> list[str]:
     from .guards import write_skipped
 
     result.out.mkdir(parents=True, exist_ok=True)
-    covariation_files = _write_covariation(result)  # before the report, which shows it
+    template_files = []
+    if result.templates:  # first: the covariation reads the cohort fields from the folder
+        from .template_maps import write_template_outputs
+
+        template_files = write_template_outputs(result.out, result.templates)
+    covariation_files = template_files + _write_covariation(result)  # before the report
     files = write_several(result, top) if result.descriptors else write_single(result, top)
     files += covariation_files
     if result.params.get("on_error") == "skip":
