@@ -155,7 +155,9 @@ def test_study_outputs_include_the_covariation(tmp_path):
     from pathlib import Path
 
     from hwks_lab.studies import stats
-    from hwks_lab.studies.runner import StudyResult, _is_study_name, write_outputs
+    import re
+
+    from hwks_lab.studies.runner import STUDY_NAMES, StudyResult, write_outputs
 
     manifest, matrices, _ = _study(tmp_path, n=12)
     labels = list(matrices["skull"].index)
@@ -167,7 +169,7 @@ def test_study_outputs_include_the_covariation(tmp_path):
     result = StudyResult(matrices, rel, {}, {}, m, tmp_path, [], params)
     files = write_outputs(result)
     assert {"covariation.json", "figures/cmc.png", "figures/pls_face.png"} <= set(files)
-    assert all(_is_study_name(f) for f in files)
+    assert all(re.fullmatch(STUDY_NAMES, f) for f in files)
     page = (tmp_path / "index.html").read_text()
     assert "Where and how strongly skull and face covary" in page
     assert f"{result.covariation['fields']['pls'][0]['r']:.3f}" in page

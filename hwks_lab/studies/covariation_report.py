@@ -70,7 +70,11 @@ def write_covariation(out, manifest, matrices: dict, descriptor: str | None = No
         return [], None
     rows = neutral_rows(list(manifest.subjects), list(manifest.expressions))
     if len(rows) < 5:
-        raise HwksError(f"{out}: covariation needs at least 5 subjects, the study has {len(rows)}")
+        import warnings
+
+        warnings.warn(f"{out}: covariation.json not written: the statistics need at least 5 "
+                      f"subjects, the study has {len(rows)}", stacklevel=2)
+        return [], None
     blocks = _blocks(kinds, rows, len(manifest.subjects))
     S = {m: np.asarray(matrices[m], dtype=np.float64)[np.ix_(rows, rows)] for m in MODALITIES}
     subjects = [manifest.subjects[i] for i in rows]

@@ -416,6 +416,7 @@ def _write_covariation(result: StudyResult) -> list[str]:
         return []
     files, result.covariation = write_covariation(
         result.out, result.manifest, result.matrices,
+        descriptor=next(iter(result.descriptors), None),  # several: the first one's fields
         permutations=result.params.get("permutations", 999), seed=result.params.get("seed", 0))
     return files
 
