@@ -141,9 +141,14 @@ def test_search_index_finds_each_plugin_page(site, inventory):
     text = (html / "searchindex.js").read_text()
     index = json.loads(text[text.index("(") + 1:text.rindex(")")])
     docnames = index["docnames"]
+    # the index holds stemmed words, and the page's search stems the query the same way
+    # ("identity" -> "ident"): look a name up as the search box would
+    from sphinx.search.en import SearchEnglish
+
+    stem = SearchEnglish({}).stem
     for kind, name in ref.plugin_entries():
         doc = docnames.index(f"generated/plugins/{kind}-{name}")
-        hits = index["titleterms"].get(name.lower(), [])
+        hits = index["titleterms"].get(stem(name), index["titleterms"].get(name.lower(), []))
         hits = hits if isinstance(hits, list) else [hits]
         assert doc in hits, f"searching {name!r} does not find its page"
 
