@@ -174,7 +174,6 @@ def cross_validate(matrices: dict, subjects, criterion: str = "top1", folds: int
     """
     if criterion not in CRITERIA:
         raise ValueError(f"criterion must be one of {sorted(CRITERIA)}, got {criterion!r}")
-    larger = CRITERIA[criterion]
     subjects = np.asarray(subjects)
     uniq = np.unique(subjects)
     if len(uniq) < 2:
