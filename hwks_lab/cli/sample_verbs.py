@@ -35,9 +35,10 @@ def register(sub) -> None:
                         f"({', '.join(COUPLING_REGIONS)}); elsewhere skull and face are "
                         "independent; writes coupling.json with the region's vertices")
     p.add_argument("--face-vertices", type=int,
-                   help="about this many vertices per face (default: the 2404-vertex sheet)")
+                   help="about this many vertices per face (default: the 2409-vertex face of the "
+                        "head basis)")
     p.add_argument("--skull-vertices", type=int,
-                   help="about this many vertices per skull (default: the 2516-vertex "
+                   help="about this many vertices per skull (default: the 2473-vertex "
                         "icosphere-based skull)")
     p.add_argument("--force", action="store_true",
                    help="write into a non-empty folder that the generator did not write")
@@ -113,7 +114,7 @@ def cmd_samples(args) -> int:
                          relationship=args.relationship,
                          expression_subjects=args.expression_subjects, coupling=args.coupling,
                          face_vertices=args.face_vertices, skull_vertices=args.skull_vertices,
-                         force=args.force)
+                         force=args.force, progress=not args.json)
     if args.json:
         print_json(meta)
         return 0

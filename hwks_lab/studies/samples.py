@@ -3,40 +3,48 @@
 Every subject has a skull and a face, each in one topology shared by the whole cohort
 (vertex ``i`` is the same anatomical point in every subject: ground-truth correspondence).
 
-Model (units: millimetres; axes: ``x`` to the subject's side, ``y`` up, ``z`` to the front)
--------------------------------------------------------------------------------------------
-- **Skull**: a radial surface ``r(d) * d`` over the directions ``d`` of an icosphere. The
-  template radius is an ellipsoidal vault with bumps for the brow, cheek bones, maxilla and
-  mandible, and recessed orbits. The shape modes (:data:`SKULL_MODES`) multiply the radius
-  by ``exp(sum_k sd_k c_k B_k(d))``: overall size, width, height, length, forehead slope,
-  midface projection, jaw prominence, cheek-bone width, occipital bulge and a slight
-  asymmetry (smooth, non-rigid). Vertices are removed for two orbits, the nasal aperture
-  and the foramen magnum: one connected manifold component with four boundary loops.
-- **Face**: an open sheet over the front directions (an elliptical grid in azimuth and
-  elevation; one outer boundary and a mouth slit). Its radius is the skull's *outer
-  envelope* (the template without the orbit recesses) evaluated with the face's own mode
-  coefficients, plus a soft-tissue thickness field (nose, cheeks, lips, chin) with its own
-  individual variation (:data:`TISSUE_MODES`).
-- **Relationship**: the face's mode coefficients are ``rho * c_skull + sqrt(1 - rho^2) * e``
-  with ``e`` independent standard normal. ``rho = 0.9`` for ``"strong"``, ``0`` for
-  ``"none"`` (then skull and face are independent, group effect included), any float in
-  ``[0, 1]`` otherwise. The tissue variation is always independent of the skull.
+Model
+-----
+Units: millimetres; axes: ``x`` to the subject's side, ``y`` up, ``z`` to the front; the
+origin is the skull's centre (:data:`hwks_lab.studies.samples_head.CENTRE` of the head
+basis, inside the cranium behind the eyes).
+
+- **Heads** come from a compact basis derived from the ICT FaceKit morphable model (MIT
+  licence, "Copyright (c) 2020 USC Institute for Creative Technologies"; see
+  :mod:`.samples_derive` and :mod:`.samples_head`): the mean head plus identity modes with
+  normal coefficients of standard deviation :data:`IDENTITY_SD` (a fraction of the model's
+  own spread: individual detail, a small part of the descriptor distances).
+- **Faces** are the face part of a head without the neck (one component; outline, eyes and
+  mouth: four boundary loops), with the shape modes below applied to it, and ICT expression
+  blendshapes (``smile``, ``jaw_open``) for the first ``expression_subjects`` subjects, as
+  extra manifest rows.
+- **Skulls** lie under a head: every head point moved inward along its normal by a
+  soft-tissue depth field that varies by region as forensic tissue-depth tables do (the
+  figures and their sources: :mod:`.samples_head`), resampled as a radial surface over the
+  directions from the centre, with four openings (orbits, nasal aperture, foramen magnum).
+- **Shape modes** (:data:`SKULL_MODES`: size, width, height, length, forehead slope,
+  midface, jaw, cheek bones, occiput, asymmetry) multiply the radius from the centre by
+  ``exp(sum_k sd_k c_k B_k(d))`` (smooth, non-rigid), on the skull and on the face alike.
+  Their standard deviations are chosen so that each mode moves the two modalities'
+  descriptor distances in a similar proportion (see :data:`SKULL_MODES`).
+- **Relationship**: the face's identity and shape-mode coefficients are
+  ``rho * skull + sqrt(1 - rho^2) * e`` with ``e`` independent standard normal (the head
+  the skull is cut from has the skull's coefficients). ``rho = 0.9`` for ``"strong"``,
+  ``0`` for ``"none"`` (skull and face independent, group effect included), any float in
+  ``[0, 1]``. Soft-tissue variation (:data:`TISSUE_MODES`) never depends on the skull.
 - **Groups**: sex ``F``/``M`` (balanced, in random order). The group effect shifts the skull
-  coefficients by ``+-GROUP_EFFECT/2`` standard deviations (size, brow, jaw); the face
-  inherits it through ``rho`` only.
+  shape-mode coefficients by ``+-GROUP_EFFECT/2`` standard deviations (size, brow, jaw);
+  the face inherits it through ``rho`` only.
 - **Planted coupling** (``coupling=REGION``, one of
-  :data:`hwks_lab.studies.sample_regions.REGIONS`): the coefficients become per vertex,
-  ``c(d) = m(d) c_shared + (1 - m(d)) c_own`` on the skull and on the face, with ``m`` the
-  region's smooth mask (a 5-degree fade) and ``c_own`` drawn independently for skull (with
-  the group effect) and face: inside the region the face follows the skull with ``rho``,
-  outside the two are independent. ``coupling.json`` lists the region's vertices.
+  :data:`hwks_lab.studies.sample_regions.REGIONS`): the coefficients (shape and identity)
+  become per vertex, ``c(d) = m(d) c_shared + (1 - m(d)) c_own`` on the skull and on the
+  face, with ``m`` the region's smooth mask over the directions from the centre (a 5-degree
+  fade) and ``c_own`` drawn independently for skull (with the group effect) and face:
+  inside the region the face follows the skull with ``rho``, outside the two are
+  independent. ``coupling.json`` lists the region's vertices.
 - **Sizes** (``face_vertices``, ``skull_vertices``): about that many vertices (within
-  :data:`SIZE_TOLERANCE`); the skull from a Fibonacci sphere (convex hull) instead of the
-  icosphere, the face grid scaled in both directions. Defaults: today's topologies.
-- **Expressions**: ``smile`` (mouth corners up, back and out, cheeks raised) and
-  ``jaw_open`` (the lower face rotated about the jaw joints' axis, blended towards the
-  cheeks): near-isometric deformations around the mouth, for the first
-  ``expression_subjects`` subjects, as extra manifest rows.
+  :data:`SIZE_TOLERANCE`); the skull over a Fibonacci sphere instead of the icosphere, the
+  face resampled on the basis surface (:mod:`.samples_remesh`). Defaults: the basis' own.
 
 Output of :func:`write_samples` (every file written atomically; the folder is complete once
 ``cohort.json`` exists)::
@@ -61,47 +69,40 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import scipy.sparse as sp
 
 from .. import _json as strict_json
 from .._atomic import write_text
 from ..mesh.ct import make_readable
 from ..mesh.io import write_ply
-from ..mesh.shapes import icosphere
-from .sample_regions import cap_radius, check_region, fibonacci_sphere, region_mask
+from . import samples_head as sh
+from .sample_regions import check_region, region_mask
 from .sample_regions import unit as _unit
+from .samples_head import TISSUE_MODES
 
 GENERATOR = "hwks_lab.studies.samples"
-FORMAT = 1
+FORMAT = 2
 RELATIONSHIPS = {"strong": 0.9, "none": 0.0}
 EXPRESSIONS = ("smile", "jaw_open")
 ROUND_MM = 4  # decimals kept in the written coordinates
 
-# (name, standard deviation of the log-radius change)
+#: (name, standard deviation of the log-radius change) of the shape modes, on skull and face.
+#: Width is small: one mode at a time (k = 300, ground-truth maps, 8 subjects, seed 0, at
+#: 0.075) it moved the faces' mean HWKS distance 4 times as much as the skulls' (0.030
+#: against 0.007), while midface and jaw move the skulls' twice as much as the faces'
+#: (0.045 / 0.023, 0.048 / 0.023): with width at 0.075 the face distances followed width
+#: and the skull distances midface and jaw, and the default 8-subject job missed the
+#: planted relationship on one seed of three (Mantel p 0.10, ground-truth maps).
 SKULL_MODES = (
-    ("size", 0.035), ("width", 0.05), ("height", 0.05), ("length", 0.04),
-    ("forehead_slope", 0.04), ("midface", 0.06), ("jaw", 0.07), ("cheekbones", 0.06),
-    ("occiput", 0.05), ("asymmetry", 0.012),
+    ("size", 0.0525), ("width", 0.0225), ("height", 0.0375), ("length", 0.03),
+    ("forehead_slope", 0.042), ("midface", 0.09), ("jaw", 0.105), ("cheekbones", 0.045),
+    ("occiput", 0.075), ("asymmetry", 0.018),
 )
-# (name, standard deviation): thickness change in mm (overall, cheeks) or relative (nose, lips)
-TISSUE_MODES = (("overall", 0.8), ("cheeks", 2.0), ("nose", 0.10), ("lips", 0.12))
-# shift of the skull coefficients between the groups, in standard deviations (M - F)
+#: shift of the skull coefficients between the groups, in standard deviations (M - F)
 GROUP_EFFECT = {"size": 1.2, "forehead_slope": -0.8, "jaw": 1.0}
 GROUPS = ("F", "M")
-
-# skull openings: (name, centre direction, angular semi-axes (x-ish, y-ish) in radians)
-_HOLES = (
-    ("orbit_right", (0.36, 0.0, 0.93), (0.17, 0.15)),
-    ("orbit_left", (-0.36, 0.0, 0.93), (0.17, 0.15)),
-    ("nasal_aperture", (0.0, -0.30, 0.95), (0.085, 0.13)),
-    ("foramen_magnum", (0.0, -0.92, -0.38), (0.16, 0.16)),
-)
-
-# face sheet: azimuth phi (about y, 0 = front) and elevation theta
-_FACE_GRID = (64, 50)          # columns (phi), rows (theta)
-_FACE_PHI = 1.2                # half-width of the elliptical outline (rad)
-_FACE_THETA = (-1.05, 0.55)    # chin to forehead (rad)
-_MOUTH_THETA = -0.52
-_MOUTH_HALF_WIDTH = 0.24
+#: standard deviation of the ICT identity coefficients (the model's own spread is 1)
+IDENTITY_SD = 0.3
 
 
 @dataclass
@@ -118,8 +119,12 @@ class Cohort:
     skull_coefficients: np.ndarray | None = None      # (n, modes), in standard deviations
     face_coefficients: np.ndarray | None = None
     tissue_coefficients: np.ndarray | None = None
+    skull_identity: np.ndarray | None = None          # (n, identity modes)
+    face_identity: np.ndarray | None = None
+    tissue_depths: dict = field(default_factory=dict)  # site -> (n,) depth in mm
+    face_landmarks: dict = field(default_factory=dict)  # site -> face vertex index
+    coupling: dict | None = None   # skull_mask, face_mask, skull_own, face_own
     params: dict = field(default_factory=dict)
-    coupling: dict | None = None   # masks and own coefficients of a planted coupling
 
 
 def relationship_rho(relationship) -> float:
@@ -136,29 +141,16 @@ def relationship_rho(relationship) -> float:
     return rho
 
 
+
+
 # ---------------------------------------------------------------------------------------
-# smooth fields over directions
+# shape modes: smooth fields over the directions from the skull's centre
 # ---------------------------------------------------------------------------------------
 def _bump(d, centre, width):
     """Gaussian of the angle between the directions ``d`` and ``centre``."""
     c = _unit(centre)
     ang = np.arccos(np.clip(d @ c, -1.0, 1.0))
     return np.exp(-0.5 * (ang / width) ** 2)
-
-
-def _template_log_radius(d, recess: bool):
-    """log of the template skull radius (mm) at unit directions ``d`` (n, 3)."""
-    x, y, z = d[:, 0], d[:, 1], d[:, 2]
-    r = 1.0 / np.sqrt((x / 70.0) ** 2 + (y / 64.0) ** 2 + (z / 90.0) ** 2)
-    r = r + 10.0 * _bump(d, (0, -0.45, 0.89), 0.40)                      # maxilla
-    r = r + 16.0 * _bump(d, (0, -0.80, 0.60), 0.30)                      # mandible, chin
-    r = r + 7.0 * (_bump(d, (0.62, -0.22, 0.75), 0.22) + _bump(d, (-0.62, -0.22, 0.75), 0.22))
-    r = r + 4.0 * np.exp(-0.5 * ((y - 0.22) / 0.09) ** 2) * np.clip(z, 0, None) ** 4  # brow
-    r = r - 9.0 * _bump(d, (0, -0.85, -0.52), 0.35)                      # cranial base
-    if recess:
-        for name, c, _ in _HOLES[:2]:
-            r = r - 12.0 * _bump(d, c, 0.16)                             # orbits
-    return np.log(r)
 
 
 def _mode_basis(d) -> np.ndarray:
@@ -180,184 +172,135 @@ def _mode_basis(d) -> np.ndarray:
     return np.stack([cols[name] for name, _ in SKULL_MODES], axis=1)
 
 
-def _radius(d, coefficients, recess: bool):
-    """Radius (mm) at the directions ``d`` with mode coefficients ``coefficients``.
-
-    ``coefficients`` is one vector (modes,) for the whole surface, or one per direction
-    (n, modes): the per-vertex blend of a planted coupling.
-    """
+def _scale_radially(points, coefficients):
+    """``points`` (head-basis frame) moved along their direction from the centre by the
+    shape modes: ``coefficients`` is one vector (modes,) or one per point (n, modes)."""
+    rel = points - sh.CENTRE
     sd = np.array([s for _, s in SKULL_MODES])
     c = np.asarray(coefficients, dtype=np.float64)
-    if c.ndim == 1:
-        return np.exp(_template_log_radius(d, recess) + _mode_basis(d) @ (sd * c))
-    return np.exp(_template_log_radius(d, recess) + (_mode_basis(d) * (sd * c)).sum(axis=1))
+    basis = _mode_basis(_unit(rel))
+    log_r = basis @ (sd * c) if c.ndim == 1 else (basis * (sd * c)).sum(axis=1)
+    return sh.CENTRE + rel * np.exp(log_r)[:, None]
+
+
+def _blend(mask, shared, own):
+    """Per-point coefficients (n, k): ``m * shared + (1 - m) * own``; ``shared`` itself
+    without a mask."""
+    if mask is None:
+        return shared
+    return mask[:, None] * shared[None, :] + (1.0 - mask[:, None]) * own[None, :]
 
 
 # ---------------------------------------------------------------------------------------
-# templates (topology shared by the cohort)
+# what every subject shares: topologies, fixed fields and operators
 # ---------------------------------------------------------------------------------------
-def _keep_faces(n_vertices, faces, keep_vertex):
-    """Faces whose three vertices are kept, made vertex-manifold, largest component, reindexed."""
-    from ..mesh.topology import edges_with_counts, face_components
-
-    f = faces[keep_vertex[faces].all(axis=1)]
-    while True:
-        edges, counts, _ = edges_with_counts(f)
-        b = edges[counts == 1]
-        per_vertex = np.bincount(b.ravel(), minlength=n_vertices)
-        bad = per_vertex > 2  # bow-tie vertices: two boundary fans meet
-        if not bad.any():
-            break
-        f = f[~bad[f].any(axis=1)]
-    n_comp, labels = face_components(n_vertices, f)
-    if n_comp > 1:
-        f = f[labels == np.argmax(np.bincount(labels))]
-    used = np.zeros(n_vertices, dtype=bool)
-    used[f.ravel()] = True
-    new = np.full(n_vertices, -1, dtype=np.int64)
-    new[used] = np.arange(int(used.sum()))
-    return np.flatnonzero(used), new[f]
+@dataclass(frozen=True)
+class _Layout:
+    basis: object
+    support: np.ndarray         # head points that carry the skull
+    fields: np.ndarray          # tissue-depth fields over the head points
+    directions: np.ndarray      # the skull's sphere of directions (before the openings)
+    sphere_faces: np.ndarray
+    kept: np.ndarray            # directions left once the openings are cut
+    skull_faces: np.ndarray
+    base_r: np.ndarray          # radius of the cranial base along each direction
+    face_op: sp.csr_matrix      # (face vertices, basis face vertices): crop and resampling
+    face_faces: np.ndarray
+    head_faces: np.ndarray      # face and back triangles, indexing the head points
+    head_mask: np.ndarray | None    # coupling mask over the head points
+    skull_mask: np.ndarray | None   # over the skull's vertices
+    face_mask: np.ndarray | None    # over the basis face vertices
 
 
-def _cut_openings(d, faces):
-    keep = np.ones(len(d), dtype=bool)
-    for _, c, semi in _HOLES:
-        q, front = cap_radius(d, c, semi)
-        keep &= ~(front & (q <= 1.0))
-    return _keep_faces(len(d), faces, keep)
-
-
-def _skull_template(vertices: int | None = None):
-    """(unit directions (n, 3), faces) of the skull with its four openings.
+def _skull_template(basis, vertices: int | None):
+    """(sphere directions, sphere faces, kept directions, skull faces).
 
     ``vertices=None``: an icosphere of level 4 (the default cohort); otherwise a Fibonacci
-    sphere sized so that about ``vertices`` remain once the openings are cut (one
-    correction of the point count for the fraction the openings remove).
+    sphere sized so that about ``vertices`` remain once the openings are cut (two
+    corrections of the point count for the fraction the openings remove).
     """
+    from ..mesh.shapes import icosphere
+    from .sample_regions import fibonacci_sphere
+
+    holes = sh.openings(basis)
     if vertices is None:
-        sphere = icosphere(4)
-        d = np.asarray(sphere.vertices)
-        idx, faces = _cut_openings(d, np.asarray(sphere.faces))
-        return d[idx], faces
+        s = icosphere(4)
+        d, f = _unit(np.asarray(s.vertices)), np.asarray(s.faces, dtype=np.int64)
+        kept, faces = sh.keep_faces(len(d), f, sh.outside_openings(d, holes))
+        return d, f, kept, faces
     n = vertices
-    for _ in range(2):
-        d, f = fibonacci_sphere(n)
-        idx, faces = _cut_openings(d, f)
-        n = int(round(n * vertices / len(idx)))
-    return d[idx], faces
-
-
-def _face_template(vertices: int | None = None):
-    """(phi, theta) per vertex, faces, and the lip rows, of the face sheet.
-
-    ``vertices=None``: the default grid :data:`_FACE_GRID`; otherwise the grid scaled in
-    both directions so that about ``vertices`` lie inside the outline (two corrections).
-    """
-    if vertices is None:
-        return _face_sheet(_FACE_GRID)
-    scale = np.sqrt(vertices / (0.75 * _FACE_GRID[0] * _FACE_GRID[1]))
     for _ in range(3):
-        grid = tuple(max(8, int(round(g * scale))) for g in _FACE_GRID)
-        sheet = _face_sheet(grid)
-        scale *= np.sqrt(vertices / len(sheet[0]))
-    return sheet
+        d, f = fibonacci_sphere(n)
+        kept, faces = sh.keep_faces(len(d), f, sh.outside_openings(d, holes))
+        if abs(len(kept) / vertices - 1) <= SIZE_TOLERANCE / 2:
+            break
+        n = int(round(n * vertices / len(kept)))
+    return d, f, kept, faces
 
 
-def _face_sheet(grid):
-    nc, nr = grid
-    phi = np.linspace(-_FACE_PHI, _FACE_PHI, nc)
-    theta = np.linspace(_FACE_THETA[0], _FACE_THETA[1], nr)
-    P, T = np.meshgrid(phi, theta, indexing="xy")   # (nr, nc)
-    # the mouth slit lies between rows jm and jm + 1
-    jm = int(np.searchsorted(theta, _MOUTH_THETA) - 1)
-    mid = 0.5 * (theta[jm] + theta[jm + 1])
-    in_mouth = np.abs(phi) < _MOUTH_HALF_WIDTH
-    # lens-shaped lips: the slit closes towards the mouth corners
-    open_frac = 0.25 + 0.75 * np.sqrt(np.clip(1 - (phi / _MOUTH_HALF_WIDTH) ** 2, 0, 1))
-    for j in (jm, jm + 1):
-        T[j, in_mouth] = mid + (theta[j] - mid) * open_frac[in_mouth]
-    idx = np.arange(nr * nc).reshape(nr, nc)
-    p00, p10, p01, p11 = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
-    cell_mouth = np.zeros((nr - 1, nc - 1), dtype=bool)
-    cell_mouth[jm, :] = in_mouth[:-1] & in_mouth[1:]
-    keep_cell = ~cell_mouth
-    tri = np.concatenate([np.stack([p00, p11, p10], -1)[keep_cell],
-                          np.stack([p00, p01, p11], -1)[keep_cell]])
-    tc = 0.5 * (_FACE_THETA[0] + _FACE_THETA[1])
-    th = 0.5 * (_FACE_THETA[1] - _FACE_THETA[0])
-    inside = ((P / _FACE_PHI) ** 2 + ((T - tc) / th) ** 2 <= 1.0).ravel()
-    kept, faces = _keep_faces(nr * nc, tri, inside)
-    rows = np.repeat(np.arange(nr), nc)[kept]
-    return P.ravel()[kept], T.ravel()[kept], faces, rows, jm
+def _face_template(basis, vertices: int | None):
+    """(sparse operator from the basis face vertices to the cohort's face vertices, faces)."""
+    from .samples_remesh import resample_operator
+
+    on_face, faces = sh.face_crop(basis)
+    op = sp.csr_matrix((np.ones(len(on_face)), (np.arange(len(on_face)), on_face)),
+                       shape=(len(on_face), len(basis.face_mean)))
+    if vertices is None:
+        return op, faces
+    crop = op @ basis.face_mean
+    target = vertices
+    for _ in range(3):
+        W, new_faces = resample_operator(crop, faces, target)
+        if abs(W.shape[0] / vertices - 1) <= SIZE_TOLERANCE / 2:
+            break
+        target = int(round(target * vertices / W.shape[0]))
+    return (W @ op).tocsr(), new_faces
 
 
-def _face_directions(phi, theta):
-    return np.stack([np.sin(phi) * np.cos(theta), np.sin(theta), np.cos(phi) * np.cos(theta)], 1)
+def _layout(face_vertices, skull_vertices, coupling) -> _Layout:
+    basis = sh.load_basis()
+    head = np.concatenate([basis.face_mean, basis.back_mean])
+    d, sphere_f, kept, skull_faces = _skull_template(basis, skull_vertices)
+    face_op, face_faces = _face_template(basis, face_vertices)
+    masks = (None, None, None)
+    if coupling is not None:
+        head_mask = region_mask(_unit(head - sh.CENTRE), coupling)
+        masks = (head_mask, region_mask(d[kept], coupling), head_mask[:len(basis.face_mean)])
+    return _Layout(basis, sh.skull_support(basis), sh.tissue_fields(basis), d, sphere_f, kept,
+                   skull_faces, sh.base_radius(basis, d), face_op, face_faces,
+                   np.concatenate([basis.face_faces, basis.back_faces + len(basis.face_mean)]),
+                   *masks)
 
 
-def _g2(phi, theta, p0, t0, sp, st):
-    return np.exp(-0.5 * (((phi - p0) / sp) ** 2 + ((theta - t0) / st) ** 2))
+def _head(basis, alpha):
+    """(face points, back points) of the head with identity coefficients ``alpha``: one
+    vector (K,) or one per head point (n, K)."""
+    nf = len(basis.face_mean)
+    mean = np.concatenate([basis.face_mean, basis.back_mean])
+    modes = np.concatenate([basis.face_identity, basis.back_identity], axis=1)   # (K, n, 3)
+    a = np.asarray(alpha, dtype=np.float64)
+    p = mean + (np.tensordot(a, modes, axes=1) if a.ndim == 1
+                else np.einsum("nk,knj->nj", a, modes))
+    return p[:nf], p[nf:]
 
 
-def _tissue(phi, theta, t):
-    """Soft-tissue thickness (mm) with tissue coefficients ``t`` (standard deviations)."""
-    sd = dict(TISSUE_MODES)
-    overall, cheeks, nose, lips = (t[i] * sd[name] for i, (name, _) in enumerate(TISSUE_MODES))
-    ap = np.abs(phi)
-    nose_f = (20.0 * _g2(phi, theta, 0, -0.27, 0.10, 0.075)                # tip
-              + 10.0 * _g2(phi, theta, 0, -0.12, 0.07, 0.14)               # dorsum
-              + 5.0 * _g2(ap, theta, 0.14, -0.30, 0.05, 0.05))             # alae
-    cheek_f = _g2(ap, theta, 0.45, -0.35, 0.20, 0.20)
-    lips_f = 7.0 * (_g2(phi, theta, 0, -0.47, 0.18, 0.05) + _g2(phi, theta, 0, -0.58, 0.16, 0.05))
-    eyes_f = _g2(ap, theta, 0.36, 0.0, 0.10, 0.08)
-    return (6.0 + overall + nose_f * (1 + nose) + (10.0 + cheeks) * cheek_f
-            + lips_f * (1 + lips) + 4.0 * _g2(phi, theta, 0, -0.85, 0.2, 0.1) - 4.0 * eyes_f)
+def _subject(L: _Layout, a_skull, c_skull, a_face, c_face, tissue, expressions):
+    """(skull (Vs, 3), face (Vf, 3), {expression: face}, depth per head point), in the
+    cohort's frame (origin at the centre); coefficients per point or one vector each."""
+    b = L.basis
+    fs, bs = _head(b, a_skull)
+    normals = np.concatenate([sh.outward_normals(fs, b.face_faces),
+                              sh.outward_normals(bs, b.back_faces)])
+    depth = sh.tissue_depth(L.fields, tissue)
+    r = sh.skull_radius(np.concatenate([fs, bs]), normals, L.head_faces, depth, L.support,
+                        L.directions, L.sphere_faces, L.base_r)
+    skull = _scale_radially(sh.CENTRE + L.directions[L.kept] * r[L.kept, None], c_skull)
+    face = _scale_radially(_head(b, a_face)[0], c_face)
+    expr = {name: L.face_op @ (face + sh.expression_delta(b, name)) for name in expressions}
+    rnd = lambda x: np.round(x - sh.CENTRE, ROUND_MM)   # noqa: E731
+    return rnd(skull), rnd(L.face_op @ face), {k: rnd(v) for k, v in expr.items()}, depth
 
 
-def _smoothstep(x):
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * (3 - 2 * x)
-
-
-def _expression(name, verts, phi, theta, rows, jm):
-    """Near-isometric deformation of one face around the mouth."""
-    v = verts.copy()
-    ap = np.abs(phi)
-    if name == "smile":
-        corner = _g2(ap, theta, _MOUTH_HALF_WIDTH, _MOUTH_THETA, 0.12, 0.10)
-        cheek = _g2(ap, theta, 0.40, -0.32, 0.15, 0.12)
-        radial = _unit(v)
-        side = np.stack([np.sign(phi), np.zeros_like(phi), np.zeros_like(phi)], 1)
-        v += (corner * 5.0 + cheek * 2.0)[:, None] * np.array([0.0, 1.0, 0.0])
-        v += (corner * 3.0)[:, None] * side
-        v -= (corner * 3.0)[:, None] * radial
-        return v
-    if name == "jaw_open":
-        # rotate about the jaw joints' axis (along x through ``pivot``) what lies below the
-        # plane through that axis and the mouth; the transition is abrupt at the middle of
-        # the mouth and widens towards the corners and the cheeks, where it passes close to
-        # the axis (small strain)
-        pivot = np.array([0.0, -15.0, -5.0])
-        p = v - pivot
-        psi = np.arctan2(p[:, 1], p[:, 2])
-        lips = (rows == jm) | (rows == jm + 1)
-        psi_m = psi[lips & (ap < _MOUTH_HALF_WIDTH)].mean()
-        # band half-width: below the lip gap at the mouth's middle (the lips part there),
-        # wide at the corners (they stay closed) and on the cheeks
-        hw = _MOUTH_HALF_WIDTH
-        half = 0.008 + 0.45 * _smoothstep((ap - 0.35 * hw) / (0.3 + 0.65 * hw))
-        w = _smoothstep(0.5 + (psi_m - psi) / (2 * half))
-        angle = np.deg2rad(8.0) * w
-        c, s = np.cos(angle), np.sin(angle)
-        y2 = c * p[:, 1] - s * p[:, 2]
-        z2 = s * p[:, 1] + c * p[:, 2]
-        return np.stack([p[:, 0], y2, z2], 1) + pivot
-    raise ValueError(f"unknown expression {name!r}; known: {', '.join(EXPRESSIONS)}")
-
-
-# ---------------------------------------------------------------------------------------
-# the cohort
-# ---------------------------------------------------------------------------------------
 def subject_ids(n: int) -> list[str]:
     width = max(2, len(str(n)))
     return [f"S{i + 1:0{width}d}" for i in range(n)]
@@ -394,14 +337,12 @@ def check_options(subjects=8, seed=0, relationship="strong", expression_subjects
             "face_vertices": sizes["--face-vertices"], "skull_vertices": sizes["--skull-vertices"]}
 
 
-def _blend(mask, shared, own):
-    """Per-vertex coefficients (V, modes): ``m * shared + (1 - m) * own``."""
-    return mask[:, None] * shared[None, :] + (1.0 - mask[:, None]) * own[None, :]
 
 
 def make_cohort(subjects: int = 8, seed: int = 0, relationship="strong",
                 expression_subjects: int = 2, coupling: str | None = None,
-                face_vertices: int | None = None, skull_vertices: int | None = None) -> Cohort:
+                face_vertices: int | None = None, skull_vertices: int | None = None,
+                progress: bool = False) -> Cohort:
     """Generate a cohort in memory (see the module docstring for the model).
 
     Parameters
@@ -409,64 +350,80 @@ def make_cohort(subjects: int = 8, seed: int = 0, relationship="strong",
     coupling : str, optional
         A region of :data:`hwks_lab.studies.sample_regions.REGIONS`: only there does the
         face follow the skull (with the cohort's rho); elsewhere skull and face take their
-        own independent coefficients (per-vertex blend through the region's smooth mask).
+        own independent coefficients (per-point blend through the region's smooth mask).
     face_vertices, skull_vertices : int, optional
         About this many vertices (within :data:`SIZE_TOLERANCE`) per face / skull; None:
         the default topologies.
+    progress : bool
+        A progress bar over the subjects.
     """
+    from tqdm.auto import tqdm
+
     o = check_options(subjects, seed, relationship, expression_subjects, coupling,
                       face_vertices, skull_vertices)
-    subjects, rho, expression_subjects = o["subjects"], o["rho"], o["expression_subjects"]
+    n, rho, n_expr = o["subjects"], o["rho"], o["expression_subjects"]
+    L = _layout(o["face_vertices"], o["skull_vertices"], o["coupling"])
+    K, M = L.basis.n_identity, len(SKULL_MODES)
     rng = np.random.default_rng(seed)
-    n_modes = len(SKULL_MODES)
-    names = [m for m, _ in SKULL_MODES]
-    groups = np.array(list(GROUPS) * ((subjects + 1) // 2))[:subjects]
-    groups = groups[rng.permutation(subjects)]
-    z_skull = rng.standard_normal((subjects, n_modes))
-    z_face = rng.standard_normal((subjects, n_modes))
-    z_tissue = rng.standard_normal((subjects, len(TISSUE_MODES)))
-    shift = np.array([GROUP_EFFECT.get(m, 0.0) for m in names])
+    groups = np.array(list(GROUPS) * ((n + 1) // 2))[:n]
+    groups = groups[rng.permutation(n)]
+    z_skull, z_face = rng.standard_normal((2, n, M))
+    z_tissue = rng.standard_normal((n, len(TISSUE_MODES)))
+    a_skull, a_e = IDENTITY_SD * rng.standard_normal((2, n, K))
+    shift = np.array([GROUP_EFFECT.get(m, 0.0) for m, _ in SKULL_MODES])
     sign = np.where(groups == "M", 0.5, -0.5)[:, None]
+    q = np.sqrt(1.0 - rho ** 2)
     c_skull = z_skull + sign * shift
-    c_face = rho * c_skull + np.sqrt(1.0 - rho ** 2) * z_face
-
-    d_skull, f_skull = _skull_template(o["skull_vertices"])
-    phi, theta, f_face, rows, jm = _face_template(o["face_vertices"])
-    d_face = _face_directions(phi, theta)
-
-    skull_c, face_c = list(c_skull), list(c_face)
+    c_face, a_face = rho * c_skull + q * z_face, rho * a_skull + q * a_e
+    own = None
     if o["coupling"] is not None:
         # drawn after everything else: the cohort without coupling keeps its numbers
-        own_skull = rng.standard_normal((subjects, n_modes)) + sign * shift
-        own_face = rng.standard_normal((subjects, n_modes))
-        ms, mf = region_mask(d_skull, o["coupling"]), region_mask(d_face, o["coupling"])
-        skull_c = [_blend(ms, a, b) for a, b in zip(c_skull, own_skull)]
-        face_c = [_blend(mf, a, b) for a, b in zip(c_face, own_face)]
-    skulls = np.stack([d_skull * _radius(d_skull, c, recess=True)[:, None] for c in skull_c])
-    faces = np.stack([
-        d_face * (_radius(d_face, c, recess=False) + _tissue(phi, theta, t))[:, None]
-        for c, t in zip(face_c, z_tissue)
-    ])
-    expressions = {}
-    for i in range(expression_subjects):
-        for name in EXPRESSIONS:
-            expressions[(i, name)] = np.round(_expression(name, faces[i], phi, theta, rows, jm), ROUND_MM)
+        own = {"skull": rng.standard_normal((n, M)) + sign * shift,
+               "face": rng.standard_normal((n, M)),
+               "skull_identity": IDENTITY_SD * rng.standard_normal((n, K)),
+               "face_identity": IDENTITY_SD * rng.standard_normal((n, K))}
+    sites = sh.site_vertices(L.basis)
+    skulls, faces, expressions, depths = [], [], {}, []
+    for i in tqdm(range(n), desc="samples: subjects", unit="subject", disable=not progress):
+        if own is None:
+            coefficients = (a_skull[i], c_skull[i], a_face[i], c_face[i])
+        else:
+            coefficients = (_blend(L.head_mask, a_skull[i], own["skull_identity"][i]),
+                            _blend(L.skull_mask, c_skull[i], own["skull"][i]),
+                            _blend(L.head_mask, a_face[i], own["face_identity"][i]),
+                            _blend(L.face_mask, c_face[i], own["face"][i]))
+        s, f, e, depth = _subject(L, *coefficients, z_tissue[i],
+                                  EXPRESSIONS if i < n_expr else ())
+        skulls.append(s)
+        faces.append(f)
+        expressions.update({(i, k): v for k, v in e.items()})
+        depths.append([depth[v] for v in sites.values()])
+    depths = np.array(depths)
     params = {
-        "seed": int(seed), "subjects": subjects, "relationship": _relationship_label(relationship),
-        "rho": rho, "expression_subjects": expression_subjects,
+        "seed": int(seed), "subjects": n, "relationship": _relationship_label(relationship),
+        "rho": rho, "expression_subjects": n_expr,
     }
-    # only when asked for: the default cohort.json stays as it was
+    # only when asked for: the default cohort.json does not name them
     params.update({k: o[k] for k in ("coupling", "face_vertices", "skull_vertices")
                    if o[k] is not None})
-    cohort = Cohort(subjects=subject_ids(subjects), groups=[str(g) for g in groups],
-                    skull_faces=f_skull, face_faces=f_face, skulls=np.round(skulls, ROUND_MM),
-                    faces=np.round(faces, ROUND_MM), expressions=expressions,
+    cohort = Cohort(subjects=subject_ids(n), groups=[str(g) for g in groups],
+                    skull_faces=L.skull_faces, face_faces=L.face_faces, skulls=np.stack(skulls),
+                    faces=np.stack(faces), expressions=expressions,
                     skull_coefficients=c_skull, face_coefficients=c_face,
-                    tissue_coefficients=z_tissue, params=params)
-    if o["coupling"] is not None:
-        cohort.coupling = {"skull_mask": ms, "face_mask": mf, "skull_own": own_skull,
-                           "face_own": own_face}
+                    tissue_coefficients=z_tissue, skull_identity=a_skull, face_identity=a_face,
+                    tissue_depths={k: depths[:, j] for j, k in enumerate(sites)},
+                    face_landmarks=_face_landmarks(L, sites), params=params)
+    if own is not None:
+        cohort.coupling = {"skull_mask": L.skull_mask, "face_mask": L.face_op @ L.face_mask,
+                           "skull_own": own["skull"], "face_own": own["face"]}
     return cohort
+
+
+def _face_landmarks(L: _Layout, sites: dict) -> dict:
+    """Tissue-depth site -> the cohort face's vertex nearest it on the mean face."""
+    b = L.basis
+    fine = L.face_op @ b.face_mean
+    return {k: int(np.argmin(((fine - b.face_mean[v]) ** 2).sum(1))) for k, v in sites.items()}
 
 
 def _relationship_label(relationship) -> str:
@@ -502,7 +459,8 @@ SAMPLE_NAMES = (r"(skulls|faces)/[^/]+\.ply|manifest\.csv|README\.md|cohort\.jso
 def write_samples(out, *, subjects: int = 8, seed: int = 0, relationship="strong",
                   expression_subjects: int = 2, coupling: str | None = None,
                   face_vertices: int | None = None, skull_vertices: int | None = None,
-                  force: bool = False, command: str | None = None) -> dict:
+                  force: bool = False, command: str | None = None,
+                  progress: bool = False) -> dict:
     """Generate a cohort and write it to the folder ``out``; returns ``cohort.json``'s content.
 
     A non-empty folder is written only when this generator wrote it (its ``cohort.json``
@@ -510,7 +468,7 @@ def write_samples(out, *, subjects: int = 8, seed: int = 0, relationship="strong
     ``force=True`` beside files it did not write, which are never replaced nor removed
     (:func:`hwks_lab.outdir.prepare_out`). ``coupling``, ``face_vertices`` and
     ``skull_vertices`` are those of :func:`make_cohort`; with ``coupling`` the folder also
-    holds ``coupling.json`` (:func:`coupling_record`).
+    holds ``coupling.json`` (:func:`coupling_record`). ``progress``: a bar over the subjects.
     """
     from ..outdir import prepare_out, run_record
 
@@ -522,7 +480,7 @@ def write_samples(out, *, subjects: int = 8, seed: int = 0, relationship="strong
     out = prepare_out(out, "samples", "cohort.json", SAMPLE_NAMES, force=force,
                       legacy=("generator", GENERATOR))
     previous = _is_ours(out) if out.is_dir() else None
-    cohort = make_cohort(**options)
+    cohort = make_cohort(**options, progress=progress)
     if command is None:
         command = _command(out, cohort.params)
     # first, so that a run killed while writing can write the folder again
@@ -610,6 +568,7 @@ def _metadata(cohort: Cohort, command: str, files: list[str]) -> dict:
         t = topology_summary(v, f)
         return {k: t[k] for k in ("vertices", "faces", "components", "boundary_loops")}
 
+    basis = sh.load_basis()
     return {
         "generator": GENERATOR,
         "format": FORMAT,
@@ -617,20 +576,31 @@ def _metadata(cohort: Cohort, command: str, files: list[str]) -> dict:
         "command": command,
         "units": "mm",
         "axes": {"x": "side", "y": "up", "z": "front"},
+        "origin": "the skull's centre (inside the cranium, behind the eyes)",
         "coordinates_rounded_to_mm": 10.0 ** -ROUND_MM,
         "skull_topology": topo(cohort.skulls[0], cohort.skull_faces),
         "face_topology": topo(cohort.faces[0], cohort.face_faces),
-        "skull_openings": [name for name, _, _ in _HOLES],
+        "skull_openings": [name for name, _, _ in sh.openings(basis)],
+        "basis": {"source": "ICT FaceKit morphable model (USC ICT Vision and Graphics Lab), "
+                            "MIT licence", "attribution": basis.attribution,
+                  "identity_modes": basis.n_identity, "identity_sd": IDENTITY_SD,
+                  "expression_weights": dict(sh.EXPRESSION_WEIGHTS)},
+        "tissue_depth_table_mm": {n: d for n, _, _, d in sh.TISSUE_DEPTHS},
+        "face_landmarks": cohort.face_landmarks,
         "skull_modes": [{"name": n, "sd_log_radius": s} for n, s in SKULL_MODES],
         "tissue_modes": [{"name": n, "sd": s} for n, s in TISSUE_MODES],
         "group_effect_sd": GROUP_EFFECT,
-        "face_coefficients": "rho * skull + sqrt(1 - rho^2) * independent normal",
+        "face_coefficients": "rho * skull + sqrt(1 - rho^2) * independent normal (identity "
+                             "and shape modes)",
         "expressions": list(EXPRESSIONS),
         "subject_rows": [
             {"subject": s, "group": g, "skull_coefficients": _r(cs), "face_coefficients": _r(cf),
-             "tissue_coefficients": _r(ct)}
-            for s, g, cs, cf, ct in zip(cohort.subjects, cohort.groups, cohort.skull_coefficients,
-                                        cohort.face_coefficients, cohort.tissue_coefficients)
+             "skull_identity": _r(ai), "face_identity": _r(af), "tissue_coefficients": _r(ct),
+             "tissue_depths_mm": {k: round(float(v[i]), 3) for k, v in cohort.tissue_depths.items()}}
+            for i, (s, g, cs, cf, ai, af, ct) in enumerate(zip(
+                cohort.subjects, cohort.groups, cohort.skull_coefficients,
+                cohort.face_coefficients, cohort.skull_identity, cohort.face_identity,
+                cohort.tissue_coefficients))
         ],
         "files": files,
     }
@@ -643,34 +613,41 @@ def _effects(effects: dict) -> str:
 def _readme(meta: dict) -> str:
     st, ft = meta["skull_topology"], meta["face_topology"]
     n_expr = meta["expression_subjects"]
+    depths = ", ".join(f"{k.replace('_', ' ')} {v:g}" for k, v in meta["tissue_depth_table_mm"].items())
     return f"""# Synthetic craniofacial sample cohort
 
-Written by the project's own generator ({meta['generator']}); nothing here comes from real
-people. Regenerate it, byte for byte, from the folder above this one with:
+Written by the project's own generator ({meta['generator']}) from a compact head basis
+derived from the ICT FaceKit morphable model (MIT licence, {meta['basis']['attribution']};
+the licence text is `hwks_lab/studies/data/LICENSE-ICT-FaceKit.txt`); no person's scan is in
+it. Regenerate it, byte for byte, from the folder above this one with:
 
 ```bash
 {meta['command']}
 ```
 
 - {meta['subjects']} subjects (groups F/M), seed {meta['seed']}, skull-face relationship
-  `{meta['relationship']}` (rho = {meta['rho']}: the face's shape coefficients are
+  `{meta['relationship']}` (rho = {meta['rho']}: the face's identity and shape coefficients are
   `rho * skull + sqrt(1 - rho^2) * independent`; 0 means independent skulls and faces).
-- Skulls: {st['vertices']} vertices, {st['faces']} faces, {st['components']} component,
-  {st['boundary_loops']} boundary loops (orbits, nasal aperture, foramen magnum).
-- Faces: {ft['vertices']} vertices, {ft['faces']} faces, {ft['components']} component,
-  {ft['boundary_loops']} boundary loops (outline, mouth); a soft-tissue thickness field over
-  the skull's outer envelope, plus individual variation.
+- Faces: the face of an ICT head ({meta['basis']['identity_modes']} identity modes) with the
+  shape modes: {ft['vertices']} vertices, {ft['faces']} faces, {ft['components']} component,
+  {ft['boundary_loops']} boundary loops (outline, eyes, mouth).
+- Skulls: the head moved inward by a soft-tissue depth field that varies by region (mean
+  depths in mm at landmarks: {depths}; see hwks_lab.studies.samples_head for the sources),
+  with the shape modes: {st['vertices']} vertices, {st['faces']} faces,
+  {st['components']} component, {st['boundary_loops']} boundary loops (orbits, nasal aperture,
+  foramen magnum).
 - All skulls share one topology, and so do all faces: vertex i is the same point in every
   subject (ground-truth correspondence).
 - Groups: M skulls are larger, with a more sloping forehead and a stronger jaw (shifts of
   the skull coefficients, in standard deviations: {_effects(meta['group_effect_sd'])}); the
   faces inherit the group effect only through rho.
-- Expressions {', '.join(meta['expressions'])} for the first {n_expr} subjects, as extra rows
-  of `manifest.csv` (column `expression`; the other rows say `neutral`).
-- Units: mm; axes x = side, y = up, z = front.
+- Expressions {', '.join(meta['expressions'])} (ICT blendshapes) for the first {n_expr}
+  subjects, as extra rows of `manifest.csv` (column `expression`; the other rows say
+  `neutral`).
+- Units: mm; axes x = side, y = up, z = front; the origin is the skull's centre.
 
 `manifest.csv` columns: `subject, group, skull, face, expression` (paths relative to it).
-`cohort.json` holds every parameter and each subject's coefficients.
+`cohort.json` holds every parameter, each subject's coefficients and tissue depths.
 {_coupling_readme(meta)}"""
 
 
