@@ -90,9 +90,9 @@ ROUND_MM = 4  # decimals kept in the written coordinates
 #: Width is small: one mode at a time (k = 300, ground-truth maps, 8 subjects, seed 0, at
 #: 0.075) it moved the faces' mean HWKS distance 4 times as much as the skulls' (0.030
 #: against 0.007), while midface and jaw move the skulls' twice as much as the faces'
-#: (0.045 / 0.023, 0.048 / 0.023): with width at 0.075 the face distances followed width
-#: and the skull distances midface and jaw, and the default 8-subject job missed the
-#: planted relationship on one seed of three (Mantel p 0.10, ground-truth maps).
+#: (0.045 / 0.023, 0.048 / 0.023). With width 0.075 and cheek bones 0.09, 8-subject strong
+#: cohorts (seeds 0-9, the same maps and k) gave a mean skull-face Mantel r of 0.61; with
+#: these, 0.67 (p < 0.05 on 9 of 10 seeds either way).
 SKULL_MODES = (
     ("size", 0.0525), ("width", 0.0225), ("height", 0.0375), ("length", 0.03),
     ("forehead_slope", 0.042), ("midface", 0.09), ("jaw", 0.105), ("cheekbones", 0.045),
