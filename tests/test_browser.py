@@ -366,8 +366,11 @@ def test_notebook_in_lab(path, lab, browser, screenshots):
             before = canvas_pixels(canvas)
             slider = ex.locator(".widget-slider").first
             old = int(slider.locator(".widget-readout").inner_text())
-            # a big step: neighbouring energy levels can give nearly the same picture
-            took = recolour_seconds(page, canvas, slider, old // 3 if old >= 3 else old + 5)
+            # a big step: neighbouring energy levels can give nearly the same picture; small
+            # values go up threefold (notebook 04's band from eigenpair 5: down to 1 adds only
+            # the four smoothest eigenfunctions, a tenth of the colour scale on 8 % of the
+            # head's vertices; up to 15, on 36 %)
+            took = recolour_seconds(page, canvas, slider, old // 3 if old >= 10 else 3 * old + 2)
             assert took is not None, f"{path.name}: explorer {i}: the colours did not change"
             changed, after = wait_changed(canvas, before, timeout_s=5)
             Image.fromarray(after).save(screenshots / f"{path.stem}_explorer{i}_moved.png")
