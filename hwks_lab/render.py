@@ -36,6 +36,16 @@ def _frame(vertices: np.ndarray, view) -> tuple[np.ndarray, np.ndarray, np.ndarr
                 ax *= -1
         right = np.cross(up, toward)
         return right, up, toward
+    if isinstance(view, dict):
+        # a camera given by the direction towards the viewer and a rough up direction
+        toward = np.asarray(view["toward"], dtype=np.float64)
+        toward = toward / np.linalg.norm(toward)
+        up = np.asarray(view.get("up", (0.0, 1.0, 0.0)), dtype=np.float64)
+        if abs(up @ toward) > 0.95 * np.linalg.norm(up):
+            up = np.array([0.0, 0.0, 1.0]) if abs(toward[2]) < 0.95 else np.array([0.0, 1.0, 0.0])
+        up = up - (up @ toward) * toward
+        up /= np.linalg.norm(up)
+        return np.cross(up, toward), up, toward
     elev, azim = VIEWS[view] if isinstance(view, str) else view
     e, a = np.radians(elev), np.radians(azim)
     toward = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
@@ -79,8 +89,9 @@ def render_mesh(mesh, values, ax=None, *, view="auto", cmap: str = "viridis",
         One value per vertex; NaN vertices are drawn grey.
     ax : matplotlib Axes or None
         None: a new figure (Agg canvas, no display) with one axes.
-    view : "auto", a name of :data:`VIEWS`, or (elevation, azimuth) in degrees
-        "auto" looks along the mesh's axis of least spread.
+    view : "auto", a name of :data:`VIEWS`, (elevation, azimuth) in degrees, or a dict
+        ``{"toward": (3,), "up": (3,)}`` (the direction towards the viewer; ``up``, default
+        +y, is made orthogonal to it). "auto" looks along the mesh's axis of least spread.
     cmap : str
     title : str or None
     clip : (low, high) percentiles or None

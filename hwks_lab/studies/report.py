@@ -128,6 +128,53 @@ def scatter_plot(matrices: dict, subjects, relationship: dict, path) -> None:
     _save(fig, path)
 
 
+#: subjects drawn in ``figures/cohort.png``
+COHORT_SUBJECTS = 4
+
+
+def front_direction(mesh) -> np.ndarray:
+    """The direction a face looks to: the area-weighted mean of its triangle normals (an
+    outward-oriented open mask's normals add up to its front; a closed surface's to about
+    nothing, then +z)."""
+    v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces)
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]).sum(axis=0)
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum()
+    if not np.linalg.norm(n) > 0.05 * 2 * area:
+        return np.array([0.0, 0.0, 1.0])
+    return n / np.linalg.norm(n)
+
+
+def cohort_figure(manifest, path, subjects: int = COHORT_SUBJECTS) -> str:
+    """The first ``subjects`` subjects' meshes (each subject's first row, every modality of
+    the manifest), seen from the front of the subject's face (:func:`front_direction`; +z
+    without a face) with +y up, shaded and coloured by the distance from the mesh's
+    centroid: what the study read. Returns the figure's caption."""
+    from ..mesh import load_mesh
+    from ..render import render_grid
+
+    rows, seen = [], set()
+    for i, s in enumerate(manifest.subjects):
+        if s not in seen and len(rows) < subjects:
+            seen.add(s)
+            rows.append(i)
+    panels = []
+    for i in rows:
+        meshes = {m: load_mesh(manifest.meshes[m][i]) for m in manifest.modalities}
+        toward = front_direction(meshes["face"]) if "face" in meshes else np.array([0.0, 0.0, 1.0])
+        for m, mesh in meshes.items():
+            v = np.asarray(mesh.vertices)
+            panels.append((mesh, np.linalg.norm(v - v.mean(axis=0), axis=1),
+                           f"{manifest.labels[i]}: {m}", {"toward": toward}))
+    fig = render_grid(panels, ncols=2 * len(manifest.modalities) if len(rows) > 1 else None,
+                      panel_size=(2.6, 2.8), cmap="bone", colorbar=False)
+    _save(fig, path)
+    n = len(set(manifest.subjects))
+    which = f"the first {len(rows)}" if n > len(rows) else f"all {n}"
+    return (f"The cohort as the study read it: {which} of {n} subjects "
+            f"({', '.join(manifest.modalities)}; coloured by the distance from each mesh's "
+            "centroid).")
+
+
 def reference_rows(manifest) -> list[int]:
     """The rows the trend plots are drawn for: the first row of each group (or row 0)."""
     seen, rows = set(), []
@@ -148,6 +195,9 @@ def write_report(result, top: int = 5) -> list[str]:
     write_text(out / "rankings.csv", rank.to_csv(index=False, float_format="%.6f"))
     files.append("rankings.csv")
     figures = []  # (file, caption)
+    if len(labels) >= 1 and manifest.modalities:
+        name = f"{FIGURES}/cohort.png"
+        figures.append((name, cohort_figure(manifest, out / name)))
     for m, S in result.matrices.items():
         name = f"{FIGURES}/heatmap_{m}.png"
         heatmap(S, f"{m} similarity", out / name)
