@@ -161,7 +161,8 @@ def test_study_outputs_include_the_covariation(tmp_path):
 
     manifest, matrices, _ = _study(tmp_path, n=12)
     labels = list(matrices["skull"].index)
-    m = _Manifest(**vars(manifest), labels=labels, path=Path(tmp_path / "manifest.csv"))
+    m = _Manifest(**vars(manifest), labels=labels, path=Path(tmp_path / "manifest.csv"),
+                  modalities=[], meshes={})   # no mesh files: no cohort picture
     rel = stats.relationship(matrices["skull"].to_numpy(), matrices["face"].to_numpy(),
                              m.subjects, 19, 0, 19)
     params = {"descriptor": {"skull": "hwks", "face": "hwks"}, "correspondence": "template",
