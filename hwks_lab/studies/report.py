@@ -137,9 +137,9 @@ def front_direction(mesh) -> np.ndarray:
     outward-oriented open mask's normals add up to its front; a closed surface's to about
     nothing, then +z)."""
     v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces)
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]).sum(axis=0)
-    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum()
-    if not np.linalg.norm(n) > 0.05 * 2 * area:
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])   # twice the area
+    n = cross.sum(axis=0)
+    if not np.linalg.norm(n) > 0.05 * np.linalg.norm(cross, axis=1).sum():
         return np.array([0.0, 0.0, 1.0])
     return n / np.linalg.norm(n)
 
