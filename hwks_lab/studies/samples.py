@@ -45,6 +45,10 @@ basis, inside the cranium behind the eyes).
 - **Sizes** (``face_vertices``, ``skull_vertices``): about that many vertices (within
   :data:`SIZE_TOLERANCE`); the skull over a Fibonacci sphere instead of the icosphere, the
   face resampled on the basis surface (:mod:`.samples_remesh`). Defaults: the basis' own.
+- **Limits**: skull and face are separate draws, so with ``rho < 1`` a face may cross its
+  skull (an unrelated face of a ``none`` cohort by up to 30 mm: a null model, not anatomy);
+  even at ``rho = 1`` the inner rims of the lips, which curl into the mouth, lie up to 13 mm
+  inside the skull's surface (elsewhere the face is outside the skull by at least 0.5 mm).
 
 Output of :func:`write_samples` (every file written atomically; the folder is complete once
 ``cohort.json`` exists)::
