@@ -408,11 +408,12 @@ def _depth_along_normal(face, face_faces, skull, skull_faces, vertices):
     inf where the ray meets no bone."""
     import open3d as o3d
 
+    from types import SimpleNamespace
+
+    from hwks_lab.correspondence.evaluation import vertex_normals
+
     fa = np.asarray(face, dtype=np.float64)
-    n = np.cross(fa[face_faces[:, 1]] - fa[face_faces[:, 0]], fa[face_faces[:, 2]] - fa[face_faces[:, 0]])
-    vn = np.zeros_like(fa)
-    for k in range(3):
-        np.add.at(vn, face_faces[:, k], n)
+    vn = vertex_normals(SimpleNamespace(vertices=fa, faces=face_faces))
     vn /= np.linalg.norm(vn, axis=1, keepdims=True)
     if np.mean(np.sum(fa * vn, axis=1) > 0) < 0.5:      # outward: away from the origin
         vn = -vn

@@ -204,7 +204,7 @@ class _Layout:
     support: np.ndarray         # head points that carry the skull
     fields: np.ndarray          # tissue-depth fields over the head points
     directions: np.ndarray      # the skull's sphere of directions (before the openings)
-    sphere_faces: np.ndarray
+    sphere_graph: tuple         # its Laplacian and neighbour mean (sh.sphere_graph)
     kept: np.ndarray            # directions left once the openings are cut
     skull_faces: np.ndarray
     base_r: np.ndarray          # radius of the cranial base along each direction
@@ -263,14 +263,15 @@ def _face_template(basis, vertices: int | None):
 
 def _layout(face_vertices, skull_vertices, coupling) -> _Layout:
     basis = sh.load_basis()
-    head = np.concatenate([basis.face_mean, basis.back_mean])
+    head = basis.head_mean
     d, sphere_f, kept, skull_faces = _skull_template(basis, skull_vertices)
     face_op, face_faces = _face_template(basis, face_vertices)
     masks = (None, None, None)
     if coupling is not None:
         head_mask = region_mask(_unit(head - sh.CENTRE), coupling)
         masks = (head_mask, region_mask(d[kept], coupling), head_mask[:len(basis.face_mean)])
-    return _Layout(basis, sh.skull_support(basis), sh.tissue_fields(basis), d, sphere_f, kept,
+    return _Layout(basis, sh.skull_support(basis), sh.tissue_fields(basis), d,
+                   sh.sphere_graph(sphere_f, len(d)), kept,
                    skull_faces, sh.base_radius(basis, d), face_op, face_faces,
                    np.concatenate([basis.face_faces, basis.back_faces + len(basis.face_mean)]),
                    *masks)
@@ -280,11 +281,9 @@ def _head(basis, alpha):
     """(face points, back points) of the head with identity coefficients ``alpha``: one
     vector (K,) or one per head point (n, K)."""
     nf = len(basis.face_mean)
-    mean = np.concatenate([basis.face_mean, basis.back_mean])
-    modes = np.concatenate([basis.face_identity, basis.back_identity], axis=1)   # (K, n, 3)
     a = np.asarray(alpha, dtype=np.float64)
-    p = mean + (np.tensordot(a, modes, axes=1) if a.ndim == 1
-                else np.einsum("nk,knj->nj", a, modes))
+    p = basis.head_mean + (np.tensordot(a, basis.head_identity, axes=1) if a.ndim == 1
+                           else np.einsum("nk,knj->nj", a, basis.head_identity))
     return p[:nf], p[nf:]
 
 
@@ -297,7 +296,7 @@ def _subject(L: _Layout, a_skull, c_skull, a_face, c_face, tissue, expressions):
                               sh.outward_normals(bs, b.back_faces)])
     depth = sh.tissue_depth(L.fields, tissue)
     r = sh.skull_radius(np.concatenate([fs, bs]), normals, L.head_faces, depth, L.support,
-                        L.directions, L.sphere_faces, L.base_r)
+                        L.directions, L.sphere_graph, L.base_r)
     skull = _scale_radially(sh.CENTRE + L.directions[L.kept] * r[L.kept, None], c_skull)
     face = _scale_radially(_head(b, a_face)[0], c_face)
     expr = {name: L.face_op @ (face + sh.expression_delta(b, name)) for name in expressions}

@@ -35,9 +35,10 @@ Skull
 Each vertex of the head is moved inward along its normal by the depth; ears, the lower
 (cartilaginous) nose and the neck are left out. The skull is a radial surface over the
 directions from :data:`CENTRE` (an icosphere, or a Fibonacci sphere for other sizes): its
-radius is a Gaussian-weighted mean of the offset points' radii in nearby directions, a
-sloping cranial base where no offset point lies, smoothed; then the skull's own shape modes
-(``SKULL_MODES`` of :mod:`.samples`) multiply it. Openings (two orbits, the nasal aperture,
+radius is where a ray towards the centre first meets the offset head
+(:func:`skull_radius`), filled harmonically where no ray meets it, capped by a sloping
+cranial base and smoothed; then the shape modes (``SKULL_MODES`` of :mod:`.samples`)
+multiply it. Openings (two orbits, the nasal aperture,
 the foramen magnum) are cut around directions taken from the mean head's landmarks: one
 manifold component with four boundary loops, one topology for the whole cohort.
 """
@@ -47,6 +48,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import scipy.sparse as sp
@@ -116,6 +118,16 @@ class Basis:
     def n_identity(self) -> int:
         return len(self.face_identity)
 
+    @functools.cached_property
+    def head_mean(self) -> np.ndarray:
+        """(nf + nb, 3): the face points, then the back points."""
+        return np.concatenate([self.face_mean, self.back_mean])
+
+    @functools.cached_property
+    def head_identity(self) -> np.ndarray:
+        """(K, nf + nb, 3): the identity modes over :attr:`head_mean`'s points."""
+        return np.concatenate([self.face_identity, self.back_identity], axis=1)
+
 
 @functools.lru_cache(maxsize=1)
 def load_basis() -> Basis:
@@ -144,17 +156,13 @@ def expression_delta(basis: Basis, name: str) -> np.ndarray:
 # ---------------------------------------------------------------------------------------
 # fixed fields on the mean head
 # ---------------------------------------------------------------------------------------
-def vertex_normals(v, f) -> np.ndarray:
-    """Area-weighted unit vertex normals."""
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    out = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(out, f[:, k], n)
-    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
-
-
 def outward_normals(v, f):
-    n = vertex_normals(v, f)
+    """Unit area-weighted vertex normals of ``(v, f)``, turned to point away from
+    :data:`CENTRE` on the whole."""
+    from ..correspondence.evaluation import vertex_normals
+
+    n = vertex_normals(SimpleNamespace(vertices=v, faces=f))
+    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
     return n if np.mean(np.sum((v - CENTRE) * n, axis=1) > 0) > 0.5 else -n
 
 
@@ -171,13 +179,9 @@ def site_vertices(basis: Basis) -> dict:
     return {k: int(np.argmin(((fm - p) ** 2).sum(1))) for k, p in landmark_sites(basis).items()}
 
 
-def _head_points(basis: Basis):
-    return np.concatenate([basis.face_mean, basis.back_mean])
-
-
 def skull_support(basis: Basis) -> np.ndarray:
     """Mask of the head points that carry the skull: no ears, lower nose, neck."""
-    p = _head_points(basis)
+    p = basis.head_mean
     lm = basis.face_mean[basis.landmarks]
     z = p[:, 2]
     nose = np.zeros(len(p), bool)
@@ -221,7 +225,7 @@ def face_crop(basis: Basis) -> tuple[np.ndarray, np.ndarray]:
 def tissue_fields(basis: Basis) -> np.ndarray:
     """(3, n_head_points) depth components on the mean head: base depth (mm), cheek mask,
     lip mask (Shepard interpolation of :data:`TISSUE_DEPTHS`, exact at the sites)."""
-    p = _head_points(basis)
+    p = basis.head_mean
     sites = landmark_sites(basis)
     names = [n for n, *_ in TISSUE_DEPTHS]
     pts = [sites[n] for n in names]
@@ -329,15 +333,26 @@ def base_radius(basis: Basis, d):
     return r
 
 
+def sphere_graph(sphere_faces, n: int) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """(graph Laplacian, neighbour-mean operator) over the edges of a sphere of ``n``
+    directions: built once per cohort for :func:`skull_radius`."""
+    e = np.concatenate([sphere_faces[:, [0, 1]], sphere_faces[:, [1, 2]], sphere_faces[:, [2, 0]]])
+    A = sp.csr_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    A = ((A + A.T) > 0).astype(float).tocsr()
+    deg = np.asarray(A.sum(1)).ravel()
+    return (sp.diags(deg) - A).tocsr(), (sp.diags(1.0 / np.maximum(deg, 1)) @ A).tocsr()
+
+
 def skull_radius(head_points, head_normals, head_faces, depth, support, directions,
-                 sphere_faces, base_r) -> np.ndarray:
+                 graph, base_r) -> np.ndarray:
     """Radius along each of ``directions`` of the skull under one head (see the module
     docstring). Rays towards :data:`CENTRE` meet the offset head (its triangles among the
     ``support`` points) first at its outermost layer: where a convex part (lips, chin) is
     offset by more than its radius of curvature the offset folds inward, and the outer
     envelope is the surface at the right distance;
     directions that meet none take the harmonic interpolation of the hits' log radii over
-    the sphere's edges (smooth, no seams), capped by the cranial base; then
+    the sphere's edges (``graph``: :func:`sphere_graph`; smooth, no seams), capped by the
+    cranial base; then
     :data:`SMOOTHING` rounds of Laplacian smoothing."""
     import open3d as o3d
 
@@ -351,14 +366,9 @@ def skull_radius(head_points, head_normals, head_faces, depth, support, directio
     t = far - scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)),
                               nthreads=1)["t_hit"].numpy().astype(np.float64)
     hit = np.isfinite(t) & (t > 0)
-    n = len(directions)
-    e = np.concatenate([sphere_faces[:, [0, 1]], sphere_faces[:, [1, 2]], sphere_faces[:, [2, 0]]])
-    A = sp.csr_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
-    A = ((A + A.T) > 0).astype(float).tocsr()
-    deg = np.asarray(A.sum(1)).ravel()
+    lap, mean = graph
     # harmonic fill of the log radius where no ray met the offset head
-    lap = (sp.diags(deg) - A).tocsr()
-    r = np.zeros(n)
+    r = np.zeros(len(directions))
     r[hit] = np.log(t[hit])
     miss = np.flatnonzero(~hit)
     if len(miss):
@@ -366,7 +376,6 @@ def skull_radius(head_points, head_normals, head_faces, depth, support, directio
 
         r[miss] = spsolve(lap[miss][:, miss].tocsc(), -(lap[miss][:, np.flatnonzero(hit)] @ r[hit]))
     r = np.minimum(r, np.log(base_r))
-    A = sp.diags(1.0 / np.maximum(deg, 1)) @ A
     for _ in range(SMOOTHING):
-        r = 0.75 * r + 0.25 * (A @ r)
+        r = 0.75 * r + 0.25 * (mean @ r)
     return np.exp(r)
