@@ -15,6 +15,9 @@ from hwks_lab.mesh import load_mesh, read_raw, topology_summary
 from hwks_lab.studies.samples import (make_cohort, relationship_rho, rms_distances,
                                       write_samples)
 
+from machine_tolerance import (SAMPLE_VERTEX_ATOL_MM, assert_arrays_close,
+                               assert_mesh_folders_close)
+
 ROOT = Path(__file__).resolve().parents[1]
 COMMITTED = ROOT / "data_samples"
 
@@ -48,13 +51,58 @@ def test_same_seed_same_bytes(default_samples, tmp_path):
 
 
 def test_committed_data_samples_is_what_the_generator_writes(default_samples):
+    """``data_samples/`` was written on one machine; this one regenerates it. Topology, the
+    manifest, the README and cohort.json must match exactly; vertex positions within
+    :data:`SAMPLE_VERTEX_ATOL_MM` (their last bits depend on the machine: see
+    ``tests/machine_tolerance.py``). On one machine the bytes are the same
+    (:func:`test_same_seed_same_bytes`)."""
     if not (COMMITTED / "cohort.json").exists():
         pytest.fail("data_samples/ is missing: run `hwks-lab samples --out data_samples`")
-    committed, fresh = _files(COMMITTED), _files(default_samples)
-    assert sorted(committed) == sorted(fresh)
-    changed = [k for k in fresh if committed[k] != fresh[k]]
-    assert not changed, f"data_samples differs from the generator's output in {changed}"
-    assert sum(len(b) for b in committed.values()) < 4_000_000
+    assert_mesh_folders_close(COMMITTED, default_samples, SAMPLE_VERTEX_ATOL_MM)
+    assert sum(p.stat().st_size for p in COMMITTED.rglob("*") if p.is_file()) < 4_000_000
+
+
+def test_the_cross_machine_comparison_tells_noise_from_change(tmp_path):
+    """The tolerance of the committed-data test passes another machine's rounding (one step of
+    1e-4 mm on a tenth of the vertices, as measured) and fails a real change: a vertex moved by
+    2e-3 mm, a face rewired, a manifest cell edited."""
+    import shutil
+
+    from hwks_lab.mesh import write_ply
+
+    def copy_with(edit):
+        out = tmp_path / f"copy{len(list(tmp_path.iterdir()))}"
+        shutil.copytree(COMMITTED, out)
+        V, F, _ = read_raw(out / "skulls" / "S03.ply")
+        edit(out, V, F)
+        return out
+
+    def noise(out, V, F):
+        rows = np.random.default_rng(0).choice(len(V), len(V) // 10, replace=False)
+        V[rows] += 1.07e-4 * np.sign(np.random.default_rng(1).normal(size=(len(rows), 3)))
+        write_ply(out / "skulls" / "S03.ply", V, F)
+
+    worst = assert_mesh_folders_close(COMMITTED, copy_with(noise), SAMPLE_VERTEX_ATOL_MM)
+    assert 5e-5 < worst < 2e-4
+
+    def moved(out, V, F):
+        V[123, 1] += 2e-3
+        write_ply(out / "skulls" / "S03.ply", V, F)
+
+    def rewired(out, V, F):
+        F[7] = F[7][[0, 2, 1]]
+        write_ply(out / "skulls" / "S03.ply", V, F)
+
+    def edited(out, V, F):
+        m = out / "manifest.csv"
+        m.write_text(m.read_text().replace("S03,M,", "S03,F,"))
+
+    with pytest.raises(AssertionError, match=r"skulls/S03.ply vertices\[123, 1\]"):
+        assert_mesh_folders_close(COMMITTED, copy_with(moved), SAMPLE_VERTEX_ATOL_MM)
+    with pytest.raises(AssertionError, match="S03.ply faces"):
+        assert_mesh_folders_close(COMMITTED, copy_with(rewired), SAMPLE_VERTEX_ATOL_MM)
+    with pytest.raises(AssertionError, match="manifest.csv differs"):
+        assert_mesh_folders_close(COMMITTED, copy_with(edited), SAMPLE_VERTEX_ATOL_MM)
 
 
 def test_manifest_contract(default_samples):
@@ -509,8 +557,9 @@ def test_the_face_covers_the_skull_when_it_is_the_skulls_own_head():
 
 
 def test_the_committed_head_basis_is_what_its_derivation_writes(real_data, tmp_path):
-    """The basis shipped in the package is re-derived, byte for byte, from the ICT FaceKit
-    model in the real data (``python -m hwks_lab.studies.samples_derive``)."""
+    """The basis shipped in the package is re-derived from the ICT FaceKit model in the real
+    data (``python -m hwks_lab.studies.samples_derive``): the same arrays, floats within one
+    float16 step (the basis may have been written on another machine)."""
     from hwks_lab.studies.samples_derive import main as derive
     from hwks_lab.studies.samples_head import BASIS_PATH
 
@@ -518,4 +567,11 @@ def test_the_committed_head_basis_is_what_its_derivation_writes(real_data, tmp_p
     if not model.is_file():
         pytest.skip(f"{model}: the ICT FaceKit model is not in the real data")
     assert derive([str(model), "--out", str(tmp_path / "basis.npz")]) == 0
-    assert (tmp_path / "basis.npz").read_bytes() == BASIS_PATH.read_bytes()
+    with np.load(BASIS_PATH) as committed, np.load(tmp_path / "basis.npz") as fresh:
+        assert sorted(committed.files) == sorted(fresh.files)
+        for name in committed.files:
+            # integers and names (topology, landmarks) exactly; the stored floats (float32
+            # means, float16 modes) within one step of their dtype: their float64 computation
+            # differs in its last bits between machines, and a value close to a rounding
+            # boundary of the stored type may round either way
+            assert_arrays_close(f"basis {name}", committed[name], fresh[name], ulps=1)
