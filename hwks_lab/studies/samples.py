@@ -60,8 +60,12 @@ Output of :func:`write_samples` (every file written atomically; the folder is co
     skulls/S01.ply ...    binary PLY, coordinates rounded to 1e-4 mm
     faces/S01.ply, faces/S01_smile.ply, faces/S01_jaw_open.ply ...
 
-The same arguments give the same bytes (coordinates are rounded to 1e-4 mm before they are
-stored as float32, so the last-bit differences of math libraries do not show).
+On one machine the same arguments give the same bytes. Across machines they need not: the
+skull's ray casting (float32) and the sparse solves differ in their last bits between CPUs, and
+rounding the coordinates to 1e-4 mm before they are stored as float32 hides most of that but
+not a value close to a rounding boundary (another machine of this kind was measured one
+rounding step, 1.07e-4 mm, off on 3-7 % of each skull's vertices). A tolerance, not a byte
+comparison, is what holds a regenerated cohort against a committed one.
 """
 
 from __future__ import annotations
@@ -622,7 +626,8 @@ def _readme(meta: dict) -> str:
 Written by the project's own generator ({meta['generator']}) from a compact head basis
 derived from the ICT FaceKit morphable model (MIT licence, {meta['basis']['attribution']};
 the licence text is `hwks_lab/studies/data/LICENSE-ICT-FaceKit.txt`); no person's scan is in
-it. Regenerate it, byte for byte, from the folder above this one with:
+it. Regenerate it from the folder above this one with (the same bytes on one machine; on
+another, vertex positions may differ by one step of their 1e-4 mm rounding):
 
 ```bash
 {meta['command']}
