@@ -227,6 +227,7 @@ def test_thread_policy(monkeypatch):
 
     monkeypatch.delenv(_threads.THREADS_ENV, raising=False)
     monkeypatch.setattr(_threads, "cores", lambda: 8)
+    monkeypatch.setattr(_threads, "idle_cores", lambda: 8.0)  # an idle machine
     assert _threads.solve_threads() == 8                  # a single solve: every core
     assert _threads.solve_threads(workers=3) == 2         # W workers: cores // W
     assert _threads.solve_threads(workers=16) == 1

@@ -81,7 +81,8 @@ def cmd_spectrum(args) -> int:
         "eigenvalues": spec.eigenvalues.tolist(), "seconds": seconds,
         "compute_seconds": info.get("seconds"),
         "from_cache": info.get("from_cache", False), "solver": info.get("solver"),
-        "max_residual": info.get("max_residual"), "zero_eigenvalues": spec.n_zero,
+        "max_residual": info.get("max_residual"), "threads": info.get("threads"),
+        "zero_eigenvalues": spec.n_zero,
         "laplacian": info.get("laplacian"), "mass_type": info.get("mass_type"), "scale": mesh.scale,
         "cleanup_actions": mesh.report.actions if mesh.report is not None else [],
     }

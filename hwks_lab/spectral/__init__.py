@@ -8,7 +8,7 @@ import numpy as np
 
 from ..cache import ArrayCache, make_key, resolve
 from ..errors import SpectrumError
-from .eigensolvers import SOLVERS, eigenpairs, relative_residuals, zero_tolerance
+from .eigensolvers import DENSE_MAX, SOLVERS, eigenpairs, relative_residuals, zero_tolerance
 from .laplacian import LAPLACIANS, MASSES, cotangent_stiffness, laplacian, lumped_mass
 from .options import DEFAULT_K, SpectrumOptions
 from .spectrum import Spectrum
@@ -42,8 +42,8 @@ def compute_spectrum(mesh, k: int = DEFAULT_K, *, laplacian_type: str = "cotange
         a second call on the same mesh costs a file read.
     threads : "auto", int or None
         BLAS threads during the solve. ``"auto"`` (default): ``HWKS_LAB_THREADS`` when set,
-        else every core (``hwks_lab._threads.solve_threads``); None leaves them as they
-        are. The result does not depend on it beyond rounding.
+        else a thread per core that is idle when the solve starts
+        (``hwks_lab._threads.solve_threads``); None leaves them as they are. The result does not depend on it beyond rounding.
 
     Returns
     -------
@@ -78,8 +78,10 @@ def compute_spectrum(mesh, k: int = DEFAULT_K, *, laplacian_type: str = "cotange
     t_lap = time.perf_counter() - t0
     from .._threads import solve_threads
 
-    evals, evecs, info = eigenpairs(W, M, int(k), solver=solver, threads=solve_threads(threads),
-                                    source=source,
+    # the dense solver runs on one thread whatever it is given: no need to measure the load
+    dense = solver == "dense" or (solver == "auto" and n <= DENSE_MAX)
+    evals, evecs, info = eigenpairs(W, M, int(k), solver=solver, source=source,
+                                    threads=solve_threads(threads, measure=not dense),
                                     **solver_kwargs)
     ztol = zero_tolerance(evals, float(np.sum(M)))
     info = {**info, "laplacian": laplacian_type, "mass_type": mass, "k": int(k),
