@@ -26,10 +26,10 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.linalg.blas import dgemm as _dgemm
 
 from ..errors import SpectrumError
 from .factor import factorize
+from .krylov import ChunkedBasis, m_orthonormalize, project_out, reorthogonalize, ritz_vectors
 from .options import SOLVER_NAMES as SOLVERS  # their one home
 
 DENSE_MAX = 1500
@@ -159,14 +159,14 @@ def solve_lanczos(W, M, k, *, sigma=None, block=8, tol=None, max_basis=None,
     Mc = np.ascontiguousarray(M, dtype=np.float64)[:, None]  # (n, 1)
     b = int(block)
     m_max = _basis_cap(n, k, b, max_basis)
-    basis = _ChunkedBasis(n, b, m_max + b)
+    basis = ChunkedBasis(n, b, m_max + b)
     T = np.zeros((m_max + b, m_max + b))
     rng = np.random.default_rng(seed)
     # start in the range of Op, as ARPACK does in its generalized shift-invert mode: a
     # random start has arbitrary values at vertices of tiny mass (slivers of real scans),
     # which W multiplies by its largest entries, and the Ritz vectors would keep them
     X = np.asfortranarray(solve(Mc * rng.standard_normal((n, b))))
-    basis.set_block(0, _m_orthonormalize(X, Mc, basis, 0, rng)[0])
+    basis.set_block(0, m_orthonormalize(X, Mc, basis, 0, rng)[0])
     gate = 0.5 * target_residual if tol is None else tol
     mean_mass = float(np.mean(M))
     j = 0
@@ -193,7 +193,7 @@ def solve_lanczos(W, M, k, *, sigma=None, block=8, tol=None, max_basis=None,
                        and j - last_exact >= max(4 * b, k // 4))
             if max_est <= gate or stalled or j >= m_max:
                 last_exact = j
-                phi = _ritz_vectors(basis, T, S, theta, j, b)
+                phi = ritz_vectors(basis, T, S, theta, j, b)
                 true_res = relative_residuals(W, M, evals, phi)
                 prev_true, max_true = max_true, float(true_res.max())
                 # below the target, or at the rounding floor of W phi - lambda M phi (about
@@ -237,16 +237,6 @@ def _rayleigh_ritz(T, j: int, k: int, b: int, sigma: float, shifted, basis, mean
     return theta, S, evals, float(est.max())
 
 
-def _ritz_vectors(basis, T, S, theta, j: int, b: int):
-    """The (n, k) Ritz vectors ``V S``, purified (Ericsson-Ruhe): ``phi <- Op phi / theta``,
-    which the Lanczos relation gives for the cost of one (n, b) x (b, k) product; it removes
-    what rounding leaves at vertices of tiny mass (slivers of real scans, where W multiplies
-    it by its largest entries)."""
-    phi = basis.combine(j, S)
-    return _dgemm(1.0, basis.block(j), (T[j:j + b, j - b:j] @ S[j - b:j, :]) / theta,
-                  1.0, phi, overwrite_c=1)
-
-
 def _basis_cap(n: int, k: int, b: int, max_basis=None) -> int:
     """The largest Krylov basis (a multiple of the block ``b``, below ``n``)."""
     m_max = max_basis or max(4 * k, k + 40 * b)
@@ -265,77 +255,12 @@ def _extend(basis, T, j: int, b: int, solve, Mc, rng) -> int:
     Y = np.asfortranarray(solve(Mc * basis.block(j)))  # (n, b) = Op Vj
     for lo in (j - b, j):
         if lo >= 0:
-            T[lo:lo + b, j:j + b] += _project_out(basis.block(lo), Y, Mc)
-    extra = _reorthogonalize(basis, j + b, Y, Mc, T[:, j:j + b])
-    Q, R = _m_orthonormalize(Y, Mc, basis, j + b, rng)
+            T[lo:lo + b, j:j + b] += project_out(basis.block(lo), Y, Mc)
+    extra = reorthogonalize(basis, j + b, Y, Mc, T[:, j:j + b])
+    Q, R = m_orthonormalize(Y, Mc, basis, j + b, rng)
     basis.set_block(j + b, Q)
     T[j + b:j + 2 * b, j:j + b] = R
     return extra
-
-
-def _project_out(V, Y, Mc):
-    """``H = V^T M Y; Y -= V H`` in place (Y Fortran-ordered); returns H."""
-    H = _dgemm(1.0, V, Mc * Y, trans_a=1)
-    out = _dgemm(-1.0, V, H, 1.0, Y, overwrite_c=1)
-    if out is not Y:  # pragma: no cover - only if Y was not Fortran-contiguous
-        Y[...] = out
-    return H
-
-
-def _reorthogonalize(basis, m, Y, Mc, Tcol) -> int:
-    """Remove from ``Y`` its M-projection on the first ``m`` basis vectors (adding the
-    coefficients to ``Tcol``); returns how many extra passes it needed.
-
-    One pass is enough when it removed little (up to 6e-11 of what is left, on a bumpy
-    torus); where it removed more, a second pass keeps the basis orthogonal ("twice is
-    enough", Kahan-Parlett): a basis that loses orthogonality grows ghost copies of
-    converged eigenvalues.
-    """
-    extra = 0
-    for _ in range(3):
-        MY = Mc * Y
-        Hs = [(c0, Vc, _dgemm(1.0, Vc, MY, trans_a=1)) for c0, Vc in basis.chunks(m)]
-        del MY
-        h_max = 0.0
-        for c0, Vc, H in Hs:
-            out = _dgemm(-1.0, Vc, H, 1.0, Y, overwrite_c=1)
-            if out is not Y:  # pragma: no cover
-                Y[...] = out
-            Tcol[c0:c0 + Vc.shape[1]] += H
-            h_max = max(h_max, float(np.abs(H).max()))
-        if h_max <= 1e-9 * float(np.sqrt((Mc * Y * Y).sum(axis=0).min())):
-            break
-        extra += 1
-    return extra
-
-
-def _m_orthonormalize(Y, Mc, basis, m, rng):
-    """``Y = Q R`` with ``Q^T M Q = I`` (Cholesky QR, twice); returns ``(Q, R)``.
-
-    Where ``Y`` is (numerically) rank-deficient, as when the Krylov space has become
-    invariant, the missing directions are filled with random vectors M-orthogonal to the
-    first ``m`` basis vectors, and ``R = Q^T M Y``.
-    """
-    G = Y.T @ (Mc * Y)
-    try:
-        L = np.linalg.cholesky(G)
-        ok = np.diag(L).min() > 1e-7 * np.diag(L).max()
-    except np.linalg.LinAlgError:
-        ok = False
-    if not ok:
-        w, U = np.linalg.eigh(G)
-        keep = w > 1e-14 * max(w.max(), 1e-300)
-        Z = np.asfortranarray(rng.standard_normal(Y.shape))
-        Z[:, :int(keep.sum())] = Y @ U[:, keep]
-        _reorthogonalize(basis, m, Z, Mc, np.zeros((m, Y.shape[1])))
-        Q, _ = _m_orthonormalize(Z, Mc, basis, m, rng)
-        return Q, Q.T @ (Mc * Y)
-    Q = np.asfortranarray(sla.solve_triangular(L, Y.T, lower=True, check_finite=False).T)
-    R = L.T
-    G2 = Q.T @ (Mc * Q)
-    L2 = np.linalg.cholesky(G2)
-    Q = np.asfortranarray(sla.solve_triangular(L2, Q.T, lower=True, check_finite=False).T)
-    return Q, L2.T @ R
 
 
 def _estimated_residuals(shifted, Q, R, S_last, theta, evals, mean_mass):
@@ -375,46 +300,6 @@ def _next_step(history, gate, b, k):
     need = (np.log(gate) - np.log(r1)) / slope
     step = int(np.ceil(0.75 * need / b)) * b
     return int(min(max(step, b), max(first, int(0.25 * k) // b * b)))
-
-
-class _ChunkedBasis:
-    """The Krylov basis as Fortran-ordered chunks of columns, allocated as the basis grows.
-
-    Preallocating the cap (4k vectors) would hold a third more memory than the basis that
-    converges (about 3k); growing one array would copy it. Chunks of ``chunk_blocks``
-    blocks keep both costs small, and a block never spans two chunks.
-    """
-
-    def __init__(self, n, b, cap, chunk_blocks=16):
-        self.n, self.b, self.cap = n, b, cap
-        self.width = b * chunk_blocks
-        self._chunks: list[np.ndarray] = []
-
-    def _locate(self, j):
-        c, off = divmod(j, self.width)
-        while len(self._chunks) <= c:
-            self._chunks.append(np.empty((self.n, self.width), order="F"))
-        return self._chunks[c], off
-
-    def block(self, j):
-        chunk, off = self._locate(j)
-        return chunk[:, off:off + self.b]
-
-    def set_block(self, j, Q):
-        chunk, off = self._locate(j)
-        chunk[:, off:off + self.b] = Q
-
-    def chunks(self, m):
-        """``(first column, (n, width) F-contiguous view)`` over the first ``m`` columns."""
-        for c0 in range(0, m, self.width):
-            yield c0, self._chunks[c0 // self.width][:, :min(self.width, m - c0)]
-
-    def combine(self, m, S):
-        """``V[:, :m] @ S`` as a new (n, S.shape[1]) Fortran array."""
-        out = np.zeros((self.n, S.shape[1]), order="F")
-        for c0, Vc in self.chunks(m):
-            out = _dgemm(1.0, Vc, S[c0:c0 + Vc.shape[1]], 1.0, out, overwrite_c=1)
-        return out
 
 
 def eigenpairs(W, M, k, *, solver="auto", sigma=None, threads=1, source=None, **solver_kwargs):
