@@ -75,7 +75,7 @@ def run_command(ply: Path, k: int, threads: str, env: dict, timeout: float) -> d
             if time.perf_counter() - t0 > timeout:
                 proc.kill()
                 _, status, usage = os.wait4(proc.pid, 0)
-                return {"threads": threads, "timed_out": True, "seconds": float("inf"),
+                return {"threads": threads, "timed_out": True, "seconds": float("inf"), "timeout": timeout,
                         "cpu": usage.ru_utime + usage.ru_stime}
             time.sleep(0.05)
         seconds = time.perf_counter() - t0
@@ -97,8 +97,9 @@ def table(rows: list[dict], settings: list[str]) -> str:
         res = r["results"]
         fixed = [res[s]["seconds"] for s in res if s != "default"]
         best = min(fixed) if fixed else float("nan")
-        cells = [f"{res[s]['seconds']:.1f} [{res[s]['cpu']:.1f}]" if s in res else "-"
-                 for s in settings]
+        cells = [("-" if s not in res else
+                  f"> {res[s]['timeout']:.0f} (timed out) [{res[s]['cpu']:.1f}]" if res[s].get("timed_out")
+                  else f"{res[s]['seconds']:.1f} [{res[s]['cpu']:.1f}]") for s in settings]
         ratio = f"{res['default']['seconds'] / best:.2f}" if "default" in res and fixed else "-"
         chose = res.get("default", {}).get("chosen", "-")
         lines.append(f"| {r['load']} | {r['loadavg']:.2f} | " + " | ".join(cells)
@@ -119,6 +120,8 @@ def main(argv=None) -> int:
     p.add_argument("--env", nargs="*", default=[], help="NAME=VALUE set in the children")
     p.add_argument("--json-out")
     args = p.parse_args(argv)
+    # a SIGTERM ends the run through the finally blocks, which stop the load processes
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))
     from hwks_lab.mesh import write_ply
     from hwks_lab.mesh.shapes import bumpy_torus_with
 
