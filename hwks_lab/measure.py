@@ -333,7 +333,7 @@ def similarity(P, Q, descriptor="hwks", correspondence="zoomout", *, preset=None
     spectrum_options : hwks_lab.spectral.SpectrumOptions, optional
         Laplacian, mass, solver and k.
     threads : "auto", int or None
-        BLAS threads of the solves (default: ``HWKS_LAB_THREADS``, else every core).
+        BLAS threads of the solves (default: ``HWKS_LAB_THREADS``, else every idle core).
     normalize_area, components : optional
         Shorthands that override the same fields of ``mesh_options``.
 

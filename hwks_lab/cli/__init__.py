@@ -84,7 +84,7 @@ def add_spectrum_options(p: argparse.ArgumentParser, k_default="default",
     g.add_argument("--solver", choices=list(SOLVER_NAMES), default=d.solver)
     g.add_argument("--threads", type=int, default=None,
                    help="BLAS threads of each solve (default $HWKS_LAB_THREADS, else every "
-                        "core; a study's W workers get cores / W each)")
+                        "idle core; a study's W workers get cores / W each, at most the idle ones)")
     g.add_argument("--cache", default="default",
                    help="cache folder ('default': $HWKS_LAB_CACHE or ~/.cache/hwks_lab)")
     g.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
