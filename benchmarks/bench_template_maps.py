@@ -1,0 +1,115 @@
+"""Template maps against ground truth: today's, refined over the cohort, repaired.
+
+    python benchmarks/bench_template_maps.py --cohort FOLDER --modality skulls [--subjects 24]
+        [--k 100] [--rounds 3]
+    python benchmarks/bench_template_maps.py --ict [--subjects 20]
+
+A shared-topology cohort (a sample cohort's skulls or faces, ``hwks-lab samples``; or the
+ICT faces of the real data folder), every mesh renumbered (``groundtruth.rigid_permuted``,
+so that no code can see the shared numbering), so the true subject -> template map is known.
+Template maps as a template study makes them (``template.build_template``, auto template,
+default ZoomOut), then :func:`hwks_lab.correspondence.consistent.repair_maps` and
+:func:`~hwks_lab.correspondence.consistent.refine_maps`. Error of a map: the mean distance
+on the template between each subject vertex's image and its true image (mesh units: mm for
+the sample cohorts). Prints one row per subject and a summary; spectra and template maps go
+through ``$HWKS_LAB_CACHE`` (their seconds count only what was computed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hwks_lab.correspondence import consistent as cs  # noqa: E402
+from hwks_lab.correspondence import groundtruth as gt  # noqa: E402
+from hwks_lab.correspondence import template as tp  # noqa: E402
+from hwks_lab.mesh import load_mesh  # noqa: E402
+from hwks_lab.spectral import compute_spectrum  # noqa: E402
+
+
+def cohort_files(args) -> list[Path]:
+    if args.ict:
+        data = Path(os.environ.get("HWKS_LAB_REAL_DATA", ROOT.parent / "shared" / "data"))
+        files = sorted((data / "faces" / "ict").glob("ict_id*_*.ply"))
+    else:
+        files = sorted((Path(args.cohort) / args.modality).glob("S??.ply"))
+    return files[:args.subjects] if args.subjects else files
+
+
+def renumbered(files):
+    """Meshes renumbered (seeded per file) and, per mesh, new vertex number of each old one."""
+    meshes, new_of_old = [], []
+    for i, f in enumerate(files):
+        m = load_mesh(f)
+        moved, truth = gt.rigid_permuted(m, np.arange(m.n_vertices), seed=100 + i)
+        meshes.append(dataclasses.replace(moved, name=m.name))
+        new_of_old.append(truth)
+    return meshes, new_of_old
+
+
+def errors(maps, template, new_of_old, ti) -> np.ndarray:
+    v = template.vertices
+    return np.array([np.linalg.norm(v[m.p2p_st] - v[new_of_old[ti][np.argsort(new_of_old[i])]],
+                                    axis=1).mean() for i, m in enumerate(maps)])
+
+
+def main(argv=None) -> int:
+    from threadpoolctl import threadpool_limits
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--cohort", help="a sample cohort folder (hwks-lab samples --out)")
+    p.add_argument("--modality", default="skulls", choices=["skulls", "faces"])
+    p.add_argument("--ict", action="store_true", help="the ICT faces of the real data folder")
+    p.add_argument("--subjects", type=int, default=None)
+    p.add_argument("--k", type=int, default=100)
+    p.add_argument("--rounds", type=int, default=cs.ROUNDS)
+    args = p.parse_args(argv)
+    if not args.ict and not args.cohort:
+        p.error("give --cohort FOLDER or --ict")
+    print(f"# load at the start {os.getloadavg()}", flush=True)
+    meshes, new_of_old = renumbered(cohort_files(args))
+    with threadpool_limits(1):
+        t0 = time.perf_counter()
+        spectra = [compute_spectrum(m, args.k, threads=1) for m in meshes]
+        t1 = time.perf_counter()
+        ct = tp.build_template(meshes, spectra, "auto", progress=False)
+        t2 = time.perf_counter()
+        ti = ct.choice.index
+        rep = cs.repair_maps(meshes, ct.maps, ct.template, skip=ti)
+        t3 = time.perf_counter()
+        ref = cs.refine_maps(meshes, rep.maps, ct.template, rounds=args.rounds, skip=ti,
+                             progress=True)
+        t4 = time.perf_counter()
+    e0 = errors(ct.maps, ct.template, new_of_old, ti)
+    e1 = errors(rep.maps, ct.template, new_of_old, ti)
+    e2 = errors(ref.maps, ct.template, new_of_old, ti)
+    print(f"template {ct.template.name}; {len(meshes)} subjects")
+    print("| subject | error today | after repair | after refinement | score before | score after |")
+    print("|---|---|---|---|---|---|")
+    for i, m in enumerate(meshes):
+        if i != ti:
+            print(f"| {m.name} | {e0[i]:.2f} | {e1[i]:.2f} | {e2[i]:.2f} | "
+                  f"{ref.score_before[i]:.2f} | {ref.score_after[i]:.2f} |")
+    others = np.arange(len(meshes)) != ti
+    for label, e in (("today", e0), ("repaired", e1), ("refined", e2)):
+        print(f"{label}: mean {e[others].mean():.2f}, max {e[others].max():.2f}, "
+              f"over 5: {int((e[others] > 5).sum())}")
+    print(f"suspect {[meshes[i].name for i in rep.suspect_before]}, repaired "
+          f"{[meshes[i].name for i in rep.repaired]}")
+    print(f"seconds: spectra {t1 - t0:.1f}, template maps {t2 - t1:.1f}, repair {t3 - t2:.1f}, "
+          f"refinement {t4 - t3:.1f} ({args.rounds} rounds)")
+    print(f"# load at the end {os.getloadavg()}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

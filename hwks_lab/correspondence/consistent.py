@@ -1,0 +1,367 @@
+"""Consistent refinement of a cohort's template maps: groupwise, through a shape model.
+
+A template study maps each subject S_i to one template T alone (:mod:`.template`). On the
+renumbered 24-subject jaw-coupled sample cohort 9 of 23 skull maps erred more than 3 mm
+(mean 3.5 mm), and what was wrong with them was their pose: nearest points after the rigid
+alignment (:func:`.nearest.rigid_align`) already erred 8-13 mm where the right maps erred
+0.3-0.7 mm, and ZoomOut kept the error. Such a map slides the whole surface by a few
+degrees; it is as good as the true map by every measure one pair can give (the misfit after
+a similarity fit, the WKS discrepancy, the Laplacian commutativity of its functional map
+were all as low as the truth's), so no pairwise check or refinement can find it.
+
+The cohort can: with the right maps the subjects' matched points lie near a space of few
+shape modes (the sample generator's skulls have a handful), with slid maps they do not
+(leave-one-out reconstruction RMS with 8 modes: 0.7-1.5 mm for the true maps, 1.6-3.9 mm
+for today's). :func:`refine_maps` makes that the criterion, in rounds:
+
+1. every subject's matched points, similarity-fitted onto the cohort mean
+   (:func:`cohort_mean`), are scored by their leave-one-out reconstruction error from the
+   others' principal modes (:func:`model_scores`); the best-scored share of the cohort
+   (``trust``) forms the shape model (mean and ``modes`` principal modes);
+2. each other subject's pose is searched around its current one (rotations and shifts, a
+   pattern search from ``max_degrees`` down to a quarter degree) for the pose whose
+   nearest-point map onto the mean fits the model best (:func:`fit_pose`); the map is
+   then the nearest points both ways at that pose.
+
+O(N) per round: one SVD of the trusted subjects' positions per subject left out, and per
+subject a few hundred nearest-point queries of the template's size. Measured (benchmarks/
+README.md, "Consistent template maps"): see there for the rounds, the cost and what is left.
+
+Why this and not the alternatives the issue names: Consistent ZoomOut on a network of
+functional maps, and rounds of mean-template re-mapping, both start from the same rigid
+poses and refine intrinsically or by nearest points, so a slid map stays slid (measured:
+re-mapping onto the cohort mean, 2 rounds, 3.32 -> 3.04 mm; rotation synchronisation over
+72 pairwise rigid alignments left 3.6 degrees of mean pose error, 3.9 mm; both far from
+the 1.5 mm target).
+
+Gross failures (a map turned or mirrored) lie outside the pose search; :func:`repair_maps`
+finds them against the cohort mean (misfit, orientation) and redoes them from a rigid
+start onto the mean.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from ..errors import HwksError
+from ..morph import procrustes
+from .fmaps import nearest, neighbour_graph
+from .template import SUSPECT_FACTOR, TemplateMap
+from .zoomout import zoomout_steps
+
+#: Rounds of :func:`refine_maps` (measured: see the module docstring).
+ROUNDS = 3
+#: Principal modes of the shape model.
+MODES = 6
+#: Share of the cohort, best scored first, that forms the shape model.
+TRUST = 0.4
+#: Largest first step of the pose search, in degrees (then halved down to a quarter degree).
+MAX_DEGREES = 4.0
+#: Shift step per degree of rotation step, in percent of the mean's RMS radius (1.25: about
+#: 1 mm per degree on the sample skulls).
+SHIFT_PER_DEGREE = 1.25
+#: 3D neighbours of the local spectral search (as ZoomOut's).
+N_NEIGHBOURS = 16
+
+
+def pose(points: np.ndarray, target: np.ndarray):
+    """``(rot, scale, shift)`` of the similarity fit of ``points`` rows onto ``target`` rows."""
+    return procrustes(np.asarray(points, dtype=np.float64),
+                      np.asarray(target, dtype=np.float64), scale=True)
+
+
+def posed_vertices(vertices: np.ndarray, matched: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(n, 3) all ``vertices`` moved by the similarity fit of ``matched`` onto ``target``."""
+    rot, scale, shift = pose(matched, target)
+    return scale * np.asarray(vertices, dtype=np.float64) @ rot.T + shift
+
+
+def misfit(vertices: np.ndarray, target: np.ndarray, tmap: TemplateMap) -> float:
+    """RMS distance of the subject's matched points to ``target`` (T's topology) after the
+    similarity fit, over the target's RMS radius: 0 for a scaled, moved copy through a right
+    map (:func:`.template.map_residual`'s measure, against any target)."""
+    t = np.asarray(target, dtype=np.float64)
+    matched = np.asarray(vertices, dtype=np.float64)[tmap.p2p_ts]
+    rot, scale, shift = pose(matched, t)
+    rms = np.sqrt(((scale * matched @ rot.T + shift - t) ** 2).sum(axis=1).mean())
+    return float(rms / max(np.sqrt(((t - t.mean(axis=0)) ** 2).sum(axis=1).mean()), 1e-300))
+
+
+def cohort_mean(vertex_sets, maps, target: np.ndarray, trusted=None,
+                iterations: int = 2) -> np.ndarray:
+    """(n_t, 3) the mean shape of the subjects' matched points (generalised Procrustes).
+
+    Each subject's matched points ``vertices[p2p_ts]`` are similarity-fitted onto the
+    current mean (first onto ``target``, T's vertices) and averaged; ``iterations`` times.
+    ``trusted``: a boolean per subject, the maps to average (None: all).
+    """
+    keep = np.ones(len(maps), bool) if trusted is None else np.asarray(trusted, bool)
+    if not keep.any():
+        raise HwksError("cohort_mean: no map to average")
+    matched = [np.asarray(v, dtype=np.float64)[m.p2p_ts]
+               for v, m, k in zip(vertex_sets, maps, keep) if k]
+    mean = np.asarray(target, dtype=np.float64)
+    size = np.sqrt(((mean - mean.mean(axis=0)) ** 2).sum(axis=1).mean())
+    for _ in range(iterations):
+        total = np.zeros_like(mean)
+        for p in matched:
+            rot, scale, shift = pose(p, mean)
+            total += scale * p @ rot.T + shift
+        mean = total / len(matched)
+        # keep the target's size and place (the mean of scaled fits shrinks a little)
+        c = mean.mean(axis=0)
+        mean = (mean - c) * size / np.sqrt(((mean - c) ** 2).sum(axis=1).mean()) + c
+    return mean
+
+
+def polish(tmap: TemplateMap, spectrum, template_spectrum, neighbours_s, neighbours_t,
+           steps: int = 1, k: int = 100) -> TemplateMap:
+    """``steps`` ZoomOut steps at size ``k`` on both directions of a subject's map."""
+    if steps == 0:
+        return tmap
+    k = min(int(k), spectrum.k, template_spectrum.k)
+    phi_s, phi_t = spectrum.eigenvectors[:, :k], template_spectrum.eigenvectors[:, :k]
+    _, p2p_st = zoomout_steps(tmap.p2p_st, phi_t, phi_s, spectrum.mass, neighbours_t, steps)
+    _, p2p_ts = zoomout_steps(tmap.p2p_ts, phi_s, phi_t, template_spectrum.mass, neighbours_s,
+                              steps)
+    return TemplateMap(p2p_st, p2p_ts, dict(tmap.info))
+
+
+def _pose_rows(vertex_sets, p2p_ts_list, mean) -> np.ndarray:
+    """(N, 3 n_t) each subject's matched points similarity-fitted onto ``mean``, as rows."""
+    return np.stack([posed_vertices(v, np.asarray(v)[t], mean)[t].ravel()
+                     for v, t in zip(vertex_sets, p2p_ts_list)])
+
+
+def shape_model(rows: np.ndarray, modes: int):
+    """``(mean row, (m, 3 n_t) principal modes)`` of ``rows``, ``m <= len(rows) - 1``."""
+    mu = rows.mean(axis=0)
+    _, _, vt = np.linalg.svd(rows - mu, full_matrices=False)
+    return mu, vt[:min(int(modes), len(rows) - 1)]
+
+
+def reconstruction_error(row: np.ndarray, model) -> float:
+    """RMS distance per vertex between ``row`` and its projection onto ``model``."""
+    mu, basis = model
+    r = row - mu
+    r = r - basis.T @ (basis @ r)
+    return float(np.sqrt((r.reshape(-1, 3) ** 2).sum(axis=1).mean()))
+
+
+def model_scores(rows: np.ndarray, modes: int = MODES) -> np.ndarray:
+    """(N,) each row's :func:`reconstruction_error` from the model of the other rows."""
+    n = len(rows)
+    return np.array([reconstruction_error(rows[i], shape_model(np.delete(rows, i, 0), modes))
+                     for i in range(n)])
+
+
+def fit_pose(vertices, start_p2p_ts, mean: np.ndarray, model, max_degrees: float = MAX_DEGREES):
+    """The subject's map at the pose, near its current one, that fits ``model`` best.
+
+    The subject is posed by the similarity fit of its current matches onto ``mean``; then a
+    pattern search over three rotation angles (about the posed centroid) and three shifts,
+    steps ``max_degrees`` halved down to a quarter degree (shifts: :data:`SHIFT_PER_DEGREE`
+    percent of the mean's RMS radius per degree), each trial scored by the model's
+    :func:`reconstruction_error` of its nearest-point map onto ``mean``.
+
+    Returns
+    -------
+    (TemplateMap, score) : the nearest-point maps both ways at the best pose, and its score
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    start = posed_vertices(v, v[start_p2p_ts], mean)
+    centre = start.mean(axis=0)
+    radius = np.sqrt(((mean - mean.mean(axis=0)) ** 2).sum(axis=1).mean())
+    shift_unit = SHIFT_PER_DEGREE * radius / 100.0
+    subject_tree = cKDTree(start)      # built once: the trials move the mean instead
+
+    def place(p):
+        rot = Rotation.from_rotvec(np.radians(p[:3])).as_matrix()
+        return (start - centre) @ rot.T + centre + p[3:] * shift_unit
+
+    def score(p):
+        # the subject turned by R about its centre and shifted is the mean turned back
+        rot = Rotation.from_rotvec(np.radians(p[:3])).as_matrix()
+        p2p_ts = subject_tree.query((mean - centre - p[3:] * shift_unit) @ rot + centre)[1]
+        matched = start[p2p_ts]
+        return reconstruction_error(posed_vertices(matched, matched, mean).ravel(), model)
+
+    p, best = np.zeros(6), score(np.zeros(6))
+    step = float(max_degrees)
+    while step >= 0.25:
+        improved = True
+        while improved:
+            improved = False
+            for d in range(6):
+                for sign in (1.0, -1.0):
+                    q = p.copy()
+                    q[d] += sign * step
+                    s = score(q)
+                    if s < best - 1e-12:
+                        p, best, improved = q, s, True
+                        break
+        step /= 2
+    moved = place(p)
+    tmap = TemplateMap(cKDTree(mean).query(moved)[1].astype(np.int64),
+                       cKDTree(moved).query(mean)[1].astype(np.int64))
+    tmap.info["pose_search"] = {"degrees": p[:3].tolist(), "shift": (p[3:] * shift_unit).tolist()}
+    return tmap, best
+
+
+@dataclass
+class Refinement:
+    """What :func:`refine_maps` did: the maps and each subject's score before and after."""
+
+    maps: list                       # TemplateMap per subject
+    mean: np.ndarray                 # (n_t, 3) the last round's mean shape
+    score_before: np.ndarray         # (N,) leave-one-out model error of the given maps
+    score_after: np.ndarray          # (N,) the same of the returned maps
+    trusted: list                    # the last round's model subjects
+    info: dict = field(default_factory=dict)
+
+
+def refine_maps(meshes, maps, template, rounds: int = ROUNDS, modes: int = MODES,
+                trust: float = TRUST, max_degrees: float = MAX_DEGREES, skip=None,
+                progress: bool = False) -> Refinement:
+    """Groupwise refinement of a cohort's template maps (module docstring).
+
+    Parameters
+    ----------
+    meshes : the subjects (one modality), one per map
+    maps : list of TemplateMap, all to ``template``
+    template : Mesh, the template T (the first mean is fitted onto its vertices)
+    rounds, modes, trust, max_degrees : see :data:`ROUNDS`, :data:`MODES`, :data:`TRUST`,
+        :data:`MAX_DEGREES`
+    skip : int or None
+        The subject that is the template (its map, the identity, is kept as it is).
+
+    Returns
+    -------
+    Refinement
+    """
+    from tqdm.auto import tqdm
+
+    if len(meshes) != len(maps) or not maps:
+        raise HwksError(f"refine_maps: {len(meshes)} meshes and {len(maps)} maps; give one "
+                        "map per subject")
+    n_trust = max(int(np.ceil(trust * len(maps))), min(int(modes) + 2, len(maps)))
+    if len(maps) < 4:
+        raise HwksError(f"refine_maps: a shape model needs at least 4 subjects, got {len(maps)}")
+    verts = [np.asarray(m.vertices, dtype=np.float64) for m in meshes]
+    p2p = [m.p2p_ts for m in maps]
+    maps = list(maps)
+    mean = np.asarray(template.vertices, dtype=np.float64)
+    before = trusted = None
+    for _ in tqdm(range(rounds), desc="consistent maps", unit="round", disable=not progress):
+        mean = cohort_mean(verts, maps, mean)
+        rows = _pose_rows(verts, p2p, mean)
+        scores = model_scores(rows, modes)
+        before = scores if before is None else before
+        trusted = [int(i) for i in np.argsort(scores)[:n_trust]]
+        for i in range(len(maps)):
+            if i == skip:
+                continue
+            model = shape_model(rows[[j for j in trusted if j != i]], modes)
+            maps[i], _ = fit_pose(verts[i], p2p[i], mean, model, max_degrees)
+            p2p[i] = maps[i].p2p_ts
+    mean = cohort_mean(verts, maps, mean)
+    after = model_scores(_pose_rows(verts, p2p, mean), modes)
+    return Refinement(maps, mean, before, after, trusted,
+                      {"rounds": int(rounds), "modes": int(modes), "trust": float(trust),
+                       "max_degrees": float(max_degrees)})
+
+# ---------------------------------------------------------------------------------------
+# wrong maps: found against the cohort's mean, redone from a fresh rigid start
+# ---------------------------------------------------------------------------------------
+@dataclass
+class Repair:
+    """What :func:`repair_maps` did (indices into the subjects given)."""
+
+    maps: list                       # TemplateMap per subject (repaired ones replaced)
+    misfits: np.ndarray              # (N,) misfit to the mean after the repair
+    suspect_before: list             # subjects whose map was suspect
+    repaired: list                   # ... and whose redone map fell into the cohort's range
+    still_suspect: list              # ... and whose redone map did not (kept as it was)
+    median: float                    # the cohort's median misfit (the template left out)
+
+
+def redo_map(vertices, area: float, mean: np.ndarray, mean_area: float, tmap: TemplateMap,
+             spectrum=None, template_spectrum=None, neighbours=None, polish_steps: int = 0,
+             k: int = 100) -> TemplateMap:
+    """A subject's map redone from scratch onto the cohort mean: rigid alignment of the
+    whole subject onto ``mean`` (:func:`.nearest.rigid_align`: the identity and the four
+    PCA-frame sign choices, ICP, trimmed chamfer; scaled by the areas), nearest points both
+    ways, then ``polish_steps`` ZoomOut steps (needs the spectra and ``neighbours =
+    (subject's, template's)`` 3D neighbour graphs).
+
+    No ICP from the new matches: measured on the renumbered jaw cohort's skulls, posing
+    again from nearest-point matches moved the subjects far from the mean further off
+    (S20 1.05 -> 1.89 mm, S21 2.35 -> 4.66 mm from the true pose).
+    """
+    from .nearest import rigid_align
+
+    v = np.asarray(vertices, dtype=np.float64)
+    al = rigid_align(v, mean, area_a=area, area_b=mean_area)
+    moved = al["transform"](v)
+    out = TemplateMap(nearest(mean, moved)[1], nearest(moved, mean)[1], dict(tmap.info))
+    if polish_steps:
+        out = polish(out, spectrum, template_spectrum, neighbours[0], neighbours[1],
+                     polish_steps, k)
+    out.info["redone"] = {"candidate": al["candidate"], "angle_degrees": al["angle_degrees"]}
+    return out
+
+
+def _flipped(mesh, mean_mesh, tmap) -> bool:
+    from .evaluation import orientation_score
+    from .zoomout import FLIP_THRESHOLD
+
+    return orientation_score(mesh, mean_mesh, tmap.p2p_st) < FLIP_THRESHOLD
+
+
+def repair_maps(meshes, maps, template, mean: np.ndarray | None = None, skip=None,
+                factor: float = SUSPECT_FACTOR, spectra=None, template_spectrum=None,
+                polish_steps: int = 0, k: int = 100) -> Repair:
+    """Find the wrong maps of a cohort and redo them.
+
+    A map is suspect when its misfit to the cohort mean (``mean``, T's topology; None: the
+    :func:`cohort_mean` of the maps) is over ``factor`` times the cohort's median (the
+    template's own map, ``skip``, left out of the median), or when it reverses orientation
+    (:func:`.evaluation.orientation_score` below :data:`.zoomout.FLIP_THRESHOLD`: a mirror
+    image of a near-symmetric shape fits as well as the right map, so the misfit cannot see
+    it). Each suspect map is redone (:func:`redo_map`) and kept only when the new one is
+    in the cohort's range (misfit at most ``factor`` times the median, orientation kept);
+    otherwise the subject stays suspect with its old map.
+    """
+    from ..mesh import Mesh
+
+    verts = [m.vertices for m in meshes]
+    maps = list(maps)
+    if mean is None:
+        mean = cohort_mean(verts, maps, template.vertices)
+    mean_mesh = Mesh(np.asarray(mean, dtype=np.float64), template.faces, name="cohort-mean")
+    mis = np.array([misfit(v, mean, m) for v, m in zip(verts, maps)])
+    others = np.ones(len(maps), bool)
+    if skip is not None:
+        others[skip] = False
+    median = float(np.median(mis[others])) if others.any() else 0.0
+    suspect = [i for i in range(len(maps)) if others[i] and (
+        mis[i] > factor * median or _flipped(meshes[i], mean_mesh, maps[i]))]
+    mean_area = mean_mesh.area
+    nb_t = neighbour_graph(mean, N_NEIGHBOURS) if polish_steps else None
+    repaired, still = [], []
+    for i in suspect:
+        nb = (neighbour_graph(verts[i], N_NEIGHBOURS), nb_t) if polish_steps else None
+        cand = redo_map(verts[i], meshes[i].area, mean, mean_area, maps[i],
+                        spectra[i] if spectra else None, template_spectrum, nb, polish_steps, k)
+        m_new = misfit(verts[i], mean, cand)
+        if m_new <= factor * median and not _flipped(meshes[i], mean_mesh, cand):
+            maps[i], mis[i] = cand, m_new
+            repaired.append(i)
+        else:
+            still.append(i)
+    return Repair(maps, mis, suspect, repaired, still, median)
+

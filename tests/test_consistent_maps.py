@@ -1,0 +1,172 @@
+"""Consistent refinement and repair of a cohort's template maps, against ground truth.
+
+Truth that does not come from the code: the sample generator's skulls share one topology
+(vertex i is the same anatomical point in every subject); each subject is renumbered and
+moved here (``groundtruth.rigid_permuted``), so the true map is known and hidden from the
+code. Maps start from the truth spoiled in ways we made: local noise (each vertex sent to a
+random near neighbour), a whole-map rotation, a mirror image.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from hwks_lab.correspondence import consistent as cs
+from hwks_lab.correspondence import groundtruth as gt
+from hwks_lab.correspondence.fmaps import nearest, neighbour_graph
+from hwks_lab.correspondence.template import TemplateMap, identity_template_map
+from hwks_lab.errors import HwksError
+from hwks_lab.mesh import Mesh
+from hwks_lab.studies.samples import make_cohort
+
+N = 10
+
+
+@pytest.fixture(scope="module")
+def cohort():
+    """Renumbered, rotated sample skulls; subject 0 is the template; true maps to it."""
+    c = make_cohort(subjects=N, seed=3)
+    meshes, true_st, true_ts = [], [], []
+    for i in range(N):
+        m = Mesh(c.skulls[i], c.skull_faces, name=c.subjects[i])
+        ident = np.arange(m.n_vertices)
+        moved, new_of_old = (m, ident) if i == 0 else gt.rigid_permuted(
+            m, ident, gt.rotation("y", 8.0 * i), shift=(3.0 * i, 0.0, 0.0), seed=10 + i)
+        meshes.append(moved)
+        old_of_new = np.argsort(new_of_old)
+        true_st.append(old_of_new)          # subject vertex -> template vertex (same number)
+        true_ts.append(new_of_old)          # template vertex j -> subject vertex
+    return {"meshes": meshes, "st": true_st, "ts": true_ts, "t": meshes[0]}
+
+
+def _error_mm(cohort, maps):
+    """(N,) mean distance on the template between each map's image and the true one."""
+    v = cohort["t"].vertices
+    return np.array([np.linalg.norm(v[m.p2p_st] - v[t], axis=1).mean()
+                     for m, t in zip(maps, cohort["st"])])
+
+
+def _noisy(cohort, share=0.4, seed=0):
+    """True maps with ``share`` of each direction's matches sent to a random 3D neighbour
+    among the 8 nearest vertices (template side for p2p_st, subject side for p2p_ts)."""
+    rng = np.random.default_rng(seed)
+    nb_t = neighbour_graph(cohort["t"].vertices, 8)
+    maps = [identity_template_map(cohort["t"])]
+    for m, st, ts in list(zip(cohort["meshes"], cohort["st"], cohort["ts"]))[1:]:
+        nb_s = neighbour_graph(m.vertices, 8)
+        st, ts = st.copy(), ts.copy()
+        for p2p, nb in ((st, nb_t), (ts, nb_s)):
+            hit = rng.random(len(p2p)) < share
+            p2p[hit] = nb[p2p[hit], rng.integers(1, 8, hit.sum())]
+        maps.append(TemplateMap(st, ts))
+    return maps
+
+
+def _spoiled(cohort, i, how):
+    """Subject ``i``'s true map composed with a rotation (90 degrees about the vertical
+    axis) or a left-right mirror of the template: every match sent to the template vertex
+    nearest the turned or mirrored position of the right one."""
+    t = cohort["t"].vertices
+    c = t.mean(axis=0)
+    moved = (t - c) @ (gt.rotation("y", 90.0).T if how == "rotated" else np.diag([-1.0, 1, 1])) + c
+    other = nearest(t, moved)[1]           # template vertex j -> its turned/mirrored vertex
+    maps = [identity_template_map(cohort["t"])] + [
+        TemplateMap(st.copy(), ts.copy()) for st, ts in list(zip(cohort["st"], cohort["ts"]))[1:]]
+    maps[i] = TemplateMap(other[cohort["st"][i]], cohort["ts"][i][other])
+    return maps
+
+
+def _slid(cohort, degrees=5.0, seed=0):
+    """True maps composed with a small turn of each subject's surface (a random axis,
+    ``degrees``): every match moves to the template vertex nearest the turned position of
+    the right one. The failure of today's template maps: the whole map slides."""
+    rng = np.random.default_rng(seed)
+    t = cohort["t"].vertices
+    c = t.mean(axis=0)
+    maps = [identity_template_map(cohort["t"])]
+    for st, ts in list(zip(cohort["st"], cohort["ts"]))[1:]:
+        axis = rng.normal(size=3)
+        rot = Rotation.from_rotvec(np.radians(degrees) * axis / np.linalg.norm(axis))
+        other = nearest(t, (t - c) @ rot.as_matrix().T + c)[1]
+        inverse = nearest(t, (t - c) @ rot.as_matrix() + c)[1]
+        maps.append(TemplateMap(other[st], ts[inverse]))
+    return maps
+
+
+@pytest.mark.parametrize("spoil", ["slid", "noisy"])
+def test_refinement_lowers_the_error_against_the_truth(cohort, spoil):
+    maps = _slid(cohort) if spoil == "slid" else _noisy(cohort)
+    before = _error_mm(cohort, maps)
+    ref = cs.refine_maps(cohort["meshes"], maps, cohort["t"], rounds=2, skip=0)
+    after = _error_mm(cohort, ref.maps)
+    assert after[0] == 0 and ref.maps[0] is maps[0]           # the template's own map kept
+    assert after[1:].mean() < 0.5 * before[1:].mean()
+    assert after[1:].max() < before[1:].max()
+    # the score it reports fell with the error
+    assert ref.score_after[1:].mean() < ref.score_before[1:].mean()
+
+
+def test_true_maps_score_better_than_slid_ones(cohort):
+    """The groupwise criterion itself: the true maps' leave-one-out model error is lower,
+    subject by subject, than that of the same maps slid by 5 degrees."""
+    mean = cs.cohort_mean([m.vertices for m in cohort["meshes"]],
+                          [TemplateMap(st, ts) for st, ts in zip(cohort["st"], cohort["ts"])],
+                          cohort["t"].vertices)
+    verts = [m.vertices for m in cohort["meshes"]]
+    true = cs.model_scores(cs._pose_rows(verts, cohort["ts"], mean), 4)
+    slid = cs.model_scores(cs._pose_rows(verts, [m.p2p_ts for m in _slid(cohort)], mean), 4)
+    assert np.all(true[1:] < slid[1:])
+
+
+def test_mean_of_true_maps_is_the_generators_mean_shape(cohort):
+    """With the true maps, the cohort mean is the mean of the subjects' posed vertices,
+    which is (up to a similarity) the mean of the generated skulls in their own frame."""
+    true = [TemplateMap(st, ts) for st, ts in zip(cohort["st"], cohort["ts"])]
+    mean = cs.cohort_mean([m.vertices for m in cohort["meshes"]], true, cohort["t"].vertices)
+    own = make_cohort(subjects=N, seed=3).skulls.mean(axis=0)
+    size = np.sqrt(((own - own.mean(0)) ** 2).sum(1).mean())
+    rot, scale, shift = cs.pose(own, mean)
+    assert np.sqrt(((scale * own @ rot.T + shift - mean) ** 2).sum(1).mean()) < 0.01 * size
+
+
+@pytest.mark.parametrize("how", ["rotated", "mirrored"])
+def test_spoiled_map_is_found_and_repaired(cohort, how):
+    bad = 3
+    maps = _spoiled(cohort, bad, how)
+    err = _error_mm(cohort, maps)
+    assert err[bad] > 20 and err[np.arange(N) != bad].max() == 0
+    rep = cs.repair_maps(cohort["meshes"], maps, cohort["t"], skip=0)
+    assert rep.suspect_before == [bad] and rep.repaired == [bad] and rep.still_suspect == []
+    fixed = _error_mm(cohort, rep.maps)
+    # the redone map is as good as its rigid start onto the mean (a few mm on these smooth
+    # skulls, about 180 mm long), far from the spoiled one
+    assert fixed[bad] < min(8.0, 0.1 * err[bad])
+    assert all(rep.maps[i] is maps[i] for i in range(N) if i != bad)
+
+
+def test_a_map_that_cannot_be_redone_stays_suspect(cohort):
+    """A subject that is not a skull (a ball in its place) cannot fit the cohort: flagged,
+    not replaced."""
+    bad = 2
+    meshes = list(cohort["meshes"])
+    m = meshes[bad]
+    c = m.vertices.mean(axis=0)
+    r = np.linalg.norm(m.vertices - c, axis=1).mean()
+    d = m.vertices - c
+    ball = Mesh(c + r * d / np.linalg.norm(d, axis=1, keepdims=True) * [1.0, 0.3, 1.0],
+                m.faces, name="ball")
+    meshes[bad] = ball
+    maps = [TemplateMap(st, ts) for st, ts in zip(cohort["st"], cohort["ts"])]
+    rep = cs.repair_maps(meshes, maps, cohort["t"], skip=0)
+    assert rep.still_suspect == [bad] and rep.repaired == []
+    assert rep.maps[bad] is maps[bad]
+
+
+def test_refine_checks_its_input(cohort):
+    with pytest.raises(HwksError, match="one map per subject"):
+        cs.refine_maps(cohort["meshes"], [], cohort["t"])
+    few = _noisy(cohort)[:3]
+    with pytest.raises(HwksError, match="at least 4 subjects"):
+        cs.refine_maps(cohort["meshes"][:3], few, cohort["t"])
