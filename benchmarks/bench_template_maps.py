@@ -85,20 +85,22 @@ def main(argv=None) -> int:
         t2 = time.perf_counter()
         ti = ct.choice.index
         rep = cs.repair_maps(meshes, ct.maps, ct.template, skip=ti)
-        t3 = time.perf_counter()
+        t3, c3 = time.perf_counter(), time.process_time()
         ref = cs.refine_maps(meshes, rep.maps, ct.template, rounds=args.rounds, skip=ti,
                              progress=True)
-        t4 = time.perf_counter()
+        t4, c4 = time.perf_counter(), time.process_time()
     e0 = errors(ct.maps, ct.template, new_of_old, ti)
     e1 = errors(rep.maps, ct.template, new_of_old, ti)
     e2 = errors(ref.maps, ct.template, new_of_old, ti)
     print(f"template {ct.template.name}; {len(meshes)} subjects")
-    print("| subject | error today | after repair | after refinement | score before | score after |")
-    print("|---|---|---|---|---|---|")
+    print("| subject | error today | after repair | after refinement | score before | score after "
+          "| pose change (degrees) |")
+    print("|---|---|---|---|---|---|---|")
     for i, m in enumerate(meshes):
         if i != ti:
             print(f"| {m.name} | {e0[i]:.2f} | {e1[i]:.2f} | {e2[i]:.2f} | "
-                  f"{ref.score_before[i]:.2f} | {ref.score_after[i]:.2f} |")
+                  f"{ref.score_before[i]:.2f} | {ref.score_after[i]:.2f} | "
+                  f"{ref.pose_change[i]:.2f} |")
     others = np.arange(len(meshes)) != ti
     for label, e in (("today", e0), ("repaired", e1), ("refined", e2)):
         print(f"{label}: mean {e[others].mean():.2f}, max {e[others].max():.2f}, "
@@ -106,7 +108,7 @@ def main(argv=None) -> int:
     print(f"suspect {[meshes[i].name for i in rep.suspect_before]}, repaired "
           f"{[meshes[i].name for i in rep.repaired]}")
     print(f"seconds: spectra {t1 - t0:.1f}, template maps {t2 - t1:.1f}, repair {t3 - t2:.1f}, "
-          f"refinement {t4 - t3:.1f} ({args.rounds} rounds)")
+          f"refinement {t4 - t3:.1f} ({args.rounds} rounds; CPU {c4 - c3:.1f})")
     print(f"# load at the end {os.getloadavg()}")
     return 0
 

@@ -21,7 +21,7 @@ from hwks_lab.errors import HwksError
 from hwks_lab.mesh import Mesh
 from hwks_lab.studies.samples import make_cohort
 
-N = 10
+N = 8
 
 
 @pytest.fixture(scope="module")

@@ -131,6 +131,12 @@ def polish(tmap: TemplateMap, spectrum, template_spectrum, neighbours_s, neighbo
     return TemplateMap(p2p_st, p2p_ts, dict(tmap.info))
 
 
+def angle_between(rot_a: np.ndarray, rot_b: np.ndarray) -> float:
+    """Degrees of the rotation taking ``rot_a`` to ``rot_b``."""
+    c = (np.trace(rot_a.T @ rot_b) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
 def _pose_rows(vertex_sets, p2p_ts_list, mean) -> np.ndarray:
     """(N, 3 n_t) each subject's matched points similarity-fitted onto ``mean``, as rows."""
     return np.stack([posed_vertices(v, np.asarray(v)[t], mean)[t].ravel()
@@ -221,6 +227,7 @@ class Refinement:
     score_before: np.ndarray         # (N,) leave-one-out model error of the given maps
     score_after: np.ndarray          # (N,) the same of the returned maps
     trusted: list                    # the last round's model subjects
+    pose_change: np.ndarray          # (N,) degrees between the given and the returned map's pose
     info: dict = field(default_factory=dict)
 
 
@@ -253,6 +260,7 @@ def refine_maps(meshes, maps, template, rounds: int = ROUNDS, modes: int = MODES
         raise HwksError(f"refine_maps: a shape model needs at least 4 subjects, got {len(maps)}")
     verts = [np.asarray(m.vertices, dtype=np.float64) for m in meshes]
     p2p = [m.p2p_ts for m in maps]
+    first = list(p2p)
     maps = list(maps)
     mean = np.asarray(template.vertices, dtype=np.float64)
     before = trusted = None
@@ -270,7 +278,9 @@ def refine_maps(meshes, maps, template, rounds: int = ROUNDS, modes: int = MODES
             p2p[i] = maps[i].p2p_ts
     mean = cohort_mean(verts, maps, mean)
     after = model_scores(_pose_rows(verts, p2p, mean), modes)
-    return Refinement(maps, mean, before, after, trusted,
+    turned = np.array([angle_between(pose(v[a], mean)[0], pose(v[b], mean)[0])
+                       for v, a, b in zip(verts, first, p2p)])
+    return Refinement(maps, mean, before, after, trusted, turned,
                       {"rounds": int(rounds), "modes": int(modes), "trust": float(trust),
                        "max_degrees": float(max_degrees)})
 
