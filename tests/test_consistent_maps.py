@@ -21,7 +21,7 @@ from hwks_lab.errors import HwksError
 from hwks_lab.mesh import Mesh
 from hwks_lab.studies.samples import make_cohort
 
-N = 8
+N = 10
 
 
 @pytest.fixture(scope="module")

@@ -24,8 +24,16 @@ for today's). :func:`refine_maps` makes that the criterion, in rounds:
    then the nearest points both ways at that pose.
 
 O(N) per round: one SVD of the trusted subjects' positions per subject left out, and per
-subject a few hundred nearest-point queries of the template's size. Measured (benchmarks/
-README.md, "Consistent template maps"): see there for the rounds, the cost and what is left.
+subject a few hundred nearest-point queries of the template's size.
+
+Measured (renumbered 24-subject jaw cohort, ``benchmarks/bench_template_maps.py``,
+benchmarks/README.md "Consistent template maps"): skulls 3.47 -> **0.90 mm** mean error,
+maps over 5 mm 5 -> 2, 28.5 s CPU for 3 rounds; faces 1.15 -> **2.11 mm, worse** (their
+ZoomOut maps were not slid, and a nearest-point map at any pose is rougher). So this is for
+cohorts whose wrong maps are slid poses of smooth shapes (skulls), not for faces, and it
+changes no default. The model needs many more subjects than modes: with 8 subjects and 6
+modes it explains too much (a cohort of 8 with every map slid 5 degrees: 3 of 7 fixed; of
+10: the tests' bound, mean error under half, holds).
 
 Why this and not the alternatives the issue names: Consistent ZoomOut on a network of
 functional maps, and rounds of mean-template re-mapping, both start from the same rigid
@@ -53,7 +61,9 @@ from .fmaps import nearest, neighbour_graph
 from .template import SUSPECT_FACTOR, TemplateMap
 from .zoomout import zoomout_steps
 
-#: Rounds of :func:`refine_maps` (measured: see the module docstring).
+#: Rounds of :func:`refine_maps`: on the renumbered jaw cohort's skulls 3.47 mm before, 0.90
+#: after 3 rounds; a first version of the search (steps down to half a degree) gave 2.00,
+#: 1.39, 1.14 mm after 1, 2, 3 rounds.
 ROUNDS = 3
 #: Principal modes of the shape model.
 MODES = 6
