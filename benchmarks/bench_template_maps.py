@@ -72,6 +72,8 @@ def main(argv=None) -> int:
     p.add_argument("--subjects", type=int, default=None)
     p.add_argument("--k", type=int, default=100)
     p.add_argument("--rounds", type=int, default=cs.ROUNDS)
+    p.add_argument("--polish", type=int, default=cs.POLISH_STEPS,
+                   help="ZoomOut steps on the refined maps (default consistent.POLISH_STEPS)")
     args = p.parse_args(argv)
     if not args.ict and not args.cohort:
         p.error("give --cohort FOLDER or --ict")
@@ -87,7 +89,8 @@ def main(argv=None) -> int:
         rep = cs.repair_maps(meshes, ct.maps, ct.template, skip=ti)
         t3, c3 = time.perf_counter(), time.process_time()
         ref = cs.refine_maps(meshes, rep.maps, ct.template, rounds=args.rounds, skip=ti,
-                             progress=True)
+                             polish_steps=args.polish, spectra=spectra,
+                             template_spectrum=ct.spectrum, k=args.k, progress=True)
         t4, c4 = time.perf_counter(), time.process_time()
     e0 = errors(ct.maps, ct.template, new_of_old, ti)
     e1 = errors(rep.maps, ct.template, new_of_old, ti)

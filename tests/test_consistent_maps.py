@@ -99,7 +99,8 @@ def _slid(cohort, degrees=5.0, seed=0):
 def test_refinement_lowers_the_error_against_the_truth(cohort, spoil):
     maps = _slid(cohort) if spoil == "slid" else _noisy(cohort)
     before = _error_mm(cohort, maps)
-    ref = cs.refine_maps(cohort["meshes"], maps, cohort["t"], rounds=2, skip=0)
+    ref = cs.refine_maps(cohort["meshes"], maps, cohort["t"], rounds=2, skip=0,
+                         polish_steps=0)     # the groupwise step alone (no spectra)
     after = _error_mm(cohort, ref.maps)
     assert after[0] == 0 and ref.maps[0] is maps[0]           # the template's own map kept
     assert after[1:].mean() < 0.5 * before[1:].mean()
@@ -166,7 +167,9 @@ def test_a_map_that_cannot_be_redone_stays_suspect(cohort):
 
 def test_refine_checks_its_input(cohort):
     with pytest.raises(HwksError, match="one map per subject"):
-        cs.refine_maps(cohort["meshes"], [], cohort["t"])
+        cs.refine_maps(cohort["meshes"], [], cohort["t"], polish_steps=0)
     few = _noisy(cohort)[:3]
     with pytest.raises(HwksError, match="at least 4 subjects"):
         cs.refine_maps(cohort["meshes"][:3], few, cohort["t"])
+    with pytest.raises(HwksError, match="spectra"):
+        cs.refine_maps(cohort["meshes"], _noisy(cohort), cohort["t"])   # polish needs them

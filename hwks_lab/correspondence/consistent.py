@@ -27,11 +27,12 @@ O(N) per round: one SVD of the trusted subjects' positions per subject left out,
 subject a few hundred nearest-point queries of the template's size.
 
 Measured (renumbered 24-subject jaw cohort, ``benchmarks/bench_template_maps.py``,
-benchmarks/README.md "Consistent template maps"): skulls 3.47 -> **0.90 mm** mean error,
-maps over 5 mm 5 -> 2, 28.5 s CPU for 3 rounds; faces 1.15 -> **2.11 mm, worse** (their
-ZoomOut maps were not slid, and a nearest-point map at any pose is rougher). So this is for
-cohorts whose wrong maps are slid poses of smooth shapes (skulls), not for faces, and it
-changes no default. The model needs many more subjects than modes: with 8 subjects and 6
+benchmarks/README.md "Consistent template maps"): skulls 3.47 -> **0.93 mm** mean error
+(0.90 without the final ZoomOut steps), maps over 5 mm 5 -> 2, 20-29 s CPU for 3 rounds;
+faces 1.15 -> **1.20 mm**, no better (2.11 without the final steps: their ZoomOut maps were
+not slid, and a nearest-point map at any pose is rougher). So this is for cohorts whose
+wrong maps are slid poses of smooth shapes (skulls), not for faces, and it changes no
+default of any study. The model needs many more subjects than modes: with 8 subjects and 6
 modes it explains too much (a cohort of 8 with every map slid 5 degrees: 3 of 7 fixed; of
 10: the tests' bound, mean error under half, holds).
 
@@ -74,6 +75,9 @@ MAX_DEGREES = 4.0
 #: Shift step per degree of rotation step, in percent of the mean's RMS radius (1.25: about
 #: 1 mm per degree on the sample skulls).
 SHIFT_PER_DEGREE = 1.25
+#: ZoomOut steps on each refined map at the end (:func:`polish`): the jaw cohort's faces
+#: 2.11 mm mean error with none, 1.20 with 2 (today's maps 1.15); its skulls 0.90 and 0.93.
+POLISH_STEPS = 2
 #: 3D neighbours of the local spectral search (as ZoomOut's).
 N_NEIGHBOURS = 16
 
@@ -243,7 +247,8 @@ class Refinement:
 
 def refine_maps(meshes, maps, template, rounds: int = ROUNDS, modes: int = MODES,
                 trust: float = TRUST, max_degrees: float = MAX_DEGREES, skip=None,
-                progress: bool = False) -> Refinement:
+                polish_steps: int = POLISH_STEPS, spectra=None, template_spectrum=None,
+                k: int = 100, progress: bool = False) -> Refinement:
     """Groupwise refinement of a cohort's template maps (module docstring).
 
     Parameters
@@ -255,6 +260,9 @@ def refine_maps(meshes, maps, template, rounds: int = ROUNDS, modes: int = MODES
         :data:`MAX_DEGREES`
     skip : int or None
         The subject that is the template (its map, the identity, is kept as it is).
+    polish_steps, spectra, template_spectrum, k : ZoomOut steps at size ``k`` on each
+        refined map at the end (:func:`polish`, :data:`POLISH_STEPS`; they need the
+        subjects' and T's spectra; 0: the nearest-point maps of the pose search as they are)
 
     Returns
     -------
@@ -268,6 +276,9 @@ def refine_maps(meshes, maps, template, rounds: int = ROUNDS, modes: int = MODES
     n_trust = max(int(np.ceil(trust * len(maps))), min(int(modes) + 2, len(maps)))
     if len(maps) < 4:
         raise HwksError(f"refine_maps: a shape model needs at least 4 subjects, got {len(maps)}")
+    if polish_steps and (spectra is None or template_spectrum is None):
+        raise HwksError("refine_maps: polish_steps > 0 needs the subjects' and the template's "
+                        "spectra")
     verts = [np.asarray(m.vertices, dtype=np.float64) for m in meshes]
     p2p = [m.p2p_ts for m in maps]
     first = list(p2p)
@@ -286,6 +297,13 @@ def refine_maps(meshes, maps, template, rounds: int = ROUNDS, modes: int = MODES
             model = shape_model(rows[[j for j in trusted if j != i]], modes)
             maps[i], _ = fit_pose(verts[i], p2p[i], mean, model, max_degrees)
             p2p[i] = maps[i].p2p_ts
+    if polish_steps:
+        nb_t = neighbour_graph(np.asarray(template.vertices), N_NEIGHBOURS)
+        for i in range(len(maps)):
+            if i != skip:
+                maps[i] = polish(maps[i], spectra[i], template_spectrum,
+                                 neighbour_graph(verts[i], N_NEIGHBOURS), nb_t, polish_steps, k)
+                p2p[i] = maps[i].p2p_ts
     mean = cohort_mean(verts, maps, mean)
     after = model_scores(_pose_rows(verts, p2p, mean), modes)
     turned = np.array([angle_between(pose(v[a], mean)[0], pose(v[b], mean)[0])
