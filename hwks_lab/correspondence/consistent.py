@@ -1,10 +1,11 @@
 """Consistent refinement of a cohort's template maps: groupwise, through a shape model.
 
 A template study maps each subject S_i to one template T alone (:mod:`.template`). On the
-renumbered 24-subject jaw-coupled sample cohort 9 of 23 skull maps erred more than 3 mm
+renumbered 24-subject jaw-coupled sample cohort 12 of 23 skull maps erred more than 3 mm
 (mean 3.5 mm), and what was wrong with them was their pose: nearest points after the rigid
-alignment (:func:`.nearest.rigid_align`) already erred 8-13 mm where the right maps erred
-0.3-0.7 mm, and ZoomOut kept the error. Such a map slides the whole surface by a few
+alignment (:func:`.nearest.rigid_align`) already erred 7.9-12.6 mm for three of them (S20,
+S21, S02; 0.3 mm for a right one), nearest points from the true similarity pose 0.48 mm on
+average, and ZoomOut kept the error of its start. Such a map slides the whole surface by a few
 degrees; it is as good as the true map by every measure one pair can give (the misfit after
 a similarity fit, the WKS discrepancy, the Laplacian commutativity of its functional map
 were all as low as the truth's), so no pairwise check or refinement can find it.
@@ -21,7 +22,8 @@ for today's). :func:`refine_maps` makes that the criterion, in rounds:
 2. each other subject's pose is searched around its current one (rotations and shifts, a
    pattern search from ``max_degrees`` down to a quarter degree) for the pose whose
    nearest-point map onto the mean fits the model best (:func:`fit_pose`); the map is
-   then the nearest points both ways at that pose.
+   then the nearest points both ways at that pose;
+3. after the last round, ``polish_steps`` ZoomOut steps on each refined map (:func:`polish`).
 
 O(N) per round: one SVD of the trusted subjects' positions per subject left out, and per
 subject a few hundred nearest-point queries of the template's size.
@@ -29,19 +31,20 @@ subject a few hundred nearest-point queries of the template's size.
 Measured (renumbered 24-subject jaw cohort, ``benchmarks/bench_template_maps.py``,
 benchmarks/README.md "Consistent template maps"): skulls 3.47 -> **0.93 mm** mean error
 (0.90 without the final ZoomOut steps), maps over 5 mm 5 -> 2, 20-29 s CPU for 3 rounds;
-faces 1.15 -> **1.20 mm**, no better (2.11 without the final steps: their ZoomOut maps were
-not slid, and a nearest-point map at any pose is rougher). So this is for cohorts whose
-wrong maps are slid poses of smooth shapes (skulls), not for faces, and it changes no
-default of any study. The model needs many more subjects than modes: with 8 subjects and 6
+sample faces 1.15 -> **1.20 mm**, no better (2.11 without the final steps: their ZoomOut maps
+were not slid, and a nearest-point map at any pose is rougher); the 20 ICT faces 0.35 ->
+0.46, worse. So this is for cohorts whose wrong maps are slid poses of smooth shapes
+(skulls), not for faces, and it changes no default of any study. The model needs many more subjects than modes: with 8 subjects and 6
 modes it explains too much (a cohort of 8 with every map slid 5 degrees: 3 of 7 fixed; of
 10: the tests' bound, mean error under half, holds).
 
-Why this and not the alternatives the issue names: Consistent ZoomOut on a network of
-functional maps, and rounds of mean-template re-mapping, both start from the same rigid
-poses and refine intrinsically or by nearest points, so a slid map stays slid (measured:
-re-mapping onto the cohort mean, 2 rounds, 3.32 -> 3.04 mm; rotation synchronisation over
-72 pairwise rigid alignments left 3.6 degrees of mean pose error, 3.9 mm; both far from
-the 1.5 mm target).
+Why this and not the alternatives the issue names: rounds of re-mapping onto the cohort
+mean start from the same poses and keep a slide (measured: 2 rounds, 3.32 -> 3.04 mm);
+rotation synchronisation over 72 pairwise rigid alignments left 3.6 degrees of mean pose
+error (3.9 mm); a shape model fitted from all maps takes the slides into its modes (3.32 ->
+2.44 mm in 4 rounds). Consistent ZoomOut on a functional-map network was not run: it
+refines intrinsically from the same starts, and the intrinsic measures above do not tell a
+slid map from the true one, so it was not expected to remove the slides (untested).
 
 Gross failures (a map turned or mirrored) lie outside the pose search; :func:`repair_maps`
 finds them against the cohort mean (misfit, orientation) and redoes them from a rigid
