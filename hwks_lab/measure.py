@@ -21,12 +21,20 @@ The module is called ``measure`` so that ``hwks_lab.similarity`` can be the func
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from . import correspondence as corr
+from . import descriptors
+from ._checks import check_required_k
+from .correspondence.identity import Identity
+from .correspondence.pointmap import point_map
 from .errors import HwksError
+from .mesh import as_mesh
+from .mesh.options import MeshOptions
+from .spectral.options import SpectrumOptions
 
 
 
@@ -119,63 +127,13 @@ def _check_map(p2p, n_from, n_to, names):
 # ---------------------------------------------------------------------------------------
 # the pair path: one assembly used by similarity(), studies, sweeps and morph curves
 # ---------------------------------------------------------------------------------------
-def as_mesh(obj, mesh_options=None, **load_kwargs):
-    """A Mesh from a Mesh or a path (read with ``mesh_options`` or ``load_kwargs``)."""
-    from .mesh.options import MeshOptions
-
-    return (mesh_options or MeshOptions(**load_kwargs)).load(obj)
-
-
 def same_topology(a, b) -> bool:
     return a.n_vertices == b.n_vertices and a.n_faces == b.n_faces and np.array_equal(a.faces, b.faces)
 
 
 def identity_map(a, b):
     """The identity correspondence of two meshes that share a topology."""
-    from .correspondence.identity import Identity
-
     return Identity().match(a, None, b, None)
-
-
-def point_map(mesh_a, spec_a, mesh_b, spec_b, correspondence="zoomout", cache="default",
-              **params):
-    """Two-way map between two meshes by a registered correspondence (cached on disk).
-
-    ``correspondence`` may be a plugin or a registered name (``"identity"`` for meshes that
-    share a topology). The cache key is both meshes' content hashes, the plugin's repr and
-    the spectra sizes; it lives in the ``pointmaps`` namespace of :mod:`hwks_lab.cache`.
-    Plugins with ``cached = False`` (identity) are not stored.
-    """
-    from . import correspondence as corr
-    from .cache import make_key, resolve
-    from .correspondence.base import PointMap
-
-    plugin = corr.get(correspondence, **params)
-    store = resolve(cache) if getattr(plugin, "cached", True) else None
-    key = make_key("pointmap", mesh_a.content_hash(), mesh_b.content_hash(), repr(plugin),
-                   None if spec_a is None else spec_a.k, None if spec_b is None else spec_b.k)
-    inputs = {"mesh_a": mesh_a.content_hash(), "mesh_b": mesh_b.content_hash(),
-              "plugin": repr(plugin)}
-    if store is not None:
-        hit = store.get("pointmaps", key, expect=inputs)
-        if hit is not None:
-            arrays, meta = hit
-            return PointMap(arrays["p2p_ab"], arrays["p2p_ba"], arrays.get("fmap_ab"),
-                            arrays.get("fmap_ba"), {**meta, "from_cache": True})
-    t0 = time.perf_counter()
-    pm = plugin.match(mesh_a, spec_a, mesh_b, spec_b)
-    pm.info.setdefault("seconds", time.perf_counter() - t0)
-    pm.info.setdefault("method", plugin.name)
-    pm.info.setdefault("params", plugin.get_params())
-    if store is not None:
-        arrays = {"p2p_ab": np.asarray(pm.p2p_ab), "p2p_ba": np.asarray(pm.p2p_ba)}
-        if pm.fmap_ab is not None:
-            arrays["fmap_ab"] = np.asarray(pm.fmap_ab)
-        if pm.fmap_ba is not None:
-            arrays["fmap_ba"] = np.asarray(pm.fmap_ba)
-        store.put("pointmaps", key, arrays, {**pm.info, **inputs})
-    pm.info["from_cache"] = False
-    return pm
 
 
 @dataclass
@@ -291,7 +249,7 @@ class SimilarityResult:
 
     def to_frame(self):
         """One tidy row (pandas DataFrame)."""
-        import pandas as pd
+        import pandas as pd   # here: 0.4 s to import, and pair tasks never make a table
 
         row = {k: v for k, v in self.to_dict().items() if k not in ("seconds", "info")}
         row.update({f"seconds_{k}": v for k, v in self.seconds.items()})
@@ -342,12 +300,6 @@ def similarity(P, Q, descriptor="hwks", correspondence="zoomout", *, preset=None
     SimilarityResult
         ``similarity(P, Q) == similarity(Q, P)``; identical inputs give exactly 1.
     """
-    from dataclasses import replace
-
-    from . import descriptors
-    from .mesh.options import MeshOptions
-    from .spectral.options import SpectrumOptions
-
     mesh_options = mesh_options or MeshOptions()
     overrides = {n: v for n, v in (("normalize_area", normalize_area),
                                    ("components", components)) if v is not None}
@@ -356,9 +308,6 @@ def similarity(P, Q, descriptor="hwks", correspondence="zoomout", *, preset=None
     if k is not None:
         spectrum_options = spectrum_options.with_k(k)
     plugin = descriptors.for_modality(descriptor, modality, preset, **(descriptor_params or {}))
-    from . import correspondence as corr
-    from ._checks import check_required_k
-
     corr_plugin = corr.get(correspondence, **(correspondence_params or {}))
     if spectra is None:  # every option checked before any work
         check_required_k([plugin, corr_plugin], spectrum_options.k, "k")

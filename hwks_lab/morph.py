@@ -20,9 +20,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import pandas as pd
 
+from . import descriptors
+from ._atomic import atomic_path
+from .geometry import procrustes, rotation_angle   # procrustes: public here too (morph.procrustes)
 from .measure import (PairSide, as_mesh, compare_pair, d_cosine, descriptor_field, point_map,
                       same_topology, theoretical_similarity)
+from .spectral import compute_spectrum
+from .spectral.options import SpectrumOptions
 
 DEFAULT_METHODS = ("hks", "wks", "hwks")
 
@@ -48,22 +54,6 @@ class MorphSequence:
         return [self.start, *self.morphs, self.end]
 
 
-def procrustes(source: np.ndarray, target: np.ndarray, scale: bool = False):
-    """Rigid (optionally similarity) motion that best maps ``source`` onto ``target``.
-
-    Kabsch's least-squares solution over corresponding rows; returns ``(R, s, t)`` with
-    ``target ~ s * source @ R.T + t`` and ``det(R) = +1`` (no reflection).
-    """
-    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
-    X, Y = source - mu_s, target - mu_t
-    U, sig, Vt = np.linalg.svd(X.T @ Y)
-    d = np.sign(np.linalg.det(U @ Vt)) or 1.0
-    D = np.diag([1.0, 1.0, d])
-    R = (U @ D @ Vt).T
-    s = float((sig * np.diag(D)).sum() / (X * X).sum()) if scale else 1.0
-    return R, s, mu_t - s * mu_s @ R.T
-
-
 def morph_sequence(S1, S2, steps: int = 4, correspondence="zoomout", k: int = 100,
                    cache="default", align: str = "rigid") -> MorphSequence:
     """The morph meshes between ``S1`` and ``S2`` (Mesh or path).
@@ -86,8 +76,6 @@ def morph_sequence(S1, S2, steps: int = 4, correspondence="zoomout", k: int = 10
         end_vertices = b.vertices
         mode = "vertex-wise"
     else:
-        from .spectral import compute_spectrum
-
         sa = compute_spectrum(a, min(k, a.n_vertices - 1), cache=cache)
         sb = compute_spectrum(b, min(k, b.n_vertices - 1), cache=cache)
         pm = point_map(a, sa, b, sb, correspondence, cache=cache)
@@ -97,9 +85,7 @@ def morph_sequence(S1, S2, steps: int = 4, correspondence="zoomout", k: int = 10
         if align != "none":
             R, sc, t = procrustes(end_vertices, a.vertices, scale=(align == "similarity"))
             end_vertices = sc * end_vertices @ R.T + t
-            info["alignment"] = {"kind": align, "scale": sc,
-                                 "rotation_degrees": float(np.degrees(np.arccos(
-                                     np.clip((np.trace(R) - 1) / 2, -1, 1))))}
+            info["alignment"] = {"kind": align, "scale": sc, "rotation_degrees": rotation_angle(R)}
     alpha = 1.0 / (steps + 1)
     morphs = [a.with_vertices((1 - i * alpha) * a.vertices + i * alpha * end_vertices,
                               name=f"M{i}") for i in range(1, steps + 1)]
@@ -123,10 +109,6 @@ def morph_curves(sequence: MorphSequence, methods=DEFAULT_METHODS, modality: str
     goes through :func:`hwks_lab.measure.compare_pair`, in canonical order like every pair.
     ``k`` overrides ``spectrum_options.k`` (default 300).
     """
-    import pandas as pd
-
-    from .spectral.options import SpectrumOptions
-
     spectrum_options = spectrum_options or SpectrumOptions()
     if k is not None:
         spectrum_options = spectrum_options.with_k(k)
@@ -162,8 +144,6 @@ def morph_curves(sequence: MorphSequence, methods=DEFAULT_METHODS, modality: str
 
 
 def _curve_descriptor(method, modality, preset, descriptor_params):
-    from . import descriptors
-
     params = dict((descriptor_params or {}).get(method, {})) if isinstance(method, str) else {}
     return descriptors.for_modality(method, modality, preset, **params)
 
@@ -171,8 +151,7 @@ def _curve_descriptor(method, modality, preset, descriptor_params):
 def monotonicity(curves):
     """Kendall tau of similarity against step, per modality and method (-1: strictly falling),
     and the steps where the curve turns up (the paper's 'turning points')."""
-    import pandas as pd
-    from scipy.stats import kendalltau
+    from scipy.stats import kendalltau   # here: scipy.stats takes 0.3 s to import
 
     out = []
     for (modality, method), g in curves.groupby(["modality", "method"], sort=False):
@@ -193,7 +172,7 @@ def plot_curves(curves, path=None, title: str | None = None, size=(7.0, 5.0), dp
     Drawn on a bare matplotlib ``Figure`` (no pyplot, so no backend is switched: notebooks
     keep their inline plots); written atomically to ``path`` when given.
     """
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure   # here: matplotlib is heavy and only for pictures
 
     fig = Figure(figsize=size, dpi=dpi, layout="constrained")
     ax = fig.add_subplot()
@@ -223,8 +202,6 @@ def plot_curves(curves, path=None, title: str | None = None, size=(7.0, 5.0), dp
     if title:
         ax.set_title(title, fontsize=10)
     if path is not None:
-        from ._atomic import atomic_path
-
         with atomic_path(path, suffix=".png") as tmp:
             fig.savefig(tmp, dpi=dpi)
     return fig

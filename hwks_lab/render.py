@@ -17,25 +17,25 @@ from __future__ import annotations
 
 import numpy as np
 
+from .geometry import FRAMES, face_normals, view_frame
+
+#: the colour map of every picture of a per-vertex field: perceptually uniform, readable in
+#: grey and by colour-blind readers (signed differences use a diverging map instead)
+CMAP = "viridis"
 #: named views as (elevation, azimuth) in degrees, matplotlib's convention
 VIEWS = {"front": (0.0, -90.0), "back": (0.0, 90.0), "left": (0.0, 180.0), "right": (0.0, 0.0),
          "top": (90.0, -90.0), "bottom": (-90.0, -90.0)}
 
 
-def _frame(vertices: np.ndarray, view) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _frame(vertices: np.ndarray, faces: np.ndarray, view) -> tuple[np.ndarray, np.ndarray,
+                                                                     np.ndarray]:
     """(right, up, toward-viewer) unit vectors of the camera."""
     if isinstance(view, str) and view == "auto":
-        # look along the axis of least spread (a face is seen from the front), with the
-        # axis of most spread vertical; the sign makes the largest extent point up/right
-        c = vertices - vertices.mean(axis=0)
-        _, _, vt = np.linalg.svd(c[:: max(1, len(c) // 20000)], full_matrices=False)
-        up, right, toward = vt[0], vt[1], vt[2]
-        for ax in (up, right, toward):
-            proj = c @ ax
-            if abs(proj.max()) < abs(proj.min()):
-                ax *= -1
-        right = np.cross(up, toward)
-        return right, up, toward
+        view = "y-up"
+    if isinstance(view, str) and view in FRAMES:
+        # the one rule of every picture: the mesh seen from its front, its frame's up on top
+        toward, up = view_frame(vertices, faces, view)
+        return np.cross(up, toward), up, toward
     if isinstance(view, dict):
         # a camera given by the direction towards the viewer and a rough up direction
         toward = np.asarray(view["toward"], dtype=np.float64)
@@ -77,7 +77,7 @@ def check_cmap(name: str, option: str = "--cmap") -> str:
     return name
 
 
-def render_mesh(mesh, values, ax=None, *, view="auto", cmap: str = "viridis",
+def render_mesh(mesh, values, ax=None, *, view="auto", cmap: str = CMAP,
                 title: str | None = None, clip=(1, 99), colorbar: bool = True,
                 vmin: float | None = None, vmax: float | None = None, shading: float = 0.6):
     """Draw ``mesh`` coloured by per-vertex ``values`` on a matplotlib axes.
@@ -89,9 +89,11 @@ def render_mesh(mesh, values, ax=None, *, view="auto", cmap: str = "viridis",
         One value per vertex; NaN vertices are drawn grey.
     ax : matplotlib Axes or None
         None: a new figure (Agg canvas, no display) with one axes.
-    view : "auto", a name of :data:`VIEWS`, (elevation, azimuth) in degrees, or a dict
-        ``{"toward": (3,), "up": (3,)}`` (the direction towards the viewer; ``up``, default
-        +y, is made orthogonal to it). "auto" looks along the mesh's axis of least spread.
+    view : "auto", a frame of :data:`hwks_lab.geometry.FRAMES`, a name of :data:`VIEWS`,
+        (elevation, azimuth) in degrees, or a dict ``{"toward": (3,), "up": (3,)}`` (the
+        direction towards the viewer; ``up``, default +y, is made orthogonal to it).
+        "auto" (``"y-up"``) and the frames look at the mesh's front with its up on top
+        (:func:`hwks_lab.geometry.view_frame`, the rule of every picture).
     cmap : str
     title : str or None
     clip : (low, high) percentiles or None
@@ -118,11 +120,10 @@ def render_mesh(mesh, values, ax=None, *, view="auto", cmap: str = "viridis",
     values = np.asarray(values, dtype=np.float64).reshape(-1)
     if values.shape[0] != v.shape[0]:
         raise ValueError(f"render_mesh: {values.shape[0]} values for {v.shape[0]} vertices")
-    right, up, toward = _frame(v, view)
+    right, up, toward = _frame(v, f, view)
     xy = np.stack([v @ right, v @ up], axis=1)  # (n, 2)
     depth = (v @ toward)[f].mean(axis=1)  # (m,)
-    normals = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    normals = face_normals(v, f, unit=True)
     light = np.abs(normals @ toward)  # both sides lit: face orientation may be inconsistent
     lo, hi = _colour_range(values, clip)
     norm = Normalize(vmin if vmin is not None else lo, vmax if vmax is not None else hi)

@@ -408,15 +408,10 @@ def _depth_along_normal(face, face_faces, skull, skull_faces, vertices):
     inf where the ray meets no bone."""
     import open3d as o3d
 
-    from types import SimpleNamespace
-
-    from hwks_lab.correspondence.evaluation import vertex_normals
+    from hwks_lab.geometry import outward_vertex_normals
 
     fa = np.asarray(face, dtype=np.float64)
-    vn = vertex_normals(SimpleNamespace(vertices=fa, faces=face_faces))
-    vn /= np.linalg.norm(vn, axis=1, keepdims=True)
-    if np.mean(np.sum(fa * vn, axis=1) > 0) < 0.5:      # outward: away from the origin
-        vn = -vn
+    vn = outward_vertex_normals(fa, face_faces, np.zeros(3))   # away from the origin
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(np.asarray(skull, np.float32)),
                         o3d.core.Tensor(np.asarray(skull_faces, np.uint32)))

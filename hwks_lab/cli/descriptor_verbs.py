@@ -5,6 +5,16 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import numpy as np
+
+from .. import _json as strict_json
+from .. import descriptors
+from .._atomic import atomic_path, write_text
+from .._checks import check_int, check_required_k
+from ..geometry import FRAMES
+from ..mesh import write_ply
+from ..outdir import check_out_file, prepare_out, run_record
+from ..render import CMAP, VIEWS, _colour_range, check_cmap, render_grid
 from . import (add_mesh_options, add_spectrum_options, mesh_from_args, parse_params, print_json,
                spectrum_from_args)
 
@@ -23,7 +33,7 @@ def register(sub) -> None:
                                  "column; FILE.ply the cleaned mesh coloured by --column")
     p.add_argument("--column", type=int, default=1,
                    help="1-based column shown in a .ply (default 1)")
-    p.add_argument("--cmap", default="viridis", help="colormap of a .ply (default viridis)")
+    p.add_argument("--cmap", default=CMAP, help=f"colormap of a .ply (default {CMAP})")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     add_spectrum_options(p)
     add_mesh_options(p)
@@ -36,11 +46,15 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="folder for the PNG files")
     p.add_argument("--force", action="store_true",
                    help="write into an --out folder that holds other files (left alone)")
-    p.add_argument("--view", default="auto", help="auto, front, back, left, right, top, bottom "
-                                                  "or ELEV,AZIM in degrees (z up)")
+    p.add_argument("--view", default="auto",
+                   help="auto (default: each mesh from its front, +y up, the rule of every "
+                        "picture), lps (the same for CT meshes: +z up, -y front), or a fixed "
+                        "view: front, back, left, right, top, bottom or ELEV,AZIM in degrees "
+                        "(z up)")
     p.add_argument("--skull-view", help="view of the skull (default: --view)")
     p.add_argument("--face-view", help="view of the face (default: --view)")
-    p.add_argument("--cmap", default="jet", help="colormap (default jet, as in the paper)")
+    p.add_argument("--cmap", default=CMAP, help=f"colormap (default {CMAP}: perceptually "
+                                                "uniform; the paper used jet)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     add_spectrum_options(p)
     add_mesh_options(p)
@@ -52,17 +66,8 @@ GALLERY_NAMES = r"[A-Za-z0-9_]+\.png|gallery\.json"
 
 
 def cmd_describe(args) -> int:
-    import numpy as np
-
-    from .. import descriptors
-
-    from ..outdir import check_out_file
-    from ..render import check_cmap
-
     out_path = check_out_file(args.out, suffixes=OUT_FORMATS)
     check_cmap(args.cmap)
-    from .._checks import check_int, check_required_k
-
     check_int(args.column, "--column", hint="1-based")
     desc = descriptors.get(args.descriptor, preset=args.preset, **parse_params(args.param))
     check_required_k([desc], args.k)
@@ -101,18 +106,11 @@ def cmd_describe(args) -> int:
     return 0
 
 
-def write_values(path: Path, mesh, values, columns, *, column: int = 1, cmap: str = "viridis"):
+def write_values(path: Path, mesh, values, columns, *, column: int = 1, cmap: str = CMAP):
     """Write (n, d) per-vertex ``values`` of ``mesh`` as .npy, .csv or a coloured .ply."""
-    import numpy as np
-
-    from .._atomic import atomic_path
-
     suffix = path.suffix.lower()
     if suffix == ".ply":
-        from matplotlib import colormaps
-
-        from ..mesh import write_ply
-        from ..render import _colour_range
+        from matplotlib import colormaps   # here: matplotlib is heavy, for .ply colours only
 
         d = values.shape[1]
         if not 1 <= column <= d:
@@ -141,10 +139,9 @@ def _view(text: str):
         except ValueError:
             raise ValueError(f"--view {text!r}: expected ELEV,AZIM in degrees") from None
         return elev, azim
-    from ..render import VIEWS
-
-    if text != "auto" and text not in VIEWS:
-        raise ValueError(f"--view {text!r}: expected auto, {', '.join(VIEWS)} or ELEV,AZIM")
+    if text != "auto" and text not in VIEWS and text not in FRAMES:
+        raise ValueError(f"--view {text!r}: expected auto, {', '.join(FRAMES)}, "
+                         f"{', '.join(VIEWS)} or ELEV,AZIM")
     return text
 
 
@@ -157,17 +154,10 @@ GALLERY = [
 
 
 def cmd_gallery(args) -> int:
-    from .. import descriptors
-    from ..outdir import prepare_out
-    from ..render import check_cmap, render_grid
-
     check_cmap(args.cmap)
     views = {"skull": _view(args.skull_view or args.view),
              "face": _view(args.face_view or args.view)}
     out_dir = prepare_out(args.out, "gallery", GALLERY_RUN, GALLERY_NAMES, force=args.force)
-    from .. import _json as strict_json
-    from .._atomic import atomic_path, write_text
-    from ..outdir import run_record
 
     def record(pending):
         names = [GALLERY_RUN] + [Path(p).name for p in written]
@@ -200,8 +190,10 @@ def cmd_gallery(args) -> int:
     panels = []
     for kind, (mesh, spec, preset) in shapes.items():
         desc = descriptors.get("hwks", preset=preset)
-        values = descriptors.compute(spec, desc)[:, 0]
-        panels.append((mesh, values, f"{kind}: HWKS H={desc.H} L={desc.L}", views[kind]))
+        # HWKS spans decades (values near 1e28 on a face in cm, 1e37 on a skull): log10
+        values = np.log10(descriptors.compute(spec, desc)[:, 0])
+        panels.append((mesh, values, f"{kind}: log10 HWKS, H={desc.H} L={desc.L}",
+                       views[kind]))
         comparison[kind].append(panels[-1])
     save(render_grid(panels, ncols=2, cmap=args.cmap), "hwks")
     rows = comparison["skull"] + comparison["face"]

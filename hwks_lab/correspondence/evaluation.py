@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+
+from ..geometry import face_normals, vertex_normals
 
 
 def edge_graph(mesh) -> sp.csr_matrix:
@@ -44,8 +47,6 @@ def geodesic_errors(mesh_b, p2p_ab: np.ndarray, truth_ab: np.ndarray, n_samples:
     -------
     (m,) float array of normalised errors, one per evaluated vertex
     """
-    from scipy.sparse.csgraph import dijkstra
-
     p2p_ab = np.asarray(p2p_ab)
     truth_ab = np.asarray(truth_ab)
     valid = np.flatnonzero(truth_ab >= 0)
@@ -71,16 +72,6 @@ def mean_geodesic_error(mesh_b, p2p_ab, truth_ab, **kwargs) -> float:
     return float(np.mean(geodesic_errors(mesh_b, p2p_ab, truth_ab, **kwargs)))
 
 
-def vertex_normals(mesh) -> np.ndarray:
-    """(n, 3) area-weighted vertex normals (not normalised)."""
-    v, f = mesh.vertices, mesh.faces
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])   # (m, 3), 2 * area
-    normals = np.zeros_like(v)
-    for c in range(3):
-        np.add.at(normals, f[:, c], fn)
-    return normals
-
-
 def orientation_score(mesh_a, mesh_b, p2p_ab: np.ndarray) -> float:
     """Area-weighted mean sign of how the map carries the orientation of A's triangles.
 
@@ -101,8 +92,8 @@ def orientation_score(mesh_a, mesh_b, p2p_ab: np.ndarray) -> float:
         return 0.0
     img = img[distinct]
     vb = mesh_b.vertices
-    n_img = np.cross(vb[img[:, 1]] - vb[img[:, 0]], vb[img[:, 2]] - vb[img[:, 0]])
-    n_ref = vertex_normals(mesh_b)[img].sum(axis=1)
+    n_img = face_normals(vb, img)
+    n_ref = vertex_normals(vb, mesh_b.faces)[img].sum(axis=1)
     sign = np.sign(np.einsum("ij,ij->i", n_img, n_ref))
     weight = mesh_a.face_areas()[distinct]
     return float(np.sum(sign * weight) / np.sum(weight))

@@ -15,19 +15,11 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from scipy.spatial import cKDTree
 
+from ..geometry import apply, kabsch, pca_frame, rotation_angle
 from .base import Correspondence, PointMap
 from .fmaps import nearest
-
-
-def _pca_frame(points: np.ndarray) -> np.ndarray:
-    """(3, 3) right-handed principal axes (columns, by decreasing variance)."""
-    centred = points - points.mean(axis=0)
-    _, _, vt = np.linalg.svd(centred, full_matrices=False)
-    axes = vt.T
-    if np.linalg.det(axes) < 0:
-        axes[:, 2] *= -1
-    return axes
 
 
 def _sample(points: np.ndarray, n: int, seed: int) -> np.ndarray:
@@ -42,18 +34,6 @@ def _trimmed_chamfer(pa: np.ndarray, pb: np.ndarray, tree_b, tree_a, keep: float
     return float(0.5 * (np.sqrt(np.mean(da ** 2)) + np.sqrt(np.mean(db ** 2))))
 
 
-def _kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """(4, 4) rotation + translation minimising ``sum |R src + t - dst|^2``."""
-    cs, cd = src.mean(axis=0), dst.mean(axis=0)
-    u, _, vt = np.linalg.svd((src - cs).T @ (dst - cd))
-    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    out = np.eye(4)
-    out[:3, :3] = rot
-    out[:3, 3] = cd - rot @ cs
-    return out
-
-
 def icp(source: np.ndarray, target: np.ndarray, threshold: float, init: np.ndarray,
         tree_target=None, max_iteration: int = 30, tolerance: float = 1e-6) -> np.ndarray:
     """Point-to-point ICP: the (4, 4) transform taking ``source`` onto ``target``.
@@ -63,13 +43,11 @@ def icp(source: np.ndarray, target: np.ndarray, threshold: float, init: np.ndarr
     or when the fitness (share of points paired) and the RMS distance of the pairs change by
     less than ``tolerance`` (relative), the convergence test of open3d's ``registration_icp``.
     """
-    from scipy.spatial import cKDTree
-
     tree = tree_target if tree_target is not None else cKDTree(target)
     tf = np.array(init, dtype=np.float64)
     previous = None
     for _ in range(max_iteration):
-        moved = source @ tf[:3, :3].T + tf[:3, 3]
+        moved = apply(tf, source)
         dist, idx = tree.query(moved, distance_upper_bound=threshold)
         ok = np.isfinite(dist)
         if ok.sum() < 3:
@@ -79,7 +57,7 @@ def icp(source: np.ndarray, target: np.ndarray, threshold: float, init: np.ndarr
                 and abs(previous[1] - rmse) <= tolerance * max(rmse, 1e-300):
             break
         previous = (fitness, rmse)
-        tf = _kabsch(moved[ok], target[idx[ok]]) @ tf
+        tf = kabsch(moved[ok], target[idx[ok]]) @ tf
     return tf
 
 
@@ -102,15 +80,13 @@ def rigid_align(points_a: np.ndarray, points_b: np.ndarray, *, area_a: float | N
     ``candidate`` ("identity" or "pca<signs>"), ``chamfer`` (trimmed, in B's units),
     ``angle_degrees`` of the rotation, and ``transform(points)``.
     """
-    from scipy.spatial import cKDTree
-
     scale = float(np.sqrt(area_b / area_a)) if area_a and area_b else 1.0
     ca, cb = points_a.mean(axis=0), points_b.mean(axis=0)
     sa = _sample((points_a - ca) * scale, max_points, seed)
     sb = _sample(points_b - cb, max_points, seed + 1)
     size = float(np.sqrt(np.sum(np.var(sb, axis=0))))  # RMS radius of B
     tree_b = cKDTree(sb)
-    fa, fb = _pca_frame(sa), _pca_frame(sb)
+    fa, fb = pca_frame(sa), pca_frame(sb)
     candidates = {"identity": np.eye(3)}
     for signs in ([1, 1, 1], [-1, -1, 1], [-1, 1, -1], [1, -1, -1]):
         candidates["pca" + "".join("+" if s > 0 else "-" for s in signs)] = \
@@ -121,7 +97,7 @@ def rigid_align(points_a: np.ndarray, points_b: np.ndarray, *, area_a: float | N
     ta, tb = sa[:n_try], sb[:n_try]
     tree_t = cKDTree(tb)
     def chamfer(tf, pa, pb, tree):
-        moved = pa @ tf[:3, :3].T + tf[:3, 3]
+        moved = apply(tf, pa)
         return _trimmed_chamfer(moved, pb, tree, cKDTree(moved))
 
     best = None
@@ -152,7 +128,7 @@ def rigid_align(points_a: np.ndarray, points_b: np.ndarray, *, area_a: float | N
     def transform(points):
         return scale * points @ rot.T + translation
 
-    angle = float(np.degrees(np.arccos(np.clip((np.trace(rot) - 1) / 2, -1.0, 1.0))))
+    angle = rotation_angle(rot)
     return {"rotation": rot, "scale": scale, "translation": translation, "candidate": label,
             "chamfer": score, "angle_degrees": angle, "transform": transform}
 

@@ -27,11 +27,20 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from ..errors import HwksError
+from ..geometry import apply, kabsch, procrustes
+from ..mesh import Mesh, as_mesh
+from ..spectral import compute_spectrum
 from .base import PointMap
+from .evaluation import orientation_score
+from .fmaps import neighbour_graph
+from .pointmap import point_map
+from .zoomout import K_FINAL, zoomout_steps
 
 #: Eigenvalues in the shape-DNA of :func:`shape_dna` (the first non-zero ones). 30 is in the
 #: range Reuter et al. use to tell shapes apart; more reach the fine detail that differs
@@ -164,8 +173,6 @@ def map_to_template(mesh, spectrum, template, template_spectrum, correspondence=
         descriptor and nearest-point starts); it would spoil every pair of this subject, so
         a study should check it.
     """
-    from ..measure import point_map
-
     pm = point_map(mesh, spectrum, template, template_spectrum, correspondence, cache=cache,
                    **params)
     tm = TemplateMap.from_point_map(pm)
@@ -215,9 +222,6 @@ def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
     -------
     PointMap with both point maps refined and the functional maps they followed.
     """
-    from .fmaps import neighbour_graph
-    from .zoomout import K_FINAL, zoomout_steps
-
     if steps < 0:
         raise HwksError(f"refine must be >= 0 ZoomOut steps, got {steps}")
     if steps == 0:
@@ -253,8 +257,6 @@ def composed_map(map_a: TemplateMap, map_b: TemplateMap, mesh_a=None, spectrum_a
         pm = refine_composed(pm, mesh_a, spectrum_a, mesh_b, spectrum_b, refine,
                              neighbours=neighbours)
     if mesh_a is not None and mesh_b is not None:
-        from .evaluation import orientation_score
-
         pm.info["orientation_score"] = orientation_score(mesh_a, mesh_b, pm.p2p_ab)
     return pm
 
@@ -282,11 +284,8 @@ def aligned_positions(mesh, template, tmap: TemplateMap) -> np.ndarray:
     best fit all matched points onto the template's (Kabsch, least squares; no scaling, so
     size stays in the positions, as in a Procrustes form space).
     """
-    from .nearest import _kabsch
-
     points = mesh.vertices[tmap.p2p_ts]                             # (n_t, 3)
-    tf = _kabsch(points, template.vertices)
-    return points @ tf[:3, :3].T + tf[:3, 3]
+    return apply(kabsch(points, template.vertices), points)
 
 
 SUSPECT_FACTOR = 3.0   # a map fitting this many times worse than the cohort's median
@@ -301,8 +300,6 @@ def map_residual(positions, template) -> float:
     A right map between two shapes of one kind leaves the shape difference; a wrong one
     (matched vertices from elsewhere on the subject) leaves much more, whatever the size.
     """
-    from ..morph import procrustes
-
     p = np.asarray(positions, dtype=np.float64)
     t = np.asarray(template.vertices, dtype=np.float64)
     rot, scale, shift = procrustes(p, t, scale=True)
@@ -350,8 +347,6 @@ def identity_template_map(mesh) -> TemplateMap:
 
 def mean_shape(template, meshes, maps, name: str | None = None):
     """The mean of the subjects' :func:`aligned_positions`, with the template's faces."""
-    from ..mesh import Mesh
-
     total = np.zeros_like(template.vertices)
     for mesh, tmap in zip(meshes, maps):
         total += aligned_positions(mesh, template, tmap)
@@ -360,8 +355,6 @@ def mean_shape(template, meshes, maps, name: str | None = None):
 
 def _map_all(meshes, spectra, template, template_spectrum, skip, correspondence, cache,
              progress, params):
-    from tqdm.auto import tqdm
-
     maps = []
     for i, (mesh, spec) in enumerate(tqdm(list(zip(meshes, spectra)), desc="maps to template",
                                           unit="subject", disable=not progress)):
@@ -394,16 +387,12 @@ def build_template(meshes, spectra, template="auto", *, correspondence="zoomout"
     -------
     CohortTemplate
     """
-    from ..mesh import Mesh
-
     meshes, spectra = list(meshes), list(spectra)
     if len(meshes) != len(spectra) or not meshes:
         raise HwksError(f"build_template: {len(meshes)} meshes and {len(spectra)} spectra; "
                         "give one spectrum per mesh, at least one")
     if not isinstance(template, Mesh) and not (isinstance(template, str)
                                                and template in TEMPLATE_CHOICES):
-        from pathlib import Path
-
         if not isinstance(template, (str, Path)) or not Path(template).is_file():
             raise HwksError(f"template must be one of {TEMPLATE_CHOICES}, a mesh or the path "
                             f"of a mesh file; {template!r} is none of these")
@@ -414,9 +403,6 @@ def build_template(meshes, spectra, template="auto", *, correspondence="zoomout"
         choice = choose_template(meshes, spectra, n_eigenvalues)
         mesh_t, spec_t, skip = meshes[choice.index], spectra[choice.index], choice.index
     else:
-        from ..measure import as_mesh
-        from ..spectral import compute_spectrum
-
         mesh_t = as_mesh(template)
         spec_t, skip = compute_spectrum(mesh_t, k, cache=cache), None
     maps = _map_all(meshes, spectra, mesh_t, spec_t, skip, correspondence, cache, progress,
@@ -424,8 +410,6 @@ def build_template(meshes, spectra, template="auto", *, correspondence="zoomout"
     info = {"template": mesh_t.name, "kind": template if isinstance(template, str)
             and template in TEMPLATE_CHOICES else "given", "rounds": 1}
     if isinstance(template, str) and template == "mean":
-        from ..spectral import compute_spectrum
-
         mesh_t = mean_shape(mesh_t, meshes, maps)
         spec_t = compute_spectrum(mesh_t, k, cache=cache)
         maps = _map_all(meshes, spectra, mesh_t, spec_t, None, correspondence, cache, progress,

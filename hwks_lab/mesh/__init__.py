@@ -16,7 +16,7 @@ from .topology import topology_summary
 __all__ = [
     "Mesh", "MeshError", "CleanupReport", "load_mesh", "from_arrays", "clean", "validate",
     "read_raw", "write_mesh", "write_ply", "write_obj", "write_off", "topology_summary",
-    "FORMATS", "info", "MeshOptions",
+    "FORMATS", "info", "MeshOptions", "as_mesh",
 ]
 
 
@@ -64,6 +64,11 @@ def load_mesh(path, *, cleanup: bool = True, components: str = "largest",
     if report_pre:
         mesh.report.actions.insert(0, {"action": "welded_stl_vertices", "count": report_pre})
     return mesh
+
+
+def as_mesh(obj, mesh_options: MeshOptions | None = None, **load_kwargs) -> Mesh:
+    """A Mesh from a Mesh or a path (read with ``mesh_options`` or ``load_kwargs``)."""
+    return (mesh_options or MeshOptions(**load_kwargs)).load(obj)
 
 
 def info(path, *, cleanup: bool = True, components: str = "largest") -> dict:

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import MeshError
+from ..geometry import face_areas
 from .topology import edges_with_counts, face_components, unique_rows
 
 
@@ -144,7 +145,7 @@ def clean(
     if len(v) < 3 or len(f) == 0:
         raise MeshError(source, "the mesh is empty after clean-up")
     if normalize_area:
-        area = _areas(v, f).sum()
+        area = face_areas(v, f).sum()
         if not area > 0:
             raise MeshError(source, "total area is zero: cannot normalise the scale")
         s = 1.0 / np.sqrt(area)
@@ -160,7 +161,7 @@ def _drop_bad_faces(v, f, area_tol, report):
     report.add("removed_degenerate_faces", int(repeated.sum()))
     f = f[~repeated]
     if len(f):
-        areas = _areas(v, f)
+        areas = face_areas(v, f)
         ref = np.median(areas)
         tiny = areas <= area_tol * ref if ref > 0 else areas <= 0
         report.add("removed_zero_area_faces", int(tiny.sum()))
@@ -181,7 +182,7 @@ def _repair_non_manifold(v, f, report):
     bad_edges = np.flatnonzero(counts > 2)
     if not len(bad_edges):
         return f
-    areas = _areas(v, f)
+    areas = face_areas(v, f)
     face_of_half = np.tile(np.arange(len(f)), 3)
     drop = np.zeros(len(f), dtype=bool)
     is_bad = np.zeros(len(edges), dtype=bool)
@@ -204,7 +205,7 @@ def _keep_largest_component(v, f, source, report):
     n_comp, face_labels = face_components(len(v), f)
     if n_comp <= 1:
         return f
-    comp_area = np.bincount(face_labels, weights=_areas(v, f), minlength=n_comp)
+    comp_area = np.bincount(face_labels, weights=face_areas(v, f), minlength=n_comp)
     keep = int(np.argmax(comp_area))
     dropped = [c for c in range(n_comp) if c != keep]
     dropped_faces = np.isin(face_labels, dropped)
@@ -235,7 +236,3 @@ def _drop_unreferenced(v, f, file_to_cur, report):
     new_index[used] = np.arange(int(used.sum()))
     file_to_cur = np.where(file_to_cur >= 0, new_index[np.maximum(file_to_cur, 0)], -1)
     return v[used], new_index[f], file_to_cur
-
-
-def _areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    return 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..geometry import face_areas
+
 
 @dataclass(frozen=True, eq=False)
 class Mesh:
@@ -69,9 +71,7 @@ class Mesh:
 
     def face_areas(self) -> np.ndarray:
         """(m,) triangle areas."""
-        v = self.vertices
-        f = self.faces
-        return 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+        return face_areas(self.vertices, self.faces)
 
     @property
     def area(self) -> float:

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 from ..errors import HwksError
+from .core import Mesh
 
 COMPONENTS = ("largest", "all")
 
@@ -42,10 +44,7 @@ class MeshOptions:
     def load(self, obj):
         """A :class:`~hwks_lab.mesh.Mesh` read from a path with these options (a Mesh is
         returned as it is)."""
-        from pathlib import Path
-
-        from . import load_mesh
-        from .core import Mesh
+        from . import load_mesh   # here: the package's front imports this module
 
         if isinstance(obj, Mesh):
             return obj

@@ -14,12 +14,12 @@ of corners, the common case), so the checks cost little.
 from __future__ import annotations
 
 import re
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import MeshError
+from .reader_rules import fan_faces, warn_no_final_newline
 
 TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
          "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4",
@@ -337,17 +337,10 @@ def _where(rows, i, at, header_lines) -> str:
     return f"data line {at + i + 1}: {rows[i].strip()[:60]!r}"
 
 
-def warn_no_final_newline(path) -> None:
-    """A text mesh file whose last line has no line break may have been cut inside a number."""
-    warnings.warn(f"{path}: the file does not end with a line break; if it was cut short, its "
-                  "last number may be incomplete", RuntimeWarning, stacklevel=4)
-
-
 # ---------------------------------------------------------------------------------------
 # elements -> arrays
 # ---------------------------------------------------------------------------------------
 def _mesh_arrays(path, elements, values):
-    from .io import fan_faces
 
     by_name = {e.name: e for e in elements}
     vert = by_name.get("vertex")

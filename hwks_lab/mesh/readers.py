@@ -2,7 +2,7 @@
 
 Parsed here rather than by open3d: open3d's OBJ reader reorders and drops vertices (open3d
 issues 2614 and 5582), and its readers do not report truncation. The rules, shared with the
-PLY reader (:mod:`hwks_lab.mesh.ply`) through :func:`hwks_lab.mesh.io.fan_faces`: every face
+PLY reader (:mod:`hwks_lab.mesh.ply`) through :mod:`hwks_lab.mesh.reader_rules`: every face
 needs at least 3 vertex indices, each in range (messages quote the file's own indices);
 counts announced by a header (OFF, binary STL) must match what the file holds, with nothing
 but whitespace after; every line holds exactly the values its kind needs. OBJ lines are read
@@ -16,7 +16,7 @@ import re
 import numpy as np
 
 from ..errors import MeshError
-from .ply import warn_no_final_newline
+from .reader_rules import fan_faces, warn_no_final_newline
 
 # the statements of the OBJ specification (and mtllib's companions): anything else is refused,
 # so that a damaged "f" line is not silently skipped as an unknown statement
@@ -27,7 +27,6 @@ _OBJ_STATEMENTS = frozenset(b"""vt vn vp g o s mg usemtl mtllib maplib usemap lo
 
 def read_obj(path, data: bytes):
     """OBJ bytes -> (vertices, faces). Indices are 1-based; negative ones count back."""
-    from .io import fan_faces
 
     verts: list = []
     polys: list = []
@@ -95,7 +94,6 @@ def _show(raw: bytes) -> str:
 
 def read_off(path, data: bytes):
     """OFF bytes -> (vertices, faces); ``[ST][C][N]OFF`` headers, 0-based indices."""
-    from .io import fan_faces
 
     if data and not data.endswith(b"\n"):
         warn_no_final_newline(path)

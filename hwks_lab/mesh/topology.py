@@ -6,6 +6,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from ..geometry import face_areas
+
 
 def unique_rows(a: np.ndarray):
     """Unique rows of a 2-d array: ``(first, inverse, counts)`` like ``np.unique(axis=0)``.
@@ -81,7 +83,7 @@ def topology_summary(vertices: np.ndarray, faces: np.ndarray) -> dict:
     edges, counts, _ = edges_with_counts(f)
     referenced = np.unique(f) if len(f) else np.zeros(0, dtype=np.int64)
     n_comp_faces = face_components(len(v), f)[0] if len(f) else 0
-    areas = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1) if len(f) else np.zeros(0)
+    areas = face_areas(v, f)
     lo = v.min(axis=0) if len(v) else np.zeros(3)
     hi = v.max(axis=0) if len(v) else np.zeros(3)
     return {

@@ -20,6 +20,7 @@ import numpy as np
 
 from .._atomic import write_bytes, write_text
 from ..errors import HwksError
+from ..render import CMAP
 from . import covariation as cv
 from .covariation_study import MODALITIES, _fields_of, _template, covariation, field_block, \
     neutral_rows, shape_block
@@ -28,7 +29,7 @@ FIGURES = "figures"
 #: the loading vectors of every reported PLS axis, beside covariation.json
 LOADINGS = "covariation_loadings.npz"
 #: colour map of the loadings, in the figures and in the dashboard
-LOADINGS_CMAP = "magma"
+LOADINGS_CMAP = CMAP
 #: the statistics need at least this many subjects (each enters once)
 MIN_SUBJECTS = 5
 

@@ -22,6 +22,8 @@ import re
 import numpy as np
 
 from .._atomic import write_bytes, write_text
+from ..geometry import front_direction
+from ..render import CMAP
 
 FIGURES = "figures"
 
@@ -62,7 +64,7 @@ def _save(fig, path) -> None:
     write_bytes(path, buf.getvalue())
 
 
-def heatmap(S, title: str, path, center=None, cmap="viridis", vmin=None, vmax=None) -> None:
+def heatmap(S, title: str, path, center=None, cmap=CMAP, vmin=None, vmax=None) -> None:
     """A seaborn heatmap of a labelled square matrix (annotated when small)."""
     import seaborn as sns
     from matplotlib.figure import Figure
@@ -132,22 +134,11 @@ def scatter_plot(matrices: dict, subjects, relationship: dict, path) -> None:
 COHORT_SUBJECTS = 4
 
 
-def front_direction(mesh) -> np.ndarray:
-    """The direction a face looks to: the area-weighted mean of its triangle normals (an
-    outward-oriented open mask's normals add up to its front; a closed surface's to about
-    nothing, then +z)."""
-    v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces)
-    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])   # twice the area
-    n = cross.sum(axis=0)
-    if not np.linalg.norm(n) > 0.05 * np.linalg.norm(cross, axis=1).sum():
-        return np.array([0.0, 0.0, 1.0])
-    return n / np.linalg.norm(n)
-
-
 def cohort_figure(manifest, path, subjects: int = COHORT_SUBJECTS) -> str:
     """The first ``subjects`` subjects' meshes (each subject's first row, every modality of
-    the manifest), seen from the front of the subject's face (:func:`front_direction`; +z
-    without a face) with +y up, shaded and coloured by the distance from the mesh's
+    the manifest), seen from the front of the subject's face
+    (:func:`hwks_lab.geometry.front_direction`; the frame's front without a face) with +y
+    up, shaded and coloured by the distance from the mesh's
     centroid: what the study read. Returns the figure's caption."""
     from ..mesh import load_mesh
     from ..render import render_grid
@@ -160,13 +151,14 @@ def cohort_figure(manifest, path, subjects: int = COHORT_SUBJECTS) -> str:
     panels = []
     for i in rows:
         meshes = {m: load_mesh(manifest.meshes[m][i]) for m in manifest.modalities}
-        toward = front_direction(meshes["face"]) if "face" in meshes else np.array([0.0, 0.0, 1.0])
+        first = meshes.get("face", next(iter(meshes.values())))   # the face's front for all
+        toward = front_direction(first.vertices, first.faces)
         for m, mesh in meshes.items():
             v = np.asarray(mesh.vertices)
             panels.append((mesh, np.linalg.norm(v - v.mean(axis=0), axis=1),
                            f"{manifest.labels[i]}: {m}", {"toward": toward}))
     fig = render_grid(panels, ncols=2 * len(manifest.modalities) if len(rows) > 1 else None,
-                      panel_size=(2.6, 2.8), cmap="bone", colorbar=False)
+                      panel_size=(2.6, 2.8), cmap=CMAP, colorbar=False)
     _save(fig, path)
     n = len(set(manifest.subjects))
     which = f"the first {len(rows)}" if n > len(rows) else f"all {n}"

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..geometry import orient_outward
+
 #: planted-coupling regions: name -> elliptical caps (centre direction, angular semi-axes
 #: (side-ish, up-ish) in radians); a region with several caps is their union. Axes: x side,
 #: y up, z front (the samples' frame).
@@ -84,7 +86,4 @@ def fibonacci_sphere(n: int):
     a = np.pi * (3.0 - np.sqrt(5.0)) * i
     d = np.stack([r * np.cos(a), y, r * np.sin(a)], axis=1)
     f = ConvexHull(d).simplices.astype(np.int64)
-    p = d[f]
-    outward = np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p.sum(1)) > 0
-    f[~outward] = f[~outward][:, [0, 2, 1]]
-    return d, f
+    return d, orient_outward(d, f, np.zeros(3), each_face=True)

@@ -48,10 +48,11 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import scipy.sparse as sp
+
+from ..geometry import outward_vertex_normals
 
 BASIS_PATH = Path(__file__).with_name("data") / "ict_head_basis.npz"
 #: the skull's centre in the basis frame (mm): inside the cranium, behind the eyes; the
@@ -159,11 +160,7 @@ def expression_delta(basis: Basis, name: str) -> np.ndarray:
 def outward_normals(v, f):
     """Unit area-weighted vertex normals of ``(v, f)``, turned to point away from
     :data:`CENTRE` on the whole."""
-    from ..correspondence.evaluation import vertex_normals
-
-    n = vertex_normals(SimpleNamespace(vertices=v, faces=f))
-    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    return n if np.mean(np.sum((v - CENTRE) * n, axis=1) > 0) > 0.5 else -n
+    return outward_vertex_normals(v, f, CENTRE)
 
 
 def landmark_sites(basis: Basis) -> dict:

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..descriptors.hwks import TabulatedHWKS  # noqa: F401  (its home moved to descriptors)
+from ..render import CMAP
 
 #: criterion -> (True if larger is better)
 CRITERIA = {
@@ -408,7 +409,7 @@ def plot_hl_heatmap(table, criterion: str, path, title=None):
     sub = table[table["criterion"] == criterion]
     grid = sub.pivot_table(index="H", columns="L", values="value")
     fig, ax = plt.subplots(figsize=(7.5, 6))
-    sns.heatmap(grid.sort_index(ascending=False), ax=ax, cmap="viridis",
+    sns.heatmap(grid.sort_index(ascending=False), ax=ax, cmap=CMAP,
                 cbar_kws={"label": criterion})
     ax.set_title(title or f"{criterion} over the HWKS energy levels (H, L)")
     fig.tight_layout()

@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..render import CMAP
+
 #: colour-map entries sampled per map (the colour buffer is quantized to 8 bits anyway)
 LUT_SIZE = 256
 
 
-def colormap_lut(cmap: str = "viridis", n: int = LUT_SIZE) -> np.ndarray:
+def colormap_lut(cmap: str = CMAP, n: int = LUT_SIZE) -> np.ndarray:
     """(n, 3) uint8 lookup table of the matplotlib colour map ``cmap``."""
     import matplotlib
 
@@ -39,7 +41,7 @@ def value_range(values, vmin=None, vmax=None, percentiles=(1.0, 99.0)) -> tuple[
     return lo, hi
 
 
-def scalar_to_rgb(values, vmin: float, vmax: float, cmap: str = "viridis",
+def scalar_to_rgb(values, vmin: float, vmax: float, cmap: str = CMAP,
                   nan_color=(128, 128, 128)) -> np.ndarray:
     """(n, 3) uint8 colours of ``values`` (n,) through ``cmap`` over ``[vmin, vmax]``."""
     v = np.asarray(values, dtype=np.float64).reshape(-1)  # (n,)
@@ -53,7 +55,7 @@ def scalar_to_rgb(values, vmin: float, vmax: float, cmap: str = "viridis",
     return rgb
 
 
-def colorbar_html(vmin: float, vmax: float, cmap: str = "viridis", label: str = "",
+def colorbar_html(vmin: float, vmax: float, cmap: str = CMAP, label: str = "",
                   width: int = 320, stops: int = 16) -> str:
     """A horizontal colour bar as HTML (a CSS gradient: no image to render or send)."""
     lut = colormap_lut(cmap, stops)

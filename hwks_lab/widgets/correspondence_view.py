@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import ipywidgets as W
 
+from ..render import CMAP
 from .linked import LinkedViews
 from .viewer import MeshViewer
 
@@ -43,7 +44,7 @@ class CorrespondenceView(W.VBox):
     """
 
     def __init__(self, mesh_a, mesh_b, point_map=None, *, method: str = "zoomout",
-                 k: int | None = None, values_a=None, cmap: str = "viridis",
+                 k: int | None = None, values_a=None, cmap: str = CMAP,
                  width: int = 400, height: int = 340, **match_params):
         if point_map is None:
             from ..correspondence import match

@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 import ipywidgets as W
 
+from ..render import CMAP
+
 from .covariation_panel import CovariationPanel
 from .filters import figure_png
 
@@ -78,7 +80,7 @@ def heatmaps_figure(skull, face, size=(13.5, 4.2)):
     lo = float(np.nanmin([np.nanmin(skull.values[~np.eye(len(skull), dtype=bool)]),
                           np.nanmin(face.values[~np.eye(len(face), dtype=bool)])]))
     for ax, (title, m) in zip(axes[:2], (("skull similarity", skull), ("face similarity", face))):
-        sns.heatmap(m, ax=ax, vmin=lo, vmax=1.0, cmap="viridis", square=True,
+        sns.heatmap(m, ax=ax, vmin=lo, vmax=1.0, cmap=CMAP, square=True,
                     cbar_kws={"shrink": 0.8}, xticklabels=True, yticklabels=True)
         ax.set_title(title)
     diff = skull - face

@@ -14,6 +14,7 @@ import time
 import numpy as np
 import ipywidgets as W
 
+from ..render import CMAP
 from .filters import figure_png, filter_figure, spectral_filters
 from .viewer import MeshViewer
 
@@ -72,7 +73,7 @@ class DescriptorExplorer(W.HBox):
     """
 
     def __init__(self, mesh, spectrum=None, *, k: int = 100, descriptor: str = "hwks",
-                 preset: str | None = None, registry=None, cmap: str = "viridis",
+                 preset: str | None = None, registry=None, cmap: str = CMAP,
                  width: int = 460, height: int = 380, cache="default",
                  continuous_update: bool | None = None):
         self.registry = _registry(registry)

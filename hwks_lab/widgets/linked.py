@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import ipywidgets as W
 
+from ..render import CMAP
 from .colors import colorbar_html, value_range
 
 
@@ -52,7 +53,7 @@ class LinkedViews(W.VBox):
     viewers, links, colorbar, screenshot, vmin, vmax
     """
 
-    def __init__(self, viewers, values=None, *, cmap: str = "viridis", vmin=None, vmax=None,
+    def __init__(self, viewers, values=None, *, cmap: str = CMAP, vmin=None, vmax=None,
                  label: str = "", titles=None, shared_scale: bool = True):
         from .screenshot import ScreenshotButton
 

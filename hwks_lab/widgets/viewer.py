@@ -21,6 +21,8 @@ import numpy as np
 import ipywidgets as W
 import pythreejs as p3
 
+from .. import geometry
+from ..render import CMAP
 from .colors import colorbar_html, scalar_to_rgb, value_range
 from .shading import headlight_material
 
@@ -32,45 +34,24 @@ ANTIALIAS_MAX_VERTICES = 50_000
 MARKER_RADIUS = 0.025
 
 
-def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # (m, 3), |fn| = 2 area
-
-
-def _unit_vertex_normals(fn: np.ndarray, f: np.ndarray, n: int) -> np.ndarray:
-    # bincount over the flattened faces: each face adds its normal to its three vertices
-    flat = f.ravel()
-    vn = np.column_stack([np.bincount(flat, weights=np.repeat(fn[:, k], 3), minlength=n)
-                          for k in range(3)])  # (n, 3)
-    norm = np.linalg.norm(vn, axis=1, keepdims=True)
-    return (vn / np.where(norm > 0, norm, 1.0)).astype(np.float32)
-
-
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(n, 3) float32 unit vertex normals, area-weighted from the faces."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    return _unit_vertex_normals(_face_normals(v, f), f, len(v))
+    """(n, 3) float32 unit vertex normals, area-weighted from the faces
+    (:func:`hwks_lab.geometry.vertex_normals`), as the browser takes them."""
+    return geometry.vertex_normals(vertices, faces, unit=True).astype(np.float32)
 
 
 def display_geometry(vertices: np.ndarray, faces: np.ndarray):
-    """Faces wound so that their normals point away from the centroid on the whole, and the
-    unit vertex normals of that winding: ``(faces (m, 3), normals (n, 3) float32)``.
+    """Faces wound so that their normals point away from the centroid on the whole
+    (:func:`hwks_lab.geometry.orient_outward`), and the float32 unit vertex normals of that
+    winding: ``(faces (m, 3), normals (n, 3))``.
 
     The shader tells front faces from back faces by winding; a mesh wound inwards (a face
     surface whose normals point into the head, say) would show its outside as "inside".
-    The vote is area-weighted: ``sum_f n_f . (c_f - centroid)`` with ``|n_f|`` twice the
-    area and ``c_f`` the face centre (for a closed mesh, 6 times its signed volume). A mesh
-    with no consistent orientation keeps its faces.
+    A mesh with no consistent orientation keeps its faces.
     """
     v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    fn = _face_normals(v, f)
-    vote = sum(float(np.einsum("ij,ij->", v[f[:, j]], fn)) for j in range(3)) / 3.0
-    vote -= float(v.mean(axis=0) @ fn.sum(axis=0))
-    normals = _unit_vertex_normals(fn, f, len(v))
-    if vote < 0:
-        return f[:, [0, 2, 1]], -normals
-    return f, normals
+    f = geometry.orient_outward(v, np.asarray(faces, dtype=np.int64))
+    return f, vertex_normals(v, f)
 
 
 def _mesh_arrays(mesh):
@@ -129,7 +110,7 @@ class MeshViewer(W.VBox):
     >>> v.pick(7)                        # what a double-click on vertex 7 does
     """
 
-    def __init__(self, mesh, values=None, *, cmap: str = "viridis", vmin=None, vmax=None,
+    def __init__(self, mesh, values=None, *, cmap: str = CMAP, vmin=None, vmax=None,
                  width: int = 480, height: int = 400, label: str = "", background: str = "white",
                  morph_targets: bool = False, pick_event: str = "dblclick",
                  screenshot_folder=None):

@@ -130,6 +130,11 @@ def head_frame(inside: np.ndarray, inner_air: np.ndarray, bone: np.ndarray, spac
     return {"centre": centre, "up": up, "front": fr, "nose": nose, "depth": depth}
 
 
+#: the coordinate frame of the output meshes (:data:`hwks_lab.geometry.FRAMES`): the DICOM
+#: patient axes that :func:`rotation` turns the volume to
+OUTPUT_FRAME = "lps"
+
+
 def rotation(frame: dict) -> np.ndarray:
     """(3, 3) rotation (rows: the output axes in the voxel frame) to the output convention:
     +x toward the head's left... as the volume holds it (a rotation, never a mirror),

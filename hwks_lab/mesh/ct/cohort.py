@@ -22,12 +22,21 @@ import html
 import json
 import multiprocessing
 import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
+from tqdm.auto import tqdm
+
 from ... import _json as strict_json
-from .extract import CtOptions
-from .volume import VolumeError
+from ..._atomic import atomic_path, write_text
+from ...geometry import view_frame
+from ...render import CMAP, render_grid
+from .. import load_mesh
+from .anatomy import OUTPUT_FRAME
+from .extract import CtOptions, ct_to_meshes
+from .volume import VolumeError, read_dicom_files
 
 VOLUME_SUFFIXES = (".nrrd", ".nhdr", ".mhd")
 MARKER = "ct_report.json"
@@ -96,10 +105,6 @@ def _done(sub_dir: Path, key: str) -> dict | None:
 
 def _extract_one(vol: dict, sub_dir: str, opts: CtOptions, key: str) -> dict:
     """Worker: one volume to its folder (the report, written last, marks it done)."""
-    from ..._atomic import write_text
-    from .extract import ct_to_meshes
-    from .volume import read_dicom_files
-
     sub_dir = Path(sub_dir)
     source = read_dicom_files(vol["files"], vol["path"]) if vol["files"] else vol["path"]
     rep = ct_to_meshes(source, sub_dir, options=opts)
@@ -110,19 +115,16 @@ def _extract_one(vol: dict, sub_dir: str, opts: CtOptions, key: str) -> dict:
 
 
 def surfaces_picture(folder, png, title: str = "") -> Path:
-    """A small picture of a subject's skull and face (front and side views)."""
-    from ...render import render_grid
-    from .. import load_mesh
-
+    """A small picture of a subject's skull and face, from the front and from the left side
+    (:func:`hwks_lab.geometry.view_frame` in the CT meshes' patient frame, ``"lps"``)."""
     panels = []
     for name in ("skull", "face"):
         m = load_mesh(Path(folder) / f"{name}.ply", components="all")
-        for view in ("front", "left"):
-            panels.append((m, m.vertices[:, 2], f"{name} ({view})", view))
+        toward, up = view_frame(m.vertices, m.faces, OUTPUT_FRAME)
+        for view, d in (("front", toward), ("left", np.cross(up, toward))):
+            panels.append((m, m.vertices @ up, f"{name} ({view})", {"toward": d, "up": up}))
     fig = render_grid(panels, ncols=4, panel_size=(2.2, 2.2), suptitle=title or None,
-                      colorbar=False, cmap="bone")
-    from ..._atomic import atomic_path
-
+                      colorbar=False, cmap=CMAP)
     with atomic_path(png) as tmp:
         fig.savefig(tmp, format="png", dpi=70)
     return Path(png)
@@ -136,11 +138,6 @@ def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int = 2,
     Returns a summary: ``volumes``, ``done``, ``reused``, ``failed``, and the paths of
     ``manifest``, ``report`` and ``html``.
     """
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    from tqdm.auto import tqdm
-
-    from ..._atomic import write_text
     from ...studies.manifest import write_manifest
 
     opts = options or CtOptions()
