@@ -337,24 +337,7 @@ def test_study_verb_errors_are_one_line(tmp_path):
 
 
 def test_the_report_shows_the_cohort_seen_from_the_front(result):
-    """``figures/cohort.png`` is in the report; the front of a face mask is found from its
-    normals whatever the frame (a cap of a sphere turned to face +x, then +y)."""
-    from hwks_lab.mesh import from_arrays
-    from hwks_lab.studies.report import front_direction
-
+    """``figures/cohort.png`` is in the report (the front of each face is found by
+    :func:`hwks_lab.geometry.front_direction`, tested in ``test_geometry.py``)."""
     assert (result.out / "figures" / "cohort.png").is_file()
     assert 'src="figures/cohort.png"' in (result.out / "index.html").read_text()
-    s = icosphere(3)
-    v, f = np.asarray(s.vertices), np.asarray(s.faces)
-    keep = v[:, 2] > 0.3                                   # a cap looking along +z
-    tri = f[keep[f].all(axis=1)]
-    used = np.unique(tri)
-    new = -np.ones(len(v), dtype=int)
-    new[used] = np.arange(len(used))
-    cap = v[used]
-    for rot, expected in ((np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]]), (1, 0, 0)),
-                          (np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]]), (0, 1, 0))):
-        mesh = from_arrays(cap @ rot.T * 80.0 + 5.0, new[tri], name="cap")
-        np.testing.assert_allclose(front_direction(mesh), expected, atol=1e-6)
-    closed = from_arrays(v, f, name="sphere")
-    np.testing.assert_allclose(front_direction(closed), (0, 0, 1))
