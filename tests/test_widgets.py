@@ -103,6 +103,26 @@ def test_fit_view_frames_the_bounding_sphere():
     assert 3.0 / np.sin(half_fov) <= dist <= 1.2 * 3.0 / np.sin(half_fov)
 
 
+def test_first_camera_looks_at_a_face_from_its_front():
+    """The widgets' first view follows the rule of every picture: a face-like cap turned to
+    look along +x (either winding) is seen from +x, with +y up."""
+    from hwks_lab.widgets import MeshViewer
+
+    s = icosphere(3)
+    v, f = np.asarray(s.vertices), np.asarray(s.faces)
+    keep = v[:, 2] > 0.3
+    tri = f[keep[f].all(axis=1)]
+    used = np.unique(tri)
+    new = -np.ones(len(v), dtype=int)
+    new[used] = np.arange(len(used))
+    turned = v[used] @ np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]]).T     # +z -> +x
+    for faces in (new[tri], new[tri][:, ::-1]):
+        view = MeshViewer(Mesh(turned * 50.0, faces))
+        eye = np.array(view.camera.position) - np.array(view.controls.target)
+        np.testing.assert_allclose(eye / np.linalg.norm(eye), (1, 0, 0), atol=1e-6)
+        np.testing.assert_allclose(view.camera.up, (0, 1, 0))
+
+
 def test_viewer_is_shaded_in_its_shader_without_light_objects(bumpy):
     """Light objects fail with ipywidgets 8 (pythreejs issue 388): the shader lights."""
     import pythreejs as p3

@@ -146,8 +146,11 @@ class MeshViewer(W.VBox):
         self.mesh_object.position = tuple(float(-x) for x in self.center)
         self.marker = p3.Mesh(p3.SphereBufferGeometry(MARKER_RADIUS * self.radius, 12, 8),
                               p3.MeshBasicMaterial(color="#ff1493"), visible=False, name="picked")
-        self.camera = p3.PerspectiveCamera(fov=35, aspect=width / height, position=[0, 0, 3],
-                                           up=[0, 1, 0])
+        # the first view: the mesh's front, its up on top (the rule of every picture)
+        self.front, up = geometry.view_frame(vertices, faces)
+        self.camera = p3.PerspectiveCamera(fov=35, aspect=width / height,
+                                           position=tuple(float(x) for x in 3 * self.front),
+                                           up=tuple(float(x) for x in up))
         self.scene = p3.Scene(children=[self.mesh_object, self.marker, self.camera],
                               background=background)
         self.controls = p3.OrbitControls(controlling=self.camera)
@@ -268,14 +271,15 @@ class MeshViewer(W.VBox):
         self._view_radius = float(radius)
         self.fit_view()
 
-    def fit_view(self, direction=(0.0, 0.0, 1.0)) -> None:
-        """Frame the whole mesh, looking at its centre from ``direction``.
+    def fit_view(self, direction=None) -> None:
+        """Frame the whole mesh, looking at its centre from ``direction`` (default: the
+        mesh's front, :func:`hwks_lab.geometry.view_frame`).
 
         The mesh is drawn moved by ``-center`` (``mesh_object.position``), so the camera
         looks at the origin.
         """
         center, radius = np.zeros(3), self._view_radius
-        d = np.asarray(direction, dtype=float)
+        d = np.array(self.front if direction is None else direction, dtype=float)
         d /= np.linalg.norm(d)
         fov = math.radians(self.camera.fov)
         dist = 1.05 * radius / math.sin(fov / 2)  # the bounding sphere just fits
