@@ -31,9 +31,12 @@ STAGES = [
      "statistics, the report, parameter tuning, the sample cohort.", ["hwks_lab.studies"]),
     ("widgets", "Stage 8: JupyterLab widgets", "The only modules that import ipywidgets and "
      "pythreejs.", ["hwks_lab.widgets"]),
-    ("support", "Support: plugins, cache, pictures, errors", "The plugin registries and base "
-     "class, the content-addressed cache, offscreen pictures, the exceptions.",
-     ["hwks_lab.plugins", "hwks_lab.cache", "hwks_lab.render", "hwks_lab.errors"]),
+    ("support", "Support: geometry, plugins, cache, pictures, errors", "Mesh geometry on "
+     "arrays (normals, areas, which way is out, Kabsch/Procrustes, a mesh's front), the "
+     "plugin registries and base class, the content-addressed cache, offscreen pictures, "
+     "the exceptions.",
+     ["hwks_lab.geometry", "hwks_lab.plugins", "hwks_lab.cache", "hwks_lab.render",
+      "hwks_lab.errors"]),
     ("cli-modules", "The command line's modules", "The Python side of the hwks-lab verbs (the "
      "verbs themselves: the command-line reference).", ["hwks_lab.cli"]),
     ("other", "Other modules", "Modules that no stage above claims yet.", ["hwks_lab"]),

@@ -2,7 +2,16 @@
 
 from __future__ import annotations
 
+import time
+from pathlib import Path
 
+import numpy as np
+
+from .. import _json as strict_json
+from .. import correspondence as corr
+from .._atomic import atomic_path
+from ..mesh import write_ply
+from ..outdir import check_out_file
 from . import (add_mesh_options, add_spectrum_options, mesh_from_args, parse_params, print_json,
                spectrum_from_args)
 
@@ -35,8 +44,6 @@ def register(sub) -> None:
 
 def file_order_map(mesh_a, mesh_b, p2p_ab):
     """(n_file_a,) int64: for each file vertex of A, the file vertex of B it maps to, or -1."""
-    import numpy as np
-
     out = np.full(mesh_a.n_file_vertices, -1, dtype=np.int64)
     keep = mesh_a.file_to_mesh >= 0
     out[keep] = mesh_b.mesh_to_file[np.asarray(p2p_ab)[mesh_a.file_to_mesh[keep]]]
@@ -46,8 +53,6 @@ def file_order_map(mesh_a, mesh_b, p2p_ab):
 def transfer_colours(mesh_a, mesh_b, p2p_ba):
     """(n_b, 3) uint8: B's vertices coloured by the (bounding-box normalised) position of
     their match on A, so that a correct map shows A's colour gradient on B."""
-    import numpy as np
-
     v = mesh_a.vertices
     rgb = (v - v.min(axis=0)) / np.maximum(np.ptp(v, axis=0), 1e-300)
     return np.round(255 * rgb[np.asarray(p2p_ba)]).astype(np.uint8)
@@ -55,8 +60,6 @@ def transfer_colours(mesh_a, mesh_b, p2p_ba):
 
 def _check_via(args) -> int:
     """The ``--via`` / ``--refine`` options, checked before any work: the refine steps."""
-    from pathlib import Path
-
     if args.refine is not None and not args.via:
         raise ValueError("--refine refines a map composed through a template: give --via T")
     if not args.via:
@@ -64,6 +67,7 @@ def _check_via(args) -> int:
     if not Path(args.via).is_file():
         raise FileNotFoundError(f"--via: template mesh {args.via} not found")
     if args.refine is None:
+        # here: the template module loads the spectral stack, which --help does not need
         from ..correspondence.template import DEFAULT_REFINE
 
         return DEFAULT_REFINE
@@ -74,7 +78,7 @@ def _check_via(args) -> int:
 
 def _match_via(plugin, mesh_a, mesh_b, spectra, refine, args):
     """A <-> B composed through the template ``args.via`` (one map per mesh to it)."""
-    from ..correspondence import template as tp
+    from ..correspondence import template as tp   # here: see _check_via
 
     mesh_t = mesh_from_args(args.via, args)
     spec_a, spec_b = spectra if spectra else (None, None)
@@ -91,26 +95,11 @@ def _match_via(plugin, mesh_a, mesh_b, spectra, refine, args):
 
 
 def cmd_correspond(args) -> int:
-    import time
-
-    import numpy as np
-
-    from .. import correspondence as corr
-
     if args.list:
-        rows = [{"name": n, "summary": c.summary, "params": c().get_params()}
-                for n, c in corr.classes().items()]
-        if args.json:
-            print_json(rows)
-        else:
-            for r in rows:
-                print(f"{r['name']:12s} {r['summary']}\n{'':12s} {r['params']}")
-        return 0
+        return _list_methods(args)
     if not (args.mesh_a and args.mesh_b):
         raise ValueError("correspond needs two meshes, A and B")
     refine = _check_via(args)
-    from ..outdir import check_out_file
-
     check_out_file(args.out, suffixes=(".npy", ".npz") if args.out else None)
     check_out_file(args.transfer, "--transfer", suffixes=(".ply",) if args.transfer else None)
     t0 = time.perf_counter()
@@ -128,19 +117,32 @@ def cmd_correspond(args) -> int:
         pm = plugin.match(mesh_a, spectra[0] if spectra else None, mesh_b,
                           spectra[1] if spectra else None)
     seconds = time.perf_counter() - t0
-    map_ab = file_order_map(mesh_a, mesh_b, pm.p2p_ab)
-    map_ba = file_order_map(mesh_b, mesh_a, pm.p2p_ba)
-    if args.out:
-        from .._atomic import atomic_path
+    _write_maps(args, mesh_a, mesh_b, pm, seconds)
+    _report(args, plugin, mesh_a, mesh_b, pm, seconds)
+    return 0
 
+
+def _list_methods(args) -> int:
+    rows = [{"name": n, "summary": c.summary, "params": c().get_params()}
+            for n, c in corr.classes().items()]
+    if args.json:
+        print_json(rows)
+    else:
+        for r in rows:
+            print(f"{r['name']:12s} {r['summary']}\n{'':12s} {r['params']}")
+    return 0
+
+
+def _write_maps(args, mesh_a, mesh_b, pm, seconds) -> None:
+    """``--out`` (the file-order maps, .npy or .npz with the info) and ``--transfer``."""
+    if args.out:
+        map_ab = file_order_map(mesh_a, mesh_b, pm.p2p_ab)
         if args.out.endswith(".npy"):
             with atomic_path(args.out, suffix=".npy") as tmp:
                 with open(tmp, "wb") as fh:
                     np.save(fh, map_ab)
         else:
-            from .. import _json as strict_json
-
-            arrays = {"p2p_ab": map_ab, "p2p_ba": map_ba}
+            arrays = {"p2p_ab": map_ab, "p2p_ba": file_order_map(mesh_b, mesh_a, pm.p2p_ba)}
             if pm.fmap_ab is not None:
                 arrays.update(fmap_ab=pm.fmap_ab, fmap_ba=pm.fmap_ba)
             info = strict_json.dumps({**pm.info, "seconds": seconds}, indent=None)
@@ -148,13 +150,16 @@ def cmd_correspond(args) -> int:
                 with open(tmp, "wb") as fh:
                     np.savez(fh, info=np.array(info), **arrays)
     if args.transfer:
-        from ..mesh import write_ply
-
         write_ply(args.transfer, mesh_b.vertices, mesh_b.faces,
                   colors=transfer_colours(mesh_a, mesh_b, pm.p2p_ba))
-    params = pm.info.get("params", plugin.get_params())
-    out = {"method": plugin.name + (" via template" if args.via else ""), "seconds": seconds, "match_seconds": pm.info.get("seconds"),
-           "params": params, "mesh_a": str(args.mesh_a), "mesh_b": str(args.mesh_b),
+
+
+def _report(args, plugin, mesh_a, mesh_b, pm, seconds) -> None:
+    """What ``correspond`` prints: one JSON object (``--json``) or a few lines."""
+    out = {"method": plugin.name + (" via template" if args.via else ""), "seconds": seconds,
+           "match_seconds": pm.info.get("seconds"),
+           "params": pm.info.get("params", plugin.get_params()),
+           "mesh_a": str(args.mesh_a), "mesh_b": str(args.mesh_b),
            "vertices_a": mesh_a.n_vertices, "vertices_b": mesh_b.n_vertices,
            "k": getattr(args, "k", None) if plugin.needs_spectra else None,
            "info": {k: v for k, v in pm.info.items() if k not in ("params", "method")}}
@@ -164,14 +169,12 @@ def cmd_correspond(args) -> int:
         out["transfer"] = args.transfer
     if args.json:
         print_json(out)
-    else:
-        print(f"{out['method']}: {mesh_a.name} ({mesh_a.n_vertices} vertices) <-> {mesh_b.name} "
-              f"({mesh_b.n_vertices}) in {seconds:.2f} s")
-        for key in ("via", "refine", "init", "alignment", "orientation_score", "flip_detected"):
-            if key in pm.info:
-                print(f"  {key}: {pm.info[key]}")
-        if args.out:
-            print(f"  wrote {args.out}")
-        if args.transfer:
-            print(f"  wrote {args.transfer}")
-    return 0
+        return
+    print(f"{out['method']}: {mesh_a.name} ({mesh_a.n_vertices} vertices) <-> {mesh_b.name} "
+          f"({mesh_b.n_vertices}) in {seconds:.2f} s")
+    for key in ("via", "refine", "init", "alignment", "orientation_score", "flip_detected"):
+        if key in pm.info:
+            print(f"  {key}: {pm.info[key]}")
+    for path in (args.out, args.transfer):
+        if path:
+            print(f"  wrote {path}")

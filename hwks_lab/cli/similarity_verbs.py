@@ -2,6 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+from tqdm.auto import tqdm
+
+from .. import _json as strict_json
+from .. import correspondence, descriptors
+from .._atomic import write_text
+from .._checks import check_int, check_required_k
+from ..mesh import write_ply
+from ..outdir import prepare_out, run_record
 from . import (add_mesh_options, add_spectrum_options, cache_from_args, mesh_options_from_args,
                parse_params, print_json, spectrum_options_from_args, threads_from_args)
 
@@ -51,9 +61,6 @@ def register(sub) -> None:
 def _check_morph_options(args, modalities, k) -> list[str]:
     """``--steps``, ``--methods`` and ``--correspondence`` checked before any work; returns
     the method names."""
-    from .. import correspondence, descriptors
-    from .._checks import check_int, check_required_k
-
     check_int(args.steps, "--steps", hint="morphs between S1 and S2")
     methods = descriptors.parse_names(args.methods)
     check_required_k([descriptors.for_modality(n, m) for n in methods for m in modalities], k)
@@ -66,7 +73,7 @@ MORPH_NAMES = r"((skull|face)/)?M\d+\.ply|similarity\.(csv|png)|monotonicity\.cs
 
 
 def cmd_similarity(args) -> int:
-    from ..measure import similarity
+    from ..measure import similarity   # here: the spectral stack, which --help does not need
 
     res = similarity(args.a, args.b, args.descriptor, args.correspondence, preset=args.preset,
                      modality=args.modality, descriptor_params=parse_params(args.param),
@@ -90,18 +97,8 @@ def cmd_similarity(args) -> int:
     return 0
 
 
-def cmd_morph(args) -> int:
-    from pathlib import Path
-
-    import pandas as pd
-    from tqdm.auto import tqdm
-
-    from .. import _json as strict_json
-    from .. import morph
-    from .._atomic import write_text
-    from ..mesh import write_ply
-    from ..outdir import prepare_out, run_record
-
+def _morph_pairs(args) -> list[tuple[str, str, str]]:
+    """``(modality, S1, S2)`` of each pair asked for (positional, ``--skull``, ``--face``)."""
     pairs = []
     if args.s1 or args.s2:
         if not (args.s1 and args.s2):
@@ -115,6 +112,16 @@ def cmd_morph(args) -> int:
         raise ValueError("morph needs two meshes S1 S2, or --skull S1 S2 and/or --face S1 S2")
     if len({m for m, _, _ in pairs}) < len(pairs):
         raise ValueError("give each modality once")
+    return pairs
+
+
+def cmd_morph(args) -> int:
+    # here: morph and pandas load the spectral stack and the tables, which --help does not need
+    import pandas as pd
+
+    from .. import morph
+
+    pairs = _morph_pairs(args)
     cache = cache_from_args(args)
     mesh_options = mesh_options_from_args(args)
     spectrum_options = spectrum_options_from_args(args)
@@ -148,16 +155,20 @@ def cmd_morph(args) -> int:
     write_text(out / "monotonicity.csv", mono.to_csv(index=False))
     write_text(out / MORPH_RUN, strict_json.dumps({**run_record("morph", record), "pairs": summary,
                                                    "steps": args.steps}) + "\n")
+    _print_morph(args, out, summary, table, mono)
+    return 0
+
+
+def _print_morph(args, out, summary, table, mono) -> None:
     if args.json:
         print_json({"pairs": summary, "steps": args.steps, "out": str(out),
                     "monotonicity": mono.to_dict(orient="records"),
                     "similarity": table.to_dict(orient="records")})
-    else:
-        for s in summary:
-            print(f"{s['modality']}: {s['s1']} -> {s['s2']} ({s['mode']}), morphs in {s['folder']}")
-        wide = table.pivot_table(index=["modality", "method"], columns="step", values="similarity",
-                                 sort=False)
-        print(wide.round(4).to_string())
-        print(mono.to_string(index=False))
-        print(f"written: {out / 'similarity.csv'}, {out / 'similarity.png'}")
-    return 0
+        return
+    for s in summary:
+        print(f"{s['modality']}: {s['s1']} -> {s['s2']} ({s['mode']}), morphs in {s['folder']}")
+    wide = table.pivot_table(index=["modality", "method"], columns="step", values="similarity",
+                             sort=False)
+    print(wide.round(4).to_string())
+    print(mono.to_string(index=False))
+    print(f"written: {out / 'similarity.csv'}, {out / 'similarity.png'}")

@@ -4,8 +4,9 @@ A study of N subjects needs N(N-1)/2 pairwise maps; dense phenotyping pipelines 
 every subject once to one template T and compare subjects through it (N maps, consistent by
 construction). The pieces, each usable alone on meshes and spectra:
 
-1. :func:`choose_template` picks a representative subject, the medoid of the shape-DNA
-   distance (Reuter et al. 2006: the first eigenvalues, made scale-free by the area); it
+1. :func:`~.template_choice.choose_template` picks a representative subject, the medoid of
+   the shape-DNA distance (Reuter et al. 2006: the first eigenvalues, made scale-free by
+   the area; :mod:`.template_choice`); it
    reads only eigenvalues, so it needs no map and does not change when a subject is moved
    rigidly or its vertices renumbered. A user may give a mesh instead
    (:func:`build_template` with a path), or ask for ``"mean"``: the cohort's mean shape in
@@ -40,12 +41,10 @@ from .base import PointMap
 from .evaluation import orientation_score
 from .fmaps import neighbour_graph
 from .pointmap import point_map
+from .template_choice import (DNA_EIGENVALUES, TemplateChoice, choose_from_dna,  # noqa: F401
+                              choose_template, medoid, shape_dna)
 from .zoomout import K_FINAL, zoomout_steps
 
-#: Eigenvalues in the shape-DNA of :func:`shape_dna` (the first non-zero ones). 30 is in the
-#: range Reuter et al. use to tell shapes apart; more reach the fine detail that differs
-#: between tessellations of one shape.
-DNA_EIGENVALUES = 30
 #: ZoomOut steps run on a composed map by default (:func:`refine_composed`). Measured by
 #: ``benchmarks/bench_template.py`` on 10 face pairs with ground truth, the worst ratio of
 #: composed to direct ZoomOut error was 1.61 with no step (two expressions of one ICT
@@ -70,85 +69,6 @@ class TemplateMap:
                    dict(pm.info))
 
 
-@dataclass
-class TemplateChoice:
-    """Which subject :func:`choose_template` took, and why."""
-
-    index: int                  # position of the template in the meshes given
-    name: str
-    criterion: str
-    distances: np.ndarray       # (N, N) the distances the medoid was taken over
-    scores: np.ndarray          # (N,) sum of each subject's distances (the medoid's is least)
-
-
-# ---------------------------------------------------------------------------------------
-# choosing a template
-# ---------------------------------------------------------------------------------------
-def shape_dna(spectrum, area: float, n: int = DNA_EIGENVALUES) -> np.ndarray:
-    """(n,) ``log(lambda_i * area)`` for the first ``n`` non-zero eigenvalues.
-
-    Multiplying by the area removes the scale (eigenvalues go as 1 / length^2); the log
-    weighs relative differences alike across the spectrum.
-    """
-    lam = np.asarray(spectrum.eigenvalues, dtype=np.float64)[spectrum.n_zero:]
-    if len(lam) < n:
-        raise HwksError(f"the shape-DNA needs {n} non-zero eigenvalues, the spectrum has "
-                        f"{len(lam)}: compute more eigenpairs or lower n_eigenvalues")
-    return np.log(np.maximum(lam[:n], 1e-300) * float(area))
-
-
-def medoid(distances: np.ndarray) -> tuple[int, np.ndarray]:
-    """Index of the row with the least sum of distances (the first on ties), and the sums."""
-    d = np.asarray(distances, dtype=np.float64)
-    if d.ndim != 2 or d.shape[0] != d.shape[1] or len(d) == 0:
-        raise HwksError(f"medoid needs a square, non-empty distance matrix, got {d.shape}")
-    scores = d.sum(axis=1)
-    return int(np.argmin(scores)), scores
-
-
-def choose_template(meshes, spectra, n_eigenvalues: int = DNA_EIGENVALUES) -> TemplateChoice:
-    """The cohort's shape-DNA medoid (criterion ``auto``).
-
-    Parameters
-    ----------
-    meshes : sequence of Mesh (for the areas and names)
-    spectra : sequence of Spectrum, one per mesh, each with ``n_eigenvalues`` non-zero
-        eigenvalues (a study's spectra have 300)
-    n_eigenvalues : int
-        Length of each shape-DNA (:data:`DNA_EIGENVALUES`).
-
-    Returns
-    -------
-    TemplateChoice
-        The subject whose shape-DNA is nearest, in sum of Euclidean distances, to all others.
-        Only eigenvalues and areas enter, so the choice does not change when a subject is
-        moved rigidly or its vertices renumbered; O(N^2 n) arithmetic on N x n numbers.
-    """
-    meshes, spectra = list(meshes), list(spectra)
-    if not meshes:
-        raise HwksError("choose_template: no meshes given")
-    if len(meshes) != len(spectra):
-        raise HwksError(f"choose_template: {len(meshes)} meshes but {len(spectra)} spectra")
-    dna = [shape_dna(s, m.area, n_eigenvalues) for m, s in zip(meshes, spectra)]
-    return choose_from_dna(dna, [m.name for m in meshes])
-
-
-def choose_from_dna(dna, names) -> TemplateChoice:
-    """:func:`choose_template` from the subjects' :func:`shape_dna` vectors alone.
-
-    For distributed studies: each subject's task returns its shape-DNA (a few numbers), and
-    the choice needs no spectrum in memory.
-    """
-    dna = np.stack([np.asarray(d, dtype=np.float64) for d in dna])          # (N, n)
-    if len(names) != len(dna):
-        raise HwksError(f"choose_from_dna: {len(dna)} shape-DNAs but {len(names)} names")
-    dist = np.linalg.norm(dna[:, None, :] - dna[None, :, :], axis=2)      # (N, N)
-    index, scores = medoid(dist)
-    return TemplateChoice(index, str(names[index]),
-                          f"shape-DNA medoid ({dna.shape[1]} eigenvalues x area, log)",
-                          dist, scores)
-
-
 # ---------------------------------------------------------------------------------------
 # one map per subject, composition, refinement
 # ---------------------------------------------------------------------------------------
@@ -162,7 +82,7 @@ def map_to_template(mesh, spectrum, template, template_spectrum, correspondence=
     template, template_spectrum : the template and its spectrum
     correspondence : str or Correspondence
         Any registered method (default ZoomOut: rigid pre-alignment, flip check).
-    cache : where pair maps are cached (:func:`hwks_lab.measure.point_map`)
+    cache : where pair maps are cached (:func:`.pointmap.point_map`)
     **params : parameters of the method
 
     Returns
@@ -375,7 +295,8 @@ def build_template(meshes, spectra, template="auto", *, correspondence="zoomout"
     ----------
     meshes, spectra : sequences, one Spectrum per Mesh (one modality)
     template : "auto", "mean", a path or a Mesh
-        ``"auto"``: :func:`choose_template` (the subject's own map is the identity);
+        ``"auto"``: :func:`.template_choice.choose_template` (the subject's own map is the
+        identity);
         ``"mean"``: the auto template's topology carrying the mean of every subject's
         :func:`aligned_positions` after a first round of maps, then a second round onto it;
         a path or Mesh: that mesh (spectrum computed with the subjects' ``k``).

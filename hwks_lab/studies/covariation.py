@@ -98,7 +98,7 @@ def gpa(positions, tol: float = 1e-12, max_iter: int = 200) -> np.ndarray:
     """Generalised Procrustes superimposition of (n, v, 3) corresponding point sets.
 
     Each configuration is centred and scaled to unit centroid size, then rotated (Kabsch,
-    no reflection: :func:`hwks_lab.morph.procrustes`) onto the mean, which is recomputed and
+    no reflection: :func:`hwks_lab.geometry.procrustes`) onto the mean, which is recomputed and
     rescaled to unit size until it moves less than ``tol``. Returns the aligned (n, v, 3)
     configurations (shape in Kendall's sense: location, scale and rotation removed).
     """
