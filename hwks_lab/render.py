@@ -68,7 +68,7 @@ def _colour_range(values: np.ndarray, clip) -> tuple[float, float]:
 
 def check_cmap(name: str, option: str = "--cmap") -> str:
     """``name`` if it is a matplotlib colormap, else a clear error listing the valid ones."""
-    from matplotlib import colormaps
+    from matplotlib import colormaps   # here: matplotlib is heavy, for pictures only
 
     if name not in colormaps:
         names = sorted((c for c in colormaps if not c.endswith("_r")), key=str.lower)
@@ -107,6 +107,7 @@ def render_mesh(mesh, values, ax=None, *, view="auto", cmap: str = CMAP,
     -------
     matplotlib Axes
     """
+    # here: matplotlib is heavy, for pictures only (never loaded by import hwks_lab)
     from matplotlib import colormaps
     from matplotlib.cm import ScalarMappable
     from matplotlib.collections import PolyCollection
@@ -183,7 +184,7 @@ def render_grid(panels, ncols: int | None = None, *, panel_size=(3.6, 3.4),
 
 
 def _figure(size):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.backends.backend_agg import FigureCanvasAgg   # here: see render_mesh
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=size, dpi=110)

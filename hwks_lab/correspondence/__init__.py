@@ -24,6 +24,7 @@ __all__ = ["Correspondence", "PointMap", "available", "get", "get_class", "class
 
 
 def _builtins():
+    # here: the registry loads its built-ins on first use (import hwks_lab stays light)
     from .identity import Identity
     from .nearest import NearestPoint
     from .zoomout import ZoomOut
@@ -66,7 +67,7 @@ def match(mesh_a, mesh_b, method="zoomout", spectra=None, k: int | None = None,
     if spectra is not None:
         spectrum_a, spectrum_b = spectra
     elif plugin.needs_spectra:
-        from ..spectral import compute_spectrum
+        from ..spectral import compute_spectrum   # here: the spectral stack loads scipy
 
         if k is None:
             k = plugin.required_k() if hasattr(plugin, "required_k") else 100

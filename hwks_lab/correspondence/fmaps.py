@@ -14,6 +14,7 @@ in low dimension and blocked matrix products above (:func:`nearest`); it never f
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 from scipy.spatial import cKDTree
 
 
@@ -44,8 +45,6 @@ def p2p_to_fmap(p2p_ba: np.ndarray, evecs_a: np.ndarray, evecs_b: np.ndarray,
     k_b = evecs_b.shape[1]
     if gram_b is None:
         gram_b = evecs_b.T @ evecs_b
-    import scipy.linalg
-
     return scipy.linalg.cho_solve(scipy.linalg.cho_factor(gram_b[:k_b, :k_b]),
                                   evecs_b.T @ pulled)          # (k_b, k_a)
 

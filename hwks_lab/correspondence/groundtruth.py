@@ -9,6 +9,7 @@ morphable model), a vertex permutation we made, or closest points on the origina
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..mesh import Mesh, from_arrays
 
@@ -52,8 +53,7 @@ def decimated(mesh_b: Mesh, truth_ab: np.ndarray, n_faces: int) -> tuple[Mesh, n
     The true image of A's vertex ``i`` is the vertex of the decimated mesh closest to where
     ``i`` was on the original B.
     """
-    import open3d as o3d
-    from scipy.spatial import cKDTree
+    import open3d as o3d   # here: open3d takes 0.7 s to import, for ray casting only
 
     tm = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(mesh_b.vertices)),
                                    o3d.utility.Vector3iVector(mesh_b.faces.astype(np.int32)))

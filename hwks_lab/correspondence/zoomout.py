@@ -28,14 +28,22 @@ start (the latter flips on a 90 degree rotation) is replaced by the ``"aligned"`
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 
 import numpy as np
+from scipy.spatial import cKDTree
 
+from .. import descriptors
+from .._checks import OptionError, check_choice, check_int
+from .._threads import blas_threads
+from ..errors import PluginError
 from .base import Correspondence, PointMap
+from .evaluation import orientation_score
 from .fmaps import (TREE_MAX_DIM, fit_descriptors, fmap_to_p2p, local_nearest, nearest,
                     neighbour_graph, p2p_to_fmap)
+from .nearest import alignment_info, rigid_align
 
 #: Default final size. ZoomOut's experiments end near 100 (SPEC section 4); on the face
 #: meshes the error stops falling between 80 and 100 (benchmarks/README.md) while the cost
@@ -171,8 +179,6 @@ def upsample_map(fmap_ab: np.ndarray, evecs_a: np.ndarray, evecs_b: np.ndarray,
     up to ``max_rounds``: a start is a few vertex spacings from its target). O(n K k) instead
     of the O(n_a n_b k) of an exact search.
     """
-    from scipy.spatial import cKDTree
-
     k_b, k_a = fmap_ab.shape
     nearest_sample = cKDTree(points_b[sub_b]).query(points_b, k=1)[1]
     start = np.asarray(sub_a)[np.asarray(p2p_sub_ba)[nearest_sample]]
@@ -253,10 +259,6 @@ class ZoomOut(Correspondence):
 
     def _check_params(self) -> None:
         """Every parameter checked when the plugin is made, before any work."""
-        import math
-
-        from .._checks import OptionError, check_choice, check_int
-
         check_choice(self.init, "zoomout: init", INITS)
         check_choice(self.flip_check, "zoomout: flip_check", ("fallback", "warn", "off"))
         check_choice(self.search, "zoomout: search", ("local", "exact"))
@@ -296,8 +298,6 @@ class ZoomOut(Correspondence):
         return 20 if init == "descriptors" else 4
 
     def _check(self, spectrum_a, spectrum_b) -> None:
-        from ..errors import PluginError
-
         self._check_params()  # a plugin whose attributes were changed after it was made
         if spectrum_a is None or spectrum_b is None:
             raise PluginError("zoomout needs the spectra of both meshes")
@@ -312,8 +312,6 @@ class ZoomOut(Correspondence):
         phi_a = spectrum_a.eigenvectors[:, :k0]
         phi_b = spectrum_b.eigenvectors[:, :k0]
         if init == "descriptors":
-            from .. import descriptors
-
             plugin = descriptors.get(self.descriptor)
             desc_a = np.asarray(plugin.compute(spectrum_a), dtype=np.float64)
             desc_b = np.asarray(plugin.compute(spectrum_b), dtype=np.float64)
@@ -323,8 +321,6 @@ class ZoomOut(Correspondence):
                                    spectrum_a.mass, spectrum_b.mass, alpha=self.alpha)
         va = mesh_a.vertices
         if init in ("aligned", "auto"):
-            from .nearest import alignment_info, rigid_align
-
             al = rigid_align(va, mesh_b.vertices, area_a=mesh_a.area, area_b=mesh_b.area,
                              seed=self.seed)
             va = al["transform"](va)
@@ -379,15 +375,11 @@ class ZoomOut(Correspondence):
         return PointMap(p2p_ab, p2p_ba, fmap_ab, fmap_ba, info), info
 
     def match(self, mesh_a, spectrum_a, mesh_b, spectrum_b) -> PointMap:
-        from .._threads import blas_threads
-
         self._check(spectrum_a, spectrum_b)
         with blas_threads(None if self.n_jobs == -1 else max(1, self.n_jobs)):
             return self._match(mesh_a, spectrum_a, mesh_b, spectrum_b)
 
     def _match(self, mesh_a, spectrum_a, mesh_b, spectrum_b) -> PointMap:
-        from .evaluation import orientation_score
-
         t0 = time.perf_counter()
         init = self.init
         result, info = self._run(init, mesh_a, spectrum_a, mesh_b, spectrum_b)

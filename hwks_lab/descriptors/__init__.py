@@ -27,6 +27,7 @@ GROUP = "hwks_lab.descriptors"
 
 
 def _builtins():
+    # here: the registry loads its built-ins on first use (import hwks_lab stays light)
     from .gps import GPS
     from .hks import HKS
     from .hwks import HWKS

@@ -8,10 +8,12 @@ fields; multi-column ones are compared column-stacked (SPEC section 3).
 
 from __future__ import annotations
 
+import itertools
 from typing import ClassVar
 
 import numpy as np
 
+from ..errors import PluginError
 from ..plugins import Plugin
 
 
@@ -62,8 +64,6 @@ class Descriptor(Plugin):
     def default_grid(cls) -> list[dict]:
         """The settings a sweep (``hwks-lab tune``) visits by default: each ``tunable``
         parameter over ``tune_values[name]`` when the class declares them."""
-        import itertools
-
         values = getattr(cls, "tune_values", {})
         names = [n for n in cls.tunable if n in values]
         if not names:
@@ -86,8 +86,6 @@ class Descriptor(Plugin):
         base = {}
         if preset is not None:
             if preset not in cls.presets:
-                from ..errors import PluginError
-
                 raise PluginError(f"descriptor {cls.name!r} has no preset {preset!r}; "
                                   f"presets: {sorted(cls.presets) or 'none'}")
             base = dict(cls.presets[preset])

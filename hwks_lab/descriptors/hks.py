@@ -6,7 +6,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from .base import Descriptor
+from .base import Descriptor, eigenvalues_at, pick
 from .grids import check_index, count_or_values, heat_times
 from .kernels import nonzero_pairs, squared_matmul
 
@@ -88,8 +88,6 @@ class HKS(Descriptor):
 
     def spectral_filters(self, spectrum, at=None) -> dict:
         """The heat filters ``exp(-lambda t)`` of (at most six of) the times."""
-        from .base import eigenvalues_at, pick
-
         lam = eigenvalues_at(spectrum, at)
         t = np.asarray(self.resolve(spectrum)["times"], dtype=np.float64).reshape(-1)
         return {f"t = {t[i]:.3g}": np.exp(-lam * t[i]) for i in pick(t)}

@@ -6,7 +6,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from .base import Descriptor
+from .base import Descriptor, band_pass, eigenvalues_at
 from .grids import GRIDS, check_index, energy_grid, shifted_filters
 from .kernels import nonzero_pairs, squared_matmul
 
@@ -146,8 +146,6 @@ class HWKS(Descriptor):
 
     def spectral_filters(self, spectrum, at=None) -> dict:
         """The two band-pass filters, at the high and the low energy level."""
-        from .base import band_pass, eigenvalues_at
-
         r = self.resolve(spectrum)
         return band_pass({f"e_high = {r['e_high']:.3g}": r["e_high"],
                           f"e_low = {r['e_low']:.3g}": r["e_low"]}, r["sigma"],

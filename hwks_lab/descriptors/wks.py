@@ -6,7 +6,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from .base import Descriptor
+from .base import Descriptor, band_pass, eigenvalues_at, pick
 from .grids import GRIDS, check_index, count_or_values, energy_grid, shifted_filters
 from .kernels import nonzero_pairs, squared_matmul
 
@@ -123,8 +123,6 @@ class WKS(Descriptor):
 
     def spectral_filters(self, spectrum, at=None) -> dict:
         """The band-pass filters of (at most six of) the energies."""
-        from .base import band_pass, eigenvalues_at, pick
-
         r = self.resolve(spectrum)
         es = np.asarray(r["energies"], dtype=np.float64).reshape(-1)
         return band_pass({f"e = {es[i]:.3g}": es[i] for i in pick(es)}, r["sigma"],

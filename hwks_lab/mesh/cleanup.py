@@ -27,6 +27,7 @@ import numpy as np
 
 from ..errors import MeshError
 from ..geometry import face_areas
+from .options import COMPONENTS
 from .topology import edges_with_counts, face_components, unique_rows
 
 
@@ -119,8 +120,6 @@ def clean(
     the largest component (``components="largest"``), drop unreferenced vertices, scale to
     unit area (``normalize_area``). Each step that changes the mesh says so in ``report``.
     """
-    from .options import COMPONENTS
-
     if components not in COMPONENTS:
         raise ValueError("components must be 'largest' or 'all'")
     validate(vertices, faces, source)

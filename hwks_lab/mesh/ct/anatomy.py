@@ -10,6 +10,8 @@ from the air inside the head and the nose tip.
 from __future__ import annotations
 
 import numpy as np
+from scipy.ndimage import (binary_dilation, binary_erosion, binary_fill_holes,
+                           distance_transform_edt, label)
 
 #: a bone-enclosed region at least this large (mm^2) in a slice is the cranial cavity; the
 #: spinal canal (2-4 cm^2) stays below it, the foramen magnum (about 8 cm^2) above it
@@ -32,8 +34,6 @@ GAP_MM = 2.0
 def fill_slices(mask: np.ndarray, axis: int = 2) -> np.ndarray:
     """``mask`` with every region it encloses within a slice (perpendicular to ``axis``)
     filled: the airway, mouth and sinuses in the skin; the cranial cavity in the bone."""
-    from scipy.ndimage import binary_fill_holes
-
     m = np.moveaxis(mask, axis, 0)
     out = np.stack([binary_fill_holes(s) for s in m], axis=0)
     return np.moveaxis(out, 0, axis)
@@ -43,8 +43,6 @@ def cavity(bone: np.ndarray, spacing, gap_mm: float = GAP_MM) -> np.ndarray:
     """Non-bone enclosed by bone within a slice: the cranial cavity (and sinuses, the
     spinal canal). The bone is first grown in the slice plane by ``gap_mm`` (at least one
     voxel), so that the thin temporal squama, broken by partial volume, still closes it."""
-    from scipy.ndimage import binary_dilation
-
     steps = max(1, int(round(gap_mm / min(spacing[0], spacing[1]))))
     st = np.zeros((3, 3, 3), dtype=bool)
     st[:, :, 1] = True
@@ -65,8 +63,6 @@ def outside_air(solid: np.ndarray, spacing, seal_mm: float) -> tuple[np.ndarray,
     let the outside in. Returns ``(outside mask, seal used)``: where no such ball fits
     (a head that fills the field of view) the seal is halved until one does, down to 0
     (plain border-connected air)."""
-    from scipy.ndimage import distance_transform_edt, label
-
     air = ~solid
     sp = tuple(float(s) for s in spacing)
     depth = distance_transform_edt(air, sampling=sp) if seal_mm > 0 else None
@@ -104,8 +100,6 @@ def head_frame(inside: np.ndarray, inner_air: np.ndarray, bone: np.ndarray, spac
     cavity, sinuses, mouth, airway: midline structures in front), made perpendicular to up.
     The nose tip is the envelope point farthest along the front (the middle of those within
     a voxel of it); ``depth`` is the head's extent along the front, from the nose tip back."""
-    from scipy.ndimage import binary_erosion
-
     sp = np.asarray(spacing, dtype=float)
     pts = np.argwhere(inside) * sp
     centre = pts.mean(axis=0)
@@ -159,8 +153,6 @@ def skull_parts(bone: np.ndarray, spacing, frame: dict) -> tuple[np.ndarray, dic
     cervical spine and removed; a component under :data:`MIN_PART` of the skull's bone is
     removed (hyoid, noise, loose fragments); the others are kept: the cranium (which reaches
     above the base) and the mandible (below it, in front)."""
-    from scipy.ndimage import distance_transform_edt
-
     sp = np.asarray(spacing, dtype=float)
     vox_mm3 = float(np.prod(sp))
     nz = bone.shape[2]
@@ -226,8 +218,6 @@ def _parts(bone, slab, below, sp, total, spine):
     """Components of the bone outside the junction ``slab`` and their kinds: ``small``,
     ``keep`` (reaching above the skull base, or in front), ``spine`` (wholly below the base
     and behind the foramen magnum; ``spine = (centre, front)``, None: no base)."""
-    from scipy.ndimage import label
-
     labels, n = label(bone & ~slab[None, None, :], structure=np.ones((3, 3, 3)))
     sizes = np.bincount(labels.ravel(), minlength=n + 1)
     kinds = {}
@@ -247,8 +237,6 @@ def _parts(bone, slab, below, sp, total, spine):
 
 def _cavity_profile(bone: np.ndarray, sp: np.ndarray):
     """Per slice: area (mm^2) and in-plane centroid (mm) of the largest cavity region."""
-    from scipy.ndimage import label
-
     cav = cavity(bone, sp)
     nz = bone.shape[2]
     areas, centres = np.zeros(nz), np.zeros((nz, 2))

@@ -36,7 +36,7 @@ from ...render import CMAP, render_grid
 from .. import load_mesh
 from .anatomy import OUTPUT_FRAME
 from .extract import CtOptions, ct_to_meshes
-from .volume import VolumeError, read_dicom_files
+from .volume import VolumeError, dicom_series, read_dicom_files
 
 VOLUME_SUFFIXES = (".nrrd", ".nhdr", ".mhd")
 MARKER = "ct_report.json"
@@ -45,8 +45,6 @@ MARKER = "ct_report.json"
 def find_volumes(folder) -> list[dict]:
     """The volumes of ``folder``: ``[{"subject", "path", "files"}]`` (``files``: the DICOM
     files of a series, else None), sorted by subject."""
-    from .volume import dicom_series
-
     folder = Path(folder)
     if not folder.is_dir():
         raise VolumeError(folder, "no such folder" if not folder.exists() else "not a folder")
@@ -75,7 +73,7 @@ def find_volumes(folder) -> list[dict]:
 
 
 def _series_number(path, default: int) -> str:
-    import pydicom
+    import pydicom   # here: only DICOM series need pydicom (0.3 s to import)
 
     ds = pydicom.dcmread(str(path), stop_before_pixels=True)
     return str(getattr(ds, "SeriesNumber", default + 1))

@@ -29,10 +29,15 @@ handles that have nothing to do with the face, and they dominate the low spectru
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
+from scipy.ndimage import binary_fill_holes, gaussian_filter
 
 from ... import _json as strict_json
+from ..._atomic import write_text
+from ...outdir import prepare_out, run_record
+from ..io import write_ply
 from . import anatomy, surface
 from .volume import FRONTS, Volume, VolumeError, read_volume
 
@@ -97,7 +102,7 @@ def suggest_thresholds(data: np.ndarray) -> dict:
     lo, hi = np.percentile(vals, [0.1, 99.9])
     hist, edges = np.histogram(vals, bins=256, range=(lo, hi))
     mid = 0.5 * (edges[1:] + edges[:-1])
-    from skimage.filters import threshold_otsu
+    from skimage.filters import threshold_otsu   # here: scikit-image takes 1 s to import
 
     skin_split = threshold_otsu(vals.clip(lo, hi))
     air = int(np.argmax(np.where(mid < skin_split, hist, -1)))
@@ -130,8 +135,6 @@ def check_thresholds(data: np.ndarray, bone: float, skin: float) -> dict:
 
 def extract(vol: Volume, opts: CtOptions) -> tuple[dict, dict]:
     """Skull and face of one volume: ``({"skull": Mesh, "face": Mesh}, report)``."""
-    from scipy.ndimage import gaussian_filter
-
     bone_iso, skin_iso = opts.thresholds(vol.units)
     sp = tuple(float(s) for s in vol.spacing)
     report = {"volume": vol.source, "kind": vol.kind, "units": vol.units or "stored values",
@@ -188,8 +191,6 @@ def _outer_skull(keep: np.ndarray, sp, frame: dict, parts: dict) -> np.ndarray:
     """The skull's inside for ``skull="outer"``: the cranial cavity (slices above the skull
     base, not the mouth inside the mandible) and what no ball of :data:`SKULL_SEAL_MM` from
     the border reaches through the bone's gaps."""
-    from scipy.ndimage import binary_fill_holes
-
     cav = anatomy.cavity(keep, sp)
     base = parts["skull_base"]
     if base is not None:
@@ -213,15 +214,10 @@ def ct_to_meshes(volume, out, *, options: CtOptions | None = None, force: bool =
     is checked before any work (:func:`hwks_lab.outdir.prepare_out`): a folder holding files
     that no earlier ``ct`` run wrote is refused, and ``force`` never replaces them.
     """
-    from pathlib import Path
-
-    from ..._atomic import write_text
-    from ..io import write_ply
 
     fields = set(CtOptions.__dataclass_fields__)
     opts = options or CtOptions(**{k: v for k, v in kwargs.items() if k in fields})
     read_kwargs = {k: v for k, v in kwargs.items() if k not in fields}
-    from ...outdir import prepare_out, run_record
 
     files = ["skull.ply", "face.ply", "ct_report.json"]
     out = prepare_out(out, "ct", "ct_report.json", r"skull\.ply|face\.ply|ct_report\.json",

@@ -8,6 +8,10 @@ import warnings
 
 import numpy as np
 
+from .. import from_arrays
+from ..topology import topology_summary
+from .volume import VolumeError
+
 
 def sealed_field(data: np.ndarray, iso: float, inside: np.ndarray | None = None,
                  removed: np.ndarray | None = None) -> np.ndarray:
@@ -32,9 +36,7 @@ def sealed_field(data: np.ndarray, iso: float, inside: np.ndarray | None = None,
 def iso_surface(field: np.ndarray, iso: float, spacing, source, name: str):
     """Marching cubes at ``iso`` with the voxel spacing: ``(vertices (n,3) mm, faces (m,3))``
     in the voxel frame (``index * spacing``)."""
-    from skimage.measure import marching_cubes
-
-    from .volume import VolumeError
+    from skimage.measure import marching_cubes   # here: scikit-image takes 1 s to import
 
     lo, hi = float(field.min()), float(field.max())
     if not lo < iso < hi:
@@ -52,9 +54,6 @@ def finish(v, f, *, frame: dict, rotation: np.ndarray, source, name: str,
     faces whose vertices all pass ``keep(vertices_out)`` (a boolean per vertex), clean up,
     and decimate to about ``vertices`` vertices (or ``faces`` faces). Returns
     ``(Mesh, report)``."""
-    from ..topology import topology_summary
-    from .volume import VolumeError
-
     t0 = time.perf_counter()
     rep = {"marching_cubes": {"vertices": int(len(v)), "faces": int(len(f))}}
     v = (np.asarray(v, dtype=np.float64) - frame["centre"]) @ rotation.T
@@ -83,8 +82,6 @@ def finish(v, f, *, frame: dict, rotation: np.ndarray, source, name: str,
 
 
 def _mesh(v, f, name, source, components):
-    from .. import from_arrays
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return from_arrays(v, f, name=name, source=source, components=components)
@@ -93,7 +90,7 @@ def _mesh(v, f, name, source, components):
 def _decimate(mesh, vertices, faces, name, source, components):
     """Quadric decimation (open3d) to about ``vertices`` vertices: a first pass at twice as
     many triangles (a closed surface's count), then one correction by the ratio found."""
-    import open3d as o3d
+    import open3d as o3d   # here: open3d takes 0.7 s to import, for decimation only
 
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     om = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(mesh.vertices)),

@@ -124,7 +124,7 @@ def _np_dtype(code: str, endian: str):
 
 
 def _read_nrrd(path: Path) -> Volume:
-    import nrrd
+    import nrrd   # here: only NRRD volumes need pynrrd
 
     try:
         header = nrrd.read_header(str(path))
@@ -245,7 +245,7 @@ def _is_dicom(path: Path) -> bool:
 def dicom_series(folder) -> dict:
     """The DICOM image files under ``folder`` (recursively), grouped by ``SeriesInstanceUID``:
     ``{uid: [paths]}`` (files that are not DICOM images are skipped)."""
-    import pydicom
+    import pydicom   # here: only DICOM series need pydicom (0.3 s to import)
 
     groups: dict = {}
     for f in sorted(p for p in Path(folder).rglob("*") if p.is_file()):
@@ -272,7 +272,7 @@ def _read_dicom_series(folder: Path) -> Volume:
 
 def read_dicom_files(files, source) -> Volume:
     """One DICOM series from its files (any order), rescaled to Hounsfield units."""
-    import pydicom
+    import pydicom   # here: only DICOM series need pydicom (0.3 s to import)
 
     slices = [pydicom.dcmread(str(f)) for f in files]
     slices = [s for s in slices if "PixelData" in s]
