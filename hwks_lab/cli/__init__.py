@@ -1,18 +1,28 @@
 """The ``hwks-lab`` command line: thin verbs that parse, call the API and print.
 
 Each verb lives in a module of this package that defines ``register(subparsers)``; heavy
-imports happen inside the verb's function, so ``hwks-lab --help`` stays fast. Errors go to
-stderr as one readable line with a non-zero exit code (2 for bad input, 1 for anything
-else); ``--debug`` shows the traceback instead.
+imports (the studies, the spectral solvers, pandas, plotting) happen inside the verb's
+function, so ``hwks-lab --help`` stays fast. Errors go to stderr as one readable line with
+a non-zero exit code (2 for bad input, 1 for anything else); ``--debug`` shows the
+traceback instead.
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import importlib
 import importlib.util
 import sys
 import warnings
+
+from .. import __version__
+from .. import _json as strict_json
+from .._threads import check_threads
+from ..errors import HwksError
+from ..mesh.options import COMPONENTS, MeshOptions
+from ..spectral.options import (DEFAULT_K, LAPLACIAN_KINDS, MASS_KINDS, SOLVER_NAMES,
+                                SpectrumOptions)
 
 VERB_MODULES = [
     "hwks_lab.cli.mesh_verbs",        # info, spectrum
@@ -37,8 +47,6 @@ def _optional_verb_modules():
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .. import __version__
-
     parser = argparse.ArgumentParser(
         prog="hwks-lab",
         description="Skull and face similarity with spectral shape descriptors (HWKS).",
@@ -55,8 +63,6 @@ def build_parser() -> argparse.ArgumentParser:
 def add_mesh_options(p: argparse.ArgumentParser) -> None:
     """The mesh option group (:class:`hwks_lab.mesh.MeshOptions`) of every verb that reads
     meshes."""
-    from ..mesh.options import COMPONENTS, MeshOptions
-
     d = MeshOptions()
     g = p.add_argument_group("mesh options")
     g.add_argument("--no-cleanup", action="store_true", help="use the mesh exactly as read")
@@ -71,9 +77,6 @@ def add_spectrum_options(p: argparse.ArgumentParser, k_default="default",
     """The spectrum option group (:class:`hwks_lab.spectral.SpectrumOptions`), the cache
     and the BLAS threads, for every verb that solves. ``k_default=None``: the verb chooses
     k itself (``k_help`` says how)."""
-    from ..spectral.options import (DEFAULT_K, LAPLACIAN_KINDS, MASS_KINDS, SOLVER_NAMES,
-                                    SpectrumOptions)
-
     d = SpectrumOptions()
     k_default = DEFAULT_K if k_default == "default" else k_default
     g = p.add_argument_group("spectrum options")
@@ -92,8 +95,6 @@ def add_spectrum_options(p: argparse.ArgumentParser, k_default="default",
 
 def mesh_options_from_args(args):
     """The :class:`~hwks_lab.mesh.MeshOptions` of parsed arguments."""
-    from ..mesh.options import MeshOptions
-
     return MeshOptions(cleanup=not args.no_cleanup, components=args.components,
                        normalize_area=args.normalize_area)
 
@@ -101,8 +102,6 @@ def mesh_options_from_args(args):
 def spectrum_options_from_args(args, k=None):
     """The :class:`~hwks_lab.spectral.SpectrumOptions` of parsed arguments (``k`` when the
     verb chose it)."""
-    from ..spectral.options import SpectrumOptions
-
     return SpectrumOptions(k=args.k if k is None else k, laplacian=args.laplacian,
                            mass=args.mass, solver=args.solver)
 
@@ -114,8 +113,6 @@ def cache_from_args(args):
 
 def threads_from_args(args):
     """``--threads`` checked, or ``"auto"`` (the thread policy) when not given."""
-    from .._threads import check_threads
-
     return "auto" if args.threads is None else check_threads(args.threads, "--threads")
 
 
@@ -130,8 +127,6 @@ def spectrum_from_args(mesh, args, k=None):
 
 def parse_params(items) -> dict:
     """``["H=60", "grid=pyfm", "energies=[0.1,0.2]"]`` -> ``{"H": 60, "grid": "pyfm", ...}``."""
-    import ast
-
     out = {}
     for item in items or []:
         name, sep, raw = item.partition("=")
@@ -153,8 +148,6 @@ def parse_params(items) -> dict:
 
 
 def print_json(obj) -> None:
-    from .. import _json as strict_json
-
     strict_json.dump(obj, sys.stdout)
     sys.stdout.write("\n")
 
@@ -168,8 +161,6 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     warnings.showwarning = _showwarning
-    from ..errors import HwksError
-
     try:
         rc = args.func(args)
         return int(rc or 0)

@@ -2,6 +2,14 @@
 
 from __future__ import annotations
 
+import time
+
+import numpy as np
+
+from .._atomic import atomic_path
+from ..mesh import info
+from ..mesh.options import COMPONENTS, MeshOptions
+from ..outdir import check_out_file
 from . import add_mesh_options, add_spectrum_options, mesh_from_args, print_json, spectrum_from_args
 
 
@@ -9,8 +17,6 @@ def register(sub) -> None:
     p = sub.add_parser("info", help="topology report of a mesh file, before and after clean-up")
     p.add_argument("mesh", help="PLY, OBJ, STL or OFF file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    from ..mesh.options import COMPONENTS, MeshOptions
-
     p.add_argument("--components", choices=list(COMPONENTS), default=MeshOptions().components)
     p.set_defaults(func=cmd_info)
 
@@ -24,8 +30,6 @@ def register(sub) -> None:
 
 
 def cmd_info(args) -> int:
-    from ..mesh import info
-
     rep = info(args.mesh, components=args.components)
     cleanup = rep.get("cleanup", {})
     rep["cleanup_actions"] = cleanup.get("actions", [])
@@ -55,12 +59,6 @@ def cmd_info(args) -> int:
 
 
 def cmd_spectrum(args) -> int:
-    import numpy as np
-
-    import time
-
-    from ..outdir import check_out_file
-
     check_out_file(args.out, suffixes=(".npz",) if args.out else None)
 
     mesh = mesh_from_args(args.mesh, args)
@@ -68,8 +66,6 @@ def cmd_spectrum(args) -> int:
     spec = spectrum_from_args(mesh, args)
     seconds = time.perf_counter() - t0  # this call: a cache hit costs a file read
     if args.out:
-        from .._atomic import atomic_path
-
         with atomic_path(args.out, suffix=".npz") as tmp:
             with open(tmp, "wb") as fh:
                 np.savez(fh, eigenvalues=spec.eigenvalues, eigenvectors=spec.eigenvectors,

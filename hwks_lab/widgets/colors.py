@@ -16,7 +16,7 @@ LUT_SIZE = 256
 
 def colormap_lut(cmap: str = CMAP, n: int = LUT_SIZE) -> np.ndarray:
     """(n, 3) uint8 lookup table of the matplotlib colour map ``cmap``."""
-    import matplotlib
+    import matplotlib   # here: matplotlib is heavy, for the lookup table only
 
     rgba = matplotlib.colormaps[cmap].resampled(n)(np.linspace(0.0, 1.0, n))  # (n, 4)
     return np.round(rgba[:, :3] * 255).astype(np.uint8)

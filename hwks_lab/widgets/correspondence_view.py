@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import ipywidgets as W
 
+from ..correspondence import match
 from ..render import CMAP
 from .linked import LinkedViews
 from .viewer import MeshViewer
@@ -47,8 +48,6 @@ class CorrespondenceView(W.VBox):
                  k: int | None = None, values_a=None, cmap: str = CMAP,
                  width: int = 400, height: int = 340, **match_params):
         if point_map is None:
-            from ..correspondence import match
-
             point_map = match(mesh_a, mesh_b, method=method, k=k, **match_params)
         p2p_ba = np.asarray(point_map.p2p_ba)
         if p2p_ba.shape != (mesh_b.n_vertices,):

@@ -72,6 +72,7 @@ def ranking_table(skull, face, reference: str, same_subject: bool = False):
 
 def heatmaps_figure(skull, face, size=(13.5, 4.2)):
     """Three seaborn heatmaps: skull, face, skull - face (diverging, centred at 0)."""
+    # here: seaborn and matplotlib are heavy, for the heat maps only
     import seaborn as sns
     from matplotlib.figure import Figure
 

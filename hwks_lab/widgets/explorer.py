@@ -14,7 +14,9 @@ import time
 import numpy as np
 import ipywidgets as W
 
+from .. import descriptors
 from ..render import CMAP
+from ..spectral import compute_spectrum
 from .filters import figure_png, filter_figure, spectral_filters
 from .viewer import MeshViewer
 
@@ -41,9 +43,7 @@ def _grid_count(params: dict) -> int:
 
 
 def _registry(registry):
-    if registry is None:
-        from .. import descriptors as registry
-    return registry
+    return descriptors if registry is None else registry
 
 
 class DescriptorExplorer(W.HBox):
@@ -78,8 +78,6 @@ class DescriptorExplorer(W.HBox):
                  continuous_update: bool | None = None):
         self.registry = _registry(registry)
         if spectrum is None:
-            from ..spectral import compute_spectrum
-
             spectrum = compute_spectrum(mesh, min(k, mesh.n_vertices - 1), cache=cache)
         self.mesh = mesh
         self.spectrum = spectrum

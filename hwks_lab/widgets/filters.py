@@ -10,7 +10,12 @@ only the k-th eigenfunction (``phi_k(x_j)^2 = delta_jk``), i.e. its response to 
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
+
+from ..descriptors.base import eigenvalues_at, pick
+from ..spectral import Spectrum
 
 #: at most this many curves per plot (a 100-time HKS would be unreadable)
 MAX_CURVES = 6
@@ -25,8 +30,6 @@ def spectral_filters(descriptor, spectrum, at=None) -> tuple[np.ndarray, dict]:
     closed form is probed instead, scaled to a largest value of 1 per curve (only its shape
     matters); the probe exists only at the spectrum's own eigenvalues and ignores ``at``.
     """
-    from ..descriptors.base import eigenvalues_at
-
     evals = eigenvalues_at(spectrum)
     own = getattr(descriptor, "spectral_filters", None)
     curves = own(spectrum, at=at) if callable(own) else None
@@ -38,8 +41,6 @@ def spectral_filters(descriptor, spectrum, at=None) -> tuple[np.ndarray, dict]:
 
 
 def _probe(descriptor, spectrum, evals) -> dict:
-    from ..spectral import Spectrum
-
     K = len(evals)
     probe = Spectrum(evals, np.eye(K), np.ones(K), 0.0, {"probe": True})
     try:
@@ -47,8 +48,6 @@ def _probe(descriptor, spectrum, evals) -> dict:
     except Exception:
         return {}
     resp = resp.reshape(K, -1)
-    from ..descriptors.base import pick
-
     return {f"column {j + 1}": np.abs(resp[:, j]) for j in pick(np.arange(resp.shape[1]), MAX_CURVES)}
 
 
@@ -64,7 +63,7 @@ def filter_figure(evals, curves: dict, title: str = "", size=(4.6, 2.6), dense=N
     Points: the weight of each eigenpair of the spectrum; lines: ``dense = (lam, curves)``,
     the same filters on a fine grid (where known), else lines through the points.
     """
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure   # here: matplotlib is heavy, for the plot only
 
     fig = Figure(figsize=size, dpi=90, layout="constrained")
     ax = fig.add_subplot()
@@ -86,8 +85,6 @@ def filter_figure(evals, curves: dict, title: str = "", size=(4.6, 2.6), dense=N
 
 
 def figure_png(fig) -> bytes:
-    import io
-
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue()

@@ -15,6 +15,7 @@ import ipywidgets as W
 
 from ..render import CMAP
 from .colors import colorbar_html, value_range
+from .screenshot import ScreenshotButton
 
 
 def link_cameras(viewers) -> list:
@@ -55,8 +56,6 @@ class LinkedViews(W.VBox):
 
     def __init__(self, viewers, values=None, *, cmap: str = CMAP, vmin=None, vmax=None,
                  label: str = "", titles=None, shared_scale: bool = True):
-        from .screenshot import ScreenshotButton
-
         self.viewers = list(viewers)
         if len(self.viewers) < 2:
             raise ValueError(f"linked views need at least two viewers, got {len(self.viewers)}")

@@ -19,6 +19,10 @@ import numpy as np
 import ipywidgets as W
 import pythreejs as p3
 
+from .. import descriptors
+from ..mesh import load_mesh
+from ..morph import morph_curves, morph_sequence, plot_curves
+
 from .filters import figure_png
 from .linked import LinkedViews
 from .viewer import MeshViewer
@@ -83,8 +87,6 @@ def set_step(viewer, step: int) -> None:
 
 def curves_figure(curves, title: str = "", size=(5.2, 3.4)):
     """Similarity against morph step (:func:`hwks_lab.morph.plot_curves` at widget size)."""
-    from ..morph import plot_curves
-
     return plot_curves(curves, title=title, size=size, dpi=90)
 
 
@@ -115,7 +117,6 @@ class MorphStudio(W.VBox):
     def __init__(self, manifest, subject_a=None, subject_b=None, *, modality: str = "face",
                  methods=None, steps: int = 4, k: int = 100, correspondence: str = "zoomout",
                  autorun: bool = True, width: int = 380, height: int = 340, cache="default"):
-        from .. import descriptors
         from ..studies.manifest import Manifest, read_manifest
 
         self.manifest = manifest if isinstance(manifest, Manifest) else read_manifest(manifest)
@@ -168,15 +169,11 @@ class MorphStudio(W.VBox):
         return rows[0]
 
     def _mesh(self, label):
-        from ..mesh import load_mesh
-
         i = self.manifest.labels.index(label)
         return load_mesh(self.manifest.meshes[self.modality.value][i])
 
     def generate(self) -> None:
         """Morph S1 into S2, show it and draw the curves (errors go to the status line)."""
-        from ..morph import morph_curves, morph_sequence
-
         self.status.value = "<i>generating ...</i>"
         try:
             a, b = self._mesh(self.subject_a.value), self._mesh(self.subject_b.value)

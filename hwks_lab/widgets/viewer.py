@@ -16,6 +16,7 @@ Measured in JupyterLab 4.6, headless Chromium with software WebGL, 2 shared core
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import ipywidgets as W
@@ -24,6 +25,7 @@ import pythreejs as p3
 from .. import geometry
 from ..render import CMAP
 from .colors import colorbar_html, scalar_to_rgb, value_range
+from .screenshot import ScreenshotButton
 from .shading import headlight_material
 
 
@@ -172,8 +174,6 @@ class MeshViewer(W.VBox):
             self.colorbar.value = ""
 
     def _build_toolbar(self, screenshot_folder) -> None:
-        from .screenshot import ScreenshotButton
-
         self.fit_button = W.Button(description="fit view", tooltip="frame the whole mesh",
                                    layout=W.Layout(width="90px"))
         self.fit_button.on_click(lambda _: self.fit_view())
@@ -292,6 +292,4 @@ class MeshViewer(W.VBox):
 
 def _file_stem(name: str) -> str:
     """A file-name-safe form of a mesh name ("S01/neutral" -> "S01-neutral")."""
-    import re
-
     return re.sub(r"[^\w.-]+", "-", str(name)).strip("-.") or "view"
