@@ -56,7 +56,9 @@ def _frame(vertices: np.ndarray, faces: np.ndarray, view) -> tuple[np.ndarray, n
     return right, up, toward
 
 
-def _colour_range(values: np.ndarray, clip) -> tuple[float, float]:
+def colour_range(values: np.ndarray, clip) -> tuple[float, float]:
+    """``(lo, hi)`` of the finite ``values``: the ``clip`` (low, high) percentiles, or the full
+    range when ``clip`` is None; widened when all values are equal."""
     finite = values[np.isfinite(values)]
     if finite.size == 0:
         return 0.0, 1.0
@@ -126,7 +128,7 @@ def render_mesh(mesh, values, ax=None, *, view="auto", cmap: str = CMAP,
     depth = (v @ toward)[f].mean(axis=1)  # (m,)
     normals = face_normals(v, f, unit=True)
     light = np.abs(normals @ toward)  # both sides lit: face orientation may be inconsistent
-    lo, hi = _colour_range(values, clip)
+    lo, hi = colour_range(values, clip)
     norm = Normalize(vmin if vmin is not None else lo, vmax if vmax is not None else hi)
     cm = colormaps[cmap]
     face_values = values[f].mean(axis=1)  # (m,)

@@ -14,7 +14,7 @@ from .._checks import check_int, check_required_k
 from ..geometry import FRAMES
 from ..mesh import write_ply
 from ..outdir import check_out_file, prepare_out, run_record
-from ..render import CMAP, VIEWS, _colour_range, check_cmap, render_grid
+from ..render import CMAP, VIEWS, colour_range, check_cmap, render_grid
 from . import (add_mesh_options, add_spectrum_options, mesh_from_args, parse_params, print_json,
                spectrum_from_args)
 
@@ -116,7 +116,7 @@ def write_values(path: Path, mesh, values, columns, *, column: int = 1, cmap: st
         if not 1 <= column <= d:
             raise ValueError(f"--column {column}: the descriptor has {d} column(s)")
         v = values[:, column - 1]
-        lo, hi = _colour_range(v, None)
+        lo, hi = colour_range(v, None)
         colors = colormaps[cmap]((v - lo) / (hi - lo))[:, :3]
         write_ply(path, mesh.vertices, mesh.faces, colors=(colors * 255).round().astype(np.uint8),
                   values=v, value_name=columns[column - 1])
