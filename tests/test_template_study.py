@@ -82,7 +82,7 @@ def _direct_fields(manifest, modality, k=K):
 
 
 def _kabsch_onto(points, target):
-    from hwks_lab.correspondence.nearest import _kabsch
+    from hwks_lab.geometry import kabsch as _kabsch
 
     tf = _kabsch(points, target)
     return points @ tf[:3, :3].T + tf[:3, 3]
