@@ -11,7 +11,7 @@ pytest.importorskip("pythreejs")
 
 from test_covariation_study import _study, reference_loadings  # noqa: E402
 
-from hwks_lab.studies.covariation_report import LOADINGS, write_covariation  # noqa: E402
+from hwks_lab.studies.covariation_report import LOADINGS, LOADINGS_CMAP, write_covariation  # noqa: E402
 
 N = 10
 
@@ -50,7 +50,7 @@ def test_panel_colours_the_studys_loadings(tmp_path):
             np.testing.assert_allclose(panel.values()[m], expected, atol=1e-8)
             hi = np.percentile(expected, 99)
             assert (viewer.vmin, viewer.vmax) == (0.0, pytest.approx(hi))
-            np.testing.assert_array_equal(viewer.colors, scalar_to_rgb(expected, 0.0, hi, "magma"))
+            np.testing.assert_array_equal(viewer.colors, scalar_to_rgb(expected, 0.0, hi, LOADINGS_CMAP))
             assert viewer.colorbar.layout.display is None and f"axis {axis + 1}" in viewer.colorbar.value
         assert f"PLS axis {axis + 1} of the {kind}" in panel.axis_info.value
     # the face's first axis is not its second: the choice reaches the colours
