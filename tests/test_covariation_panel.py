@@ -11,7 +11,8 @@ pytest.importorskip("pythreejs")
 
 from test_covariation_study import _study, reference_loadings  # noqa: E402
 
-from hwks_lab.studies.covariation_report import LOADINGS, LOADINGS_CMAP, write_covariation  # noqa: E402
+from hwks_lab.studies.covariation_report import (LOADINGS, LOADINGS_CMAP,  # noqa: E402
+                                                write_covariation)
 
 N = 10
 
