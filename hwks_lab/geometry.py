@@ -148,10 +148,12 @@ def kabsch(source, target) -> np.ndarray:
     (the rotation of :func:`procrustes`), for composing rigid transforms (ICP)."""
     source, target = np.asarray(source), np.asarray(target)
     cs, cd = source.mean(axis=0), target.mean(axis=0)
-    rot = _rotation(source - cs, target - cd)[0]
+    # a C-ordered copy, and ``cd - rot @ cs`` rather than procrustes's ``mu_s @ R.T``: the
+    # matrix-vector product then sums in the order ICP and the template positions always had
+    rot = np.ascontiguousarray(_rotation(source - cs, target - cd)[0])
     out = np.eye(4)
     out[:3, :3] = rot
-    out[:3, 3] = cd - rot @ cs   # this form (not procrustes's mu_s @ R.T): ICP's last bits
+    out[:3, 3] = cd - rot @ cs
     return out
 
 
