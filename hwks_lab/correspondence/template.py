@@ -4,8 +4,9 @@ A study of N subjects needs N(N-1)/2 pairwise maps; dense phenotyping pipelines 
 every subject once to one template T and compare subjects through it (N maps, consistent by
 construction). The pieces, each usable alone on meshes and spectra:
 
-1. :func:`choose_template` picks a representative subject, the medoid of the shape-DNA
-   distance (Reuter et al. 2006: the first eigenvalues, made scale-free by the area); it
+1. :func:`~.template_choice.choose_template` picks a representative subject, the medoid of
+   the shape-DNA distance (Reuter et al. 2006: the first eigenvalues, made scale-free by
+   the area; :mod:`.template_choice`); it
    reads only eigenvalues, so it needs no map and does not change when a subject is moved
    rigidly or its vertices renumbered. A user may give a mesh instead
    (:func:`build_template` with a path), or ask for ``"mean"``: the cohort's mean shape in
@@ -27,16 +28,23 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from ..errors import HwksError
+from ..geometry import apply, kabsch, procrustes
+from ..mesh import Mesh, as_mesh
+from ..spectral import compute_spectrum
 from .base import PointMap
+from .evaluation import orientation_score
+from .fmaps import neighbour_graph
+from .pointmap import point_map
+from .template_choice import (DNA_EIGENVALUES, TemplateChoice, choose_from_dna,  # noqa: F401
+                              choose_template, medoid, shape_dna)
+from .zoomout import K_FINAL, zoomout_steps
 
-#: Eigenvalues in the shape-DNA of :func:`shape_dna` (the first non-zero ones). 30 is in the
-#: range Reuter et al. use to tell shapes apart; more reach the fine detail that differs
-#: between tessellations of one shape.
-DNA_EIGENVALUES = 30
 #: ZoomOut steps run on a composed map by default (:func:`refine_composed`). Measured by
 #: ``benchmarks/bench_template.py`` on 10 face pairs with ground truth, the worst ratio of
 #: composed to direct ZoomOut error was 1.61 with no step (two expressions of one ICT
@@ -61,85 +69,6 @@ class TemplateMap:
                    dict(pm.info))
 
 
-@dataclass
-class TemplateChoice:
-    """Which subject :func:`choose_template` took, and why."""
-
-    index: int                  # position of the template in the meshes given
-    name: str
-    criterion: str
-    distances: np.ndarray       # (N, N) the distances the medoid was taken over
-    scores: np.ndarray          # (N,) sum of each subject's distances (the medoid's is least)
-
-
-# ---------------------------------------------------------------------------------------
-# choosing a template
-# ---------------------------------------------------------------------------------------
-def shape_dna(spectrum, area: float, n: int = DNA_EIGENVALUES) -> np.ndarray:
-    """(n,) ``log(lambda_i * area)`` for the first ``n`` non-zero eigenvalues.
-
-    Multiplying by the area removes the scale (eigenvalues go as 1 / length^2); the log
-    weighs relative differences alike across the spectrum.
-    """
-    lam = np.asarray(spectrum.eigenvalues, dtype=np.float64)[spectrum.n_zero:]
-    if len(lam) < n:
-        raise HwksError(f"the shape-DNA needs {n} non-zero eigenvalues, the spectrum has "
-                        f"{len(lam)}: compute more eigenpairs or lower n_eigenvalues")
-    return np.log(np.maximum(lam[:n], 1e-300) * float(area))
-
-
-def medoid(distances: np.ndarray) -> tuple[int, np.ndarray]:
-    """Index of the row with the least sum of distances (the first on ties), and the sums."""
-    d = np.asarray(distances, dtype=np.float64)
-    if d.ndim != 2 or d.shape[0] != d.shape[1] or len(d) == 0:
-        raise HwksError(f"medoid needs a square, non-empty distance matrix, got {d.shape}")
-    scores = d.sum(axis=1)
-    return int(np.argmin(scores)), scores
-
-
-def choose_template(meshes, spectra, n_eigenvalues: int = DNA_EIGENVALUES) -> TemplateChoice:
-    """The cohort's shape-DNA medoid (criterion ``auto``).
-
-    Parameters
-    ----------
-    meshes : sequence of Mesh (for the areas and names)
-    spectra : sequence of Spectrum, one per mesh, each with ``n_eigenvalues`` non-zero
-        eigenvalues (a study's spectra have 300)
-    n_eigenvalues : int
-        Length of each shape-DNA (:data:`DNA_EIGENVALUES`).
-
-    Returns
-    -------
-    TemplateChoice
-        The subject whose shape-DNA is nearest, in sum of Euclidean distances, to all others.
-        Only eigenvalues and areas enter, so the choice does not change when a subject is
-        moved rigidly or its vertices renumbered; O(N^2 n) arithmetic on N x n numbers.
-    """
-    meshes, spectra = list(meshes), list(spectra)
-    if not meshes:
-        raise HwksError("choose_template: no meshes given")
-    if len(meshes) != len(spectra):
-        raise HwksError(f"choose_template: {len(meshes)} meshes but {len(spectra)} spectra")
-    dna = [shape_dna(s, m.area, n_eigenvalues) for m, s in zip(meshes, spectra)]
-    return choose_from_dna(dna, [m.name for m in meshes])
-
-
-def choose_from_dna(dna, names) -> TemplateChoice:
-    """:func:`choose_template` from the subjects' :func:`shape_dna` vectors alone.
-
-    For distributed studies: each subject's task returns its shape-DNA (a few numbers), and
-    the choice needs no spectrum in memory.
-    """
-    dna = np.stack([np.asarray(d, dtype=np.float64) for d in dna])          # (N, n)
-    if len(names) != len(dna):
-        raise HwksError(f"choose_from_dna: {len(dna)} shape-DNAs but {len(names)} names")
-    dist = np.linalg.norm(dna[:, None, :] - dna[None, :, :], axis=2)      # (N, N)
-    index, scores = medoid(dist)
-    return TemplateChoice(index, str(names[index]),
-                          f"shape-DNA medoid ({dna.shape[1]} eigenvalues x area, log)",
-                          dist, scores)
-
-
 # ---------------------------------------------------------------------------------------
 # one map per subject, composition, refinement
 # ---------------------------------------------------------------------------------------
@@ -153,7 +82,7 @@ def map_to_template(mesh, spectrum, template, template_spectrum, correspondence=
     template, template_spectrum : the template and its spectrum
     correspondence : str or Correspondence
         Any registered method (default ZoomOut: rigid pre-alignment, flip check).
-    cache : where pair maps are cached (:func:`hwks_lab.measure.point_map`)
+    cache : where pair maps are cached (:func:`.pointmap.point_map`)
     **params : parameters of the method
 
     Returns
@@ -164,8 +93,6 @@ def map_to_template(mesh, spectrum, template, template_spectrum, correspondence=
         descriptor and nearest-point starts); it would spoil every pair of this subject, so
         a study should check it.
     """
-    from ..measure import point_map
-
     pm = point_map(mesh, spectrum, template, template_spectrum, correspondence, cache=cache,
                    **params)
     tm = TemplateMap.from_point_map(pm)
@@ -215,9 +142,6 @@ def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
     -------
     PointMap with both point maps refined and the functional maps they followed.
     """
-    from .fmaps import neighbour_graph
-    from .zoomout import K_FINAL, zoomout_steps
-
     if steps < 0:
         raise HwksError(f"refine must be >= 0 ZoomOut steps, got {steps}")
     if steps == 0:
@@ -253,8 +177,6 @@ def composed_map(map_a: TemplateMap, map_b: TemplateMap, mesh_a=None, spectrum_a
         pm = refine_composed(pm, mesh_a, spectrum_a, mesh_b, spectrum_b, refine,
                              neighbours=neighbours)
     if mesh_a is not None and mesh_b is not None:
-        from .evaluation import orientation_score
-
         pm.info["orientation_score"] = orientation_score(mesh_a, mesh_b, pm.p2p_ab)
     return pm
 
@@ -282,11 +204,8 @@ def aligned_positions(mesh, template, tmap: TemplateMap) -> np.ndarray:
     best fit all matched points onto the template's (Kabsch, least squares; no scaling, so
     size stays in the positions, as in a Procrustes form space).
     """
-    from .nearest import _kabsch
-
     points = mesh.vertices[tmap.p2p_ts]                             # (n_t, 3)
-    tf = _kabsch(points, template.vertices)
-    return points @ tf[:3, :3].T + tf[:3, 3]
+    return apply(kabsch(points, template.vertices), points)
 
 
 SUSPECT_FACTOR = 3.0   # a map fitting this many times worse than the cohort's median
@@ -301,8 +220,6 @@ def map_residual(positions, template) -> float:
     A right map between two shapes of one kind leaves the shape difference; a wrong one
     (matched vertices from elsewhere on the subject) leaves much more, whatever the size.
     """
-    from ..morph import procrustes
-
     p = np.asarray(positions, dtype=np.float64)
     t = np.asarray(template.vertices, dtype=np.float64)
     rot, scale, shift = procrustes(p, t, scale=True)
@@ -350,8 +267,6 @@ def identity_template_map(mesh) -> TemplateMap:
 
 def mean_shape(template, meshes, maps, name: str | None = None):
     """The mean of the subjects' :func:`aligned_positions`, with the template's faces."""
-    from ..mesh import Mesh
-
     total = np.zeros_like(template.vertices)
     for mesh, tmap in zip(meshes, maps):
         total += aligned_positions(mesh, template, tmap)
@@ -360,8 +275,6 @@ def mean_shape(template, meshes, maps, name: str | None = None):
 
 def _map_all(meshes, spectra, template, template_spectrum, skip, correspondence, cache,
              progress, params):
-    from tqdm.auto import tqdm
-
     maps = []
     for i, (mesh, spec) in enumerate(tqdm(list(zip(meshes, spectra)), desc="maps to template",
                                           unit="subject", disable=not progress)):
@@ -382,7 +295,8 @@ def build_template(meshes, spectra, template="auto", *, correspondence="zoomout"
     ----------
     meshes, spectra : sequences, one Spectrum per Mesh (one modality)
     template : "auto", "mean", a path or a Mesh
-        ``"auto"``: :func:`choose_template` (the subject's own map is the identity);
+        ``"auto"``: :func:`.template_choice.choose_template` (the subject's own map is the
+        identity);
         ``"mean"``: the auto template's topology carrying the mean of every subject's
         :func:`aligned_positions` after a first round of maps, then a second round onto it;
         a path or Mesh: that mesh (spectrum computed with the subjects' ``k``).
@@ -394,16 +308,12 @@ def build_template(meshes, spectra, template="auto", *, correspondence="zoomout"
     -------
     CohortTemplate
     """
-    from ..mesh import Mesh
-
     meshes, spectra = list(meshes), list(spectra)
     if len(meshes) != len(spectra) or not meshes:
         raise HwksError(f"build_template: {len(meshes)} meshes and {len(spectra)} spectra; "
                         "give one spectrum per mesh, at least one")
     if not isinstance(template, Mesh) and not (isinstance(template, str)
                                                and template in TEMPLATE_CHOICES):
-        from pathlib import Path
-
         if not isinstance(template, (str, Path)) or not Path(template).is_file():
             raise HwksError(f"template must be one of {TEMPLATE_CHOICES}, a mesh or the path "
                             f"of a mesh file; {template!r} is none of these")
@@ -414,9 +324,6 @@ def build_template(meshes, spectra, template="auto", *, correspondence="zoomout"
         choice = choose_template(meshes, spectra, n_eigenvalues)
         mesh_t, spec_t, skip = meshes[choice.index], spectra[choice.index], choice.index
     else:
-        from ..measure import as_mesh
-        from ..spectral import compute_spectrum
-
         mesh_t = as_mesh(template)
         spec_t, skip = compute_spectrum(mesh_t, k, cache=cache), None
     maps = _map_all(meshes, spectra, mesh_t, spec_t, skip, correspondence, cache, progress,
@@ -424,8 +331,6 @@ def build_template(meshes, spectra, template="auto", *, correspondence="zoomout"
     info = {"template": mesh_t.name, "kind": template if isinstance(template, str)
             and template in TEMPLATE_CHOICES else "given", "rounds": 1}
     if isinstance(template, str) and template == "mean":
-        from ..spectral import compute_spectrum
-
         mesh_t = mean_shape(mesh_t, meshes, maps)
         spec_t = compute_spectrum(mesh_t, k, cache=cache)
         maps = _map_all(meshes, spectra, mesh_t, spec_t, None, correspondence, cache, progress,

@@ -13,7 +13,9 @@ from __future__ import annotations
 import numpy as np
 import ipywidgets as W
 
+from ..render import CMAP
 from .colors import colorbar_html, value_range
+from .screenshot import ScreenshotButton
 
 
 def link_cameras(viewers) -> list:
@@ -52,10 +54,8 @@ class LinkedViews(W.VBox):
     viewers, links, colorbar, screenshot, vmin, vmax
     """
 
-    def __init__(self, viewers, values=None, *, cmap: str = "viridis", vmin=None, vmax=None,
+    def __init__(self, viewers, values=None, *, cmap: str = CMAP, vmin=None, vmax=None,
                  label: str = "", titles=None, shared_scale: bool = True):
-        from .screenshot import ScreenshotButton
-
         self.viewers = list(viewers)
         if len(self.viewers) < 2:
             raise ValueError(f"linked views need at least two viewers, got {len(self.viewers)}")
