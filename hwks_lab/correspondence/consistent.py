@@ -60,7 +60,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from ..errors import HwksError
-from ..morph import procrustes
+from ..geometry import procrustes
 from .fmaps import nearest, neighbour_graph
 from .template import SUSPECT_FACTOR, TemplateMap
 from .zoomout import zoomout_steps
