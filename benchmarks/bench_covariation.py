@@ -50,9 +50,9 @@ def main(argv=None):
     ap.add_argument("--baseline", type=int, default=2000)
     args = ap.parse_args(argv)
 
-    from hwks_lab.studies import covariation as cv
-    from hwks_lab.studies import identification as idf
-    from hwks_lab.studies import stats
+    from hwks_lab.stats import covariation as cv
+    from hwks_lab.stats import identification as idf
+    from hwks_lab.stats import mantel as stats
 
     n = args.subjects
     X, Y = _cohort(n, args.skull * args.dims, args.face * args.dims)

@@ -43,7 +43,7 @@ sys.path.insert(0, str(HERE.parent))
 def make_manifest(root: Path, n: int, seed: int = 0) -> Path:
     """A cohort of ``n`` subjects (skull and face each), from the sample generator if present."""
     try:
-        from hwks_lab.studies.samples import write_samples
+        from hwks_lab.cohorts.samples import write_samples
     except ImportError:
         return _fallback_cohort(root, n, seed)
     write_samples(root, subjects=n, seed=seed, relationship="strong", expression_subjects=0)
@@ -54,7 +54,7 @@ def _fallback_cohort(root: Path, n: int, seed: int) -> Path:
     # radial shapes over an icosphere of 2562 vertices: the size of the sample meshes
     from hwks_lab.mesh import write_ply
     from hwks_lab.mesh.shapes import icosphere
-    from hwks_lab.studies.manifest import write_manifest
+    from hwks_lab.manifest import write_manifest
 
     rng = np.random.default_rng(seed)
     s = icosphere(4)
@@ -138,7 +138,7 @@ def zoomout_pair_seconds(manifest: Path, k: int, pairs: int) -> float | None:
     from hwks_lab.measure import point_map
     from hwks_lab.mesh import load_mesh
     from hwks_lab.spectral import compute_spectrum
-    from hwks_lab.studies.manifest import read_manifest
+    from hwks_lab.manifest import read_manifest
 
     m = read_manifest(manifest)
     times = []

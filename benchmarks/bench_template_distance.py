@@ -42,7 +42,7 @@ sys.path.insert(0, str(HERE.parent))
 
 
 def ict_manifest(root: Path, n: int) -> Path:
-    from hwks_lab.studies.manifest import write_manifest
+    from hwks_lab.manifest import write_manifest
 
     data = Path(os.environ.get("HWKS_LAB_REAL_DATA", HERE.parent.parent / "shared" / "data"))
     files = sorted((data / "faces" / "ict").glob("ict_id*_*.ply"))[:n]
@@ -60,7 +60,7 @@ def run_one(cohort: str, n: int, distance: str, k: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         if cohort == "samples":
-            from hwks_lab.studies.samples import write_samples
+            from hwks_lab.cohorts.samples import write_samples
 
             write_samples(root / "cohort", subjects=n)
             manifest = root / "cohort" / "manifest.csv"

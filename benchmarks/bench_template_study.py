@@ -49,7 +49,7 @@ def run_one(method: str, n: int, k: int, refine: int | None, sizes: dict | None 
     """One study in this process (called in a fresh process by :func:`measure`); ``sizes``:
     ``face_vertices`` / ``skull_vertices`` of ``hwks-lab samples`` (None: the samples' own)."""
     from hwks_lab.studies.runner import run_study
-    from hwks_lab.studies.samples import write_samples
+    from hwks_lab.cohorts.samples import write_samples
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)

@@ -31,7 +31,7 @@ def write_fields(folder: Path, k: int) -> None:
     from hwks_lab.mesh import load_mesh
     from hwks_lab.mesh.io import write_mesh
     from hwks_lab.spectral import compute_spectrum
-    from hwks_lab.studies.manifest import read_manifest
+    from hwks_lab.manifest import read_manifest
 
     manifest = read_manifest(folder / "manifest.csv")
     fields = folder / "study" / "fields"
@@ -61,7 +61,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     from hwks_lab.studies import run_study
-    from hwks_lab.studies.samples import write_samples
+    from hwks_lab.cohorts.samples import write_samples
 
     print("| subjects | relationship | block | PLS1 cov. fraction | r-PLS | p | Z | RV (p) | "
           "CCA r1 (ridge, r_cv) | rank-1 (chance, p) | seconds |")

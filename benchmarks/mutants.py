@@ -23,7 +23,7 @@ GROUPS = {
                 "test_more_deformed_is_less_similar")],
     },
     "stats": {
-        "files": ["hwks_lab/studies/stats.py"],
+        "files": ["hwks_lab/stats/mantel.py"],
         "tests": ["tests/test_stats_exact.py"] + [f"tests/test_study.py::{t}" for t in (
             "test_correlations_match_scipy", "test_mantel_of_a_matrix_with_itself_has_the_smallest_p",
             "test_mantel_p_is_uniform_under_independence", "test_subject_permutation_moves_whole_subjects",
@@ -36,7 +36,7 @@ GROUPS = {
     },
     # issue 14: covariation of skull and face blocks (PLS, RV, CCA, GPA, identification)
     "covariation": {
-        "files": ["hwks_lab/studies/covariation.py", "hwks_lab/studies/identification.py",
+        "files": ["hwks_lab/stats/covariation.py", "hwks_lab/stats/identification.py",
                   "hwks_lab/studies/covariation_study.py"],
         "tests": ["tests/test_covariation.py", "tests/test_covariation_study.py"],
     },
@@ -66,10 +66,10 @@ def M(group, file, find, replace, what, after=None, equivalent=None):
 
 
 _ME = "hwks_lab/measure.py"
-_ST = "hwks_lab/studies/stats.py"
+_ST = "hwks_lab/stats/mantel.py"
 _GR = "hwks_lab/descriptors/grids.py"
-_CV = "hwks_lab/studies/covariation.py"
-_ID = "hwks_lab/studies/identification.py"
+_CV = "hwks_lab/stats/covariation.py"
+_ID = "hwks_lab/stats/identification.py"
 _CS = "hwks_lab/studies/covariation_study.py"
 _HW = "hwks_lab/descriptors/hwks.py"
 _LA = "hwks_lab/spectral/laplacian.py"
@@ -283,7 +283,7 @@ MUTANTS = [
     M("pipeline", "hwks_lab/studies/tasks.py", "compare_pair(md_i, md_j, weighted=weighted,",
       "compare_pair(md_i, md_j, weighted=False,",
       "study pairs ignore weighted=True"),
-    M("pipeline", "hwks_lab/studies/tune.py", "similarity_matrix(prepared, p, weighted=weighted)",
+    M("pipeline", "hwks_lab/tuning.py", "similarity_matrix(prepared, p, weighted=weighted)",
       "similarity_matrix(prepared, p)", "tune ignores weighted=True"),
     M("pipeline", "hwks_lab/cli/similarity_verbs.py", "weighted=args.weighted, cache=", "weighted=False, cache=",
       "the similarity verb ignores --weighted"),

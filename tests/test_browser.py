@@ -74,7 +74,7 @@ def lab(tmp_path_factory):
     workspaces and configuration live in temporary folders: ``buildCheck`` is off (open3d's
     Dash extension would otherwise pop up "build recommended") and news are not fetched.
     """
-    from hwks_lab.studies import write_samples
+    from hwks_lab.cohorts.samples import write_samples
 
     base = tmp_path_factory.mktemp("lab")
     served = base / "served"

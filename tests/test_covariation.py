@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from hwks_lab.errors import HwksError
-from hwks_lab.studies import covariation as cv
-from hwks_lab.studies import identification as idf
-from hwks_lab.studies import stats
+from hwks_lab.stats import covariation as cv
+from hwks_lab.stats import identification as idf
+from hwks_lab.stats import mantel as stats
 
 
 def _blocks(n=12, p=7, q=5, coupling=1.0, seed=0):

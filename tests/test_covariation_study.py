@@ -154,7 +154,7 @@ class _Manifest(SimpleNamespace):
 def test_study_outputs_include_the_covariation(tmp_path):
     from pathlib import Path
 
-    from hwks_lab.studies import stats
+    from hwks_lab.stats import mantel as stats
     import re
 
     from hwks_lab.studies.runner import STUDY_NAMES, StudyResult, write_outputs

@@ -35,7 +35,7 @@ def scans(tmp_path_factory):
 
 
 def test_find_volumes(scans):
-    from hwks_lab.mesh.ct.cohort import find_volumes
+    from hwks_lab.cohorts.ct import find_volumes
 
     vols = find_volumes(scans)
     assert [v["subject"] for v in vols] == ["anna", "ben", "broken", "carl-s3", "carl-s4"]
@@ -114,7 +114,7 @@ def test_cohort_real_headsq(tmp_path):
     from conftest import real_data_dir, requires_real
 
     requires_real("ct", "headsq", "quarter.nhdr")
-    from hwks_lab.mesh.ct.cohort import ct_cohort
+    from hwks_lab.cohorts.ct import ct_cohort
 
     s = ct_cohort(real_data_dir() / "ct", tmp_path / "out", progress=False, jobs=1)
     assert s["done"] == 1 and s["failed"] == 0

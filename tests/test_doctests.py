@@ -42,9 +42,9 @@ def test_the_modules_with_examples_are_found():
     """The search reaches the subpackages (a broken search would pass every test below)."""
     assert {"hwks_lab.descriptors.hks", "hwks_lab.descriptors.wks", "hwks_lab.descriptors.gps",
             "hwks_lab.descriptors.grids", "hwks_lab.descriptors.hwks", "hwks_lab.descriptors",
-            "hwks_lab.studies.stats"} <= set(MODULES)
+            "hwks_lab.stats.mantel"} <= set(MODULES)
     assert all(_examples(importlib.import_module(m)) for m in ("hwks_lab.descriptors.hks",
-                                                              "hwks_lab.studies.stats"))
+                                                              "hwks_lab.stats.mantel"))
 
 
 @pytest.mark.parametrize("name", MODULES)

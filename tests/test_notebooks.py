@@ -18,7 +18,7 @@ nbclient = pytest.importorskip("nbclient")
 @pytest.fixture(scope="module")
 def samples(tmp_path_factory):
     """A private copy of the sample cohort, so the notebooks never write into the repository."""
-    from hwks_lab.studies import write_samples
+    from hwks_lab.cohorts.samples import write_samples
 
     out = tmp_path_factory.mktemp("samples")
     write_samples(out)

@@ -129,7 +129,7 @@ def test_the_cli_refuses_bad_values_with_one_line_and_no_folder(cohort, tmp_path
 ])
 def test_tune_refuses_bad_options_before_any_work(cohort, monkeypatch, kw, message):
     import hwks_lab.studies.engine as engine
-    from hwks_lab.studies.tune import tune
+    from hwks_lab.tuning import tune
 
     def boom(*a, **k):
         raise AssertionError("work started before the refusal")
@@ -140,7 +140,7 @@ def test_tune_refuses_bad_options_before_any_work(cohort, monkeypatch, kw, messa
 
 
 def test_a_fold_without_a_query_is_not_scored_and_never_becomes_zero():
-    from hwks_lab.studies.tune import cross_validate
+    from hwks_lab.tuning import cross_validate
 
     # A and B have two rows each, C one: the fold holding out C has no query
     subjects = ["A", "A", "B", "B", "C"]
@@ -155,7 +155,7 @@ def test_a_fold_without_a_query_is_not_scored_and_never_becomes_zero():
     assert by_test[("A",)] == 1.0 and by_test[("B",)] == 0.0
     assert cv["scored_folds"] == 2 and cv["cv_score"] == 0.5
     # no fold with a query: undefined, not 0
-    from hwks_lab.studies.tune import _fold_mean
+    from hwks_lab.tuning import _fold_mean
 
     out = _fold_mean([np.nan, np.nan])
     assert np.isnan(out["cv_score"]) and out["scored_folds"] == 0
@@ -215,7 +215,7 @@ def test_on_error_skip_still_needs_two_subjects(tmp_path):
 # hostile manifests
 # ---------------------------------------------------------------------------------------
 def test_a_manifest_that_is_a_folder_is_named_as_such(tmp_path):
-    from hwks_lab.studies.manifest import ManifestError, read_manifest
+    from hwks_lab.manifest import ManifestError, read_manifest
 
     (tmp_path / "m.csv").mkdir()
     with pytest.raises(ManifestError, match="m.csv: is a folder, not a manifest"):

@@ -100,7 +100,7 @@ def test_identity_is_a_registered_plugin(cohort):
 
 def test_compare_pair_does_not_depend_on_the_order(cohort):
     from hwks_lab.measure import PairSide, compare_pair
-    from hwks_lab.studies.manifest import read_manifest
+    from hwks_lab.manifest import read_manifest
     from hwks_lab.spectral import SpectrumOptions
     from hwks_lab.mesh import MeshOptions
 
@@ -129,7 +129,7 @@ def test_descriptor_for_modality():
 @pytest.mark.parametrize("name", BUILTINS + ("test_squared_gps",))
 def test_study_works_for_every_descriptor(name, cohort, tmp_path, plugins):
     from hwks_lab.measure import similarity
-    from hwks_lab.studies.manifest import read_manifest
+    from hwks_lab.manifest import read_manifest
 
     res = study(cohort, descriptor=name, cache=ArrayCache(tmp_path))
     m = read_manifest(cohort)
@@ -153,7 +153,7 @@ def _top1(S, subjects):
 
 
 def test_several_descriptors_equal_single_runs_bit_for_bit(cohort, tmp_path, plugins):
-    from hwks_lab.studies.manifest import read_manifest
+    from hwks_lab.manifest import read_manifest
 
     names = list(BUILTINS) + ["test_squared_gps"]
     out = tmp_path / "out"
@@ -209,7 +209,7 @@ def test_study_verb_with_a_third_party_plugin_and_several_descriptors(cohort, tm
 def test_sweep_is_a_descriptor_capability(cohort):
     from hwks_lab.mesh import MeshOptions
     from hwks_lab.spectral import SpectrumOptions
-    from hwks_lab.studies.manifest import read_manifest
+    from hwks_lab.manifest import read_manifest
 
     mesh = MeshOptions().load(read_manifest(cohort).meshes["face"][0])
     spec = SpectrumOptions(k=K).compute(mesh, cache=False)

@@ -16,7 +16,7 @@ import pytest
 from hwks_lab import _json as strict_json
 from hwks_lab.cache import ArrayCache
 from hwks_lab.errors import HwksError
-from hwks_lab.studies.manifest import ManifestError, write_manifest
+from hwks_lab.manifest import ManifestError, write_manifest
 
 from test_study import K, make_cohort, study
 
@@ -197,7 +197,7 @@ def test_a_latin1_manifest_names_the_file_and_line(tmp_path):
     make_cohort(tmp_path, n=2)
     p = tmp_path / "latin.csv"
     p.write_bytes("subject,face\nS00,face_0.ply\nRen\xe9,face_1.ply\n".encode("latin-1"))
-    from hwks_lab.studies.manifest import read_manifest
+    from hwks_lab.manifest import read_manifest
 
     with pytest.raises(ManifestError, match=r"latin.csv, line 3: not UTF-8"):
         read_manifest(p)

@@ -12,7 +12,7 @@ import pytest
 
 from hwks_lab.errors import HwksError
 from hwks_lab.mesh import load_mesh, read_raw, topology_summary
-from hwks_lab.studies.samples import (make_cohort, relationship_rho, rms_distances,
+from hwks_lab.cohorts.samples import (make_cohort, relationship_rho, rms_distances,
                                       write_samples)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -309,7 +309,7 @@ def test_coupling_json_written_and_listed(tmp_path):
 # ---------------------------------------------------------------------------------------
 @pytest.mark.parametrize("face_v,skull_v", [(1200, 1300), (3000, 7000), (9000, 15000)])
 def test_sizes_within_tolerance_with_the_same_openings(face_v, skull_v):
-    from hwks_lab.studies.samples import SIZE_TOLERANCE
+    from hwks_lab.cohorts.samples import SIZE_TOLERANCE
 
     c = make_cohort(3, 0, expression_subjects=1, face_vertices=face_v, skull_vertices=skull_v)
     assert abs(c.skulls.shape[1] / skull_v - 1) <= SIZE_TOLERANCE
@@ -355,7 +355,7 @@ def test_bad_sizes_and_regions_are_refused_before_any_work(tmp_path):
 
 def test_cli_region_names_agree_with_the_regions():
     from hwks_lab.cli.sample_verbs import COUPLING_REGIONS
-    from hwks_lab.studies.sample_regions import REGIONS
+    from hwks_lab.cohorts.sample_regions import REGIONS
 
     assert sorted(COUPLING_REGIONS) == sorted(REGIONS)
 
@@ -430,7 +430,7 @@ def test_tissue_depth_between_face_and_skull_follows_the_table():
     it varies as the forensic table says (thin over the brow and nose, thick on the cheeks)."""
     from scipy.stats import spearmanr
 
-    from hwks_lab.studies.samples_head import TISSUE_DEPTHS
+    from hwks_lab.cohorts.samples_head import TISSUE_DEPTHS
 
     c = make_cohort(4, 0, 1.0, expression_subjects=0)
     table = {n: d for n, _, _, d in TISSUE_DEPTHS}
@@ -456,7 +456,7 @@ def test_skull_openings_are_boundary_loops_at_the_eyes_nose_and_foramen():
     import scipy.sparse as sps
     from scipy.sparse.csgraph import connected_components
 
-    from hwks_lab.studies import samples_head as sh
+    from hwks_lab.cohorts import samples_head as sh
 
     c = make_cohort(2, 0, "strong", expression_subjects=0)
     v, f = c.skulls[0], c.skull_faces
@@ -510,9 +510,9 @@ def test_the_face_covers_the_skull_when_it_is_the_skulls_own_head():
 
 def test_the_committed_head_basis_is_what_its_derivation_writes(real_data, tmp_path):
     """The basis shipped in the package is re-derived, byte for byte, from the ICT FaceKit
-    model in the real data (``python -m hwks_lab.studies.samples_derive``)."""
-    from hwks_lab.studies.samples_derive import main as derive
-    from hwks_lab.studies.samples_head import BASIS_PATH
+    model in the real data (``python -m hwks_lab.cohorts.samples_derive``)."""
+    from hwks_lab.cohorts.samples_derive import main as derive
+    from hwks_lab.cohorts.samples_head import BASIS_PATH
 
     model = real_data / "faces" / "ict-model" / "ict_head_model.npz"
     if not model.is_file():

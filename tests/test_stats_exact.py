@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy.stats import pearsonr, rankdata, spearmanr
 
-from hwks_lab.studies import stats
+from hwks_lab.stats import mantel as stats
 
 PERMUTATIONS = 3000
 # the Monte Carlo p of PERMUTATIONS random relabellings has a standard error below 0.01

@@ -17,8 +17,8 @@ from hwks_lab.cache import ArrayCache
 from hwks_lab.errors import HwksError
 from hwks_lab.mesh import write_ply
 from hwks_lab.mesh.shapes import icosphere
-from hwks_lab.studies import stats
-from hwks_lab.studies.manifest import ManifestError, read_manifest, write_manifest
+from hwks_lab.stats import mantel as stats
+from hwks_lab.manifest import ManifestError, read_manifest, write_manifest
 
 K = 30
 
@@ -292,7 +292,7 @@ def test_within_subject_pairs_are_left_out():
 def _two_cohorts(tmp_path):
     """A strongly related and an independent cohort: the sample generator's when it is there."""
     try:
-        from hwks_lab.studies.samples import write_samples
+        from hwks_lab.cohorts.samples import write_samples
     except ImportError:
         return (make_cohort(tmp_path / "r", n=8, related=True, seed=3),
                 make_cohort(tmp_path / "i", n=8, related=False, seed=3), K)

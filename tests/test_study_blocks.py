@@ -62,7 +62,7 @@ def test_block_rule_gives_several_tiles_per_worker_and_caps_the_rows():
 
 
 def test_tiles_give_the_pair_by_pair_matrix_exactly(cohort, default_run, tmp_path):
-    from hwks_lab.studies.manifest import read_manifest
+    from hwks_lab.manifest import read_manifest
     from hwks_lab.studies.template_maps import TemplateMaps
     from hwks_lab.studies.tasks import study_options
 
@@ -139,7 +139,7 @@ def test_bad_block_and_distance_are_refused_before_any_work(cohort, tmp_path, kw
 def _fields(cohort, modality="face", n=4):
     from hwks_lab import descriptors
     from hwks_lab.measure import descriptor_field
-    from hwks_lab.studies.manifest import read_manifest
+    from hwks_lab.manifest import read_manifest
     from hwks_lab.studies.tasks import study_options
 
     manifest = read_manifest(cohort)

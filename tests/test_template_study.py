@@ -22,7 +22,7 @@ from scipy.stats import spearmanr
 from hwks_lab.cache import ArrayCache
 from hwks_lab.errors import HwksError
 from hwks_lab.studies import template_maps as tm
-from hwks_lab.studies.manifest import read_manifest
+from hwks_lab.manifest import read_manifest
 
 K = 100   # ZoomOut's k_final
 
@@ -41,7 +41,7 @@ def study(manifest, out=None, **kw):
 
 @pytest.fixture(scope="module")
 def cohort(tmp_path_factory):
-    from hwks_lab.studies.samples import write_samples
+    from hwks_lab.cohorts.samples import write_samples
 
     root = tmp_path_factory.mktemp("samples")
     write_samples(root, subjects=4, expression_subjects=1)
@@ -203,8 +203,8 @@ def test_study_verb_refuses_a_negative_refine_in_one_line(cohort, tmp_path, caps
 
 @pytest.fixture(scope="module")
 def faces_only(tmp_path_factory):
-    from hwks_lab.studies.manifest import write_manifest
-    from hwks_lab.studies.samples import write_samples
+    from hwks_lab.manifest import write_manifest
+    from hwks_lab.cohorts.samples import write_samples
 
     root = tmp_path_factory.mktemp("faces")
     write_samples(root / "s", subjects=3, expression_subjects=0)

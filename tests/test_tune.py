@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hwks_lab.studies import tune as T
+from hwks_lab import tuning as T
 
 
 def block_matrix(subjects, same=0.9, diff=0.5, noise=0.0, seed=0):

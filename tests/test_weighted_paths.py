@@ -66,8 +66,8 @@ def test_morph_curves_use_the_weighted_zscore():
 
 
 def test_tune_sweeps_with_the_weighted_zscore(cohort, tmp_path):
-    from hwks_lab.studies.manifest import read_manifest, write_manifest
-    from hwks_lab.studies.tune import tune
+    from hwks_lab.manifest import read_manifest, write_manifest
+    from hwks_lab.tuning import tune
 
     # two rows per subject, so that every fold can score a retrieval
     manifest = write_manifest(cohort.parent / "paired.csv", [

@@ -372,7 +372,7 @@ def test_morph_targets_reproduce_every_step(bumpy):
 
 @pytest.fixture(scope="module")
 def samples(tmp_path_factory):
-    from hwks_lab.studies import write_samples
+    from hwks_lab.cohorts.samples import write_samples
 
     out = tmp_path_factory.mktemp("samples")
     write_samples(out, subjects=4, expression_subjects=1)

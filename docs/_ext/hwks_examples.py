@@ -159,7 +159,7 @@ def written_files(out: Path) -> list[Path]:
 
 
 def _labels(root: Path) -> set[str]:
-    from hwks_lab.studies.manifest import read_manifest
+    from hwks_lab.manifest import read_manifest
 
     m = read_manifest(root / "data_samples" / "manifest.csv")
     return set(m.labels) | set(m.subjects) | {l.replace("/", "_") for l in m.labels}

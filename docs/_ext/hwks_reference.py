@@ -27,8 +27,10 @@ STAGES = [
      "D_cosine and the theoretical similarity of eq. 19.", ["hwks_lab.measure"]),
     ("morph", "Stage 6: morphs", "Morph sequences and their similarity curves (paper "
      "Fig. 10-15).", ["hwks_lab.morph"]),
-    ("studies", "Stage 7: studies", "Manifests, the study engine (Dask tasks, resumable), "
-     "statistics, the report, parameter tuning, the sample cohort.", ["hwks_lab.studies"]),
+    ("studies", "Stage 7: studies", "The cohort manifest, the statistics (pure arrays), the "
+     "study engine (Dask tasks, resumable) and its outputs, parameter tuning, the sample and "
+     "CT cohorts.", ["hwks_lab.manifest", "hwks_lab.stats", "hwks_lab.studies",
+                     "hwks_lab.tuning", "hwks_lab.cohorts"]),
     ("widgets", "Stage 8: JupyterLab widgets", "The only modules that import ipywidgets and "
      "pythreejs.", ["hwks_lab.widgets"]),
     ("support", "Support: plugins, cache, pictures, errors", "The plugin registries and base "

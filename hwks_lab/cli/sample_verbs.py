@@ -29,7 +29,7 @@ def register(sub) -> None:
     p.add_argument("--expression-subjects", type=int, default=2,
                    help="subjects that also get smile and jaw_open faces (default 2)")
     # the names are written out so that building the parser imports nothing heavy (a test
-    # checks that they agree with hwks_lab.studies.sample_regions.REGIONS)
+    # checks that they agree with hwks_lab.cohorts.sample_regions.REGIONS)
     p.add_argument("--coupling", metavar="REGION",
                    help="planted coupling: only this region of the face follows the skull "
                         f"({', '.join(COUPLING_REGIONS)}); elsewhere skull and face are "
@@ -108,7 +108,7 @@ def ct_options(args):
 
 
 def cmd_samples(args) -> int:
-    from ..studies.samples import write_samples
+    from ..cohorts.samples import write_samples
 
     meta = write_samples(args.out, subjects=args.subjects, seed=args.seed,
                          relationship=args.relationship,
@@ -162,7 +162,7 @@ def cmd_ct(args) -> int:
 
 
 def cmd_ct_cohort(args) -> int:
-    from ..mesh.ct.cohort import ct_cohort
+    from ..cohorts.ct import ct_cohort
 
     summary = ct_cohort(args.folder, args.out, options=ct_options(args), jobs=args.jobs)
     print(f"{args.folder}: {summary['volumes']} volumes, {summary['done']} extracted "

@@ -32,7 +32,7 @@ def cmd_tune(args) -> int:
     import json
 
     from ..outdir import prepare_out
-    from ..studies.tune import TUNE_NAMES, tune, write_tune
+    from ..tuning import TUNE_NAMES, tune, write_tune
 
     prepare_out(args.out, "tune", "choice.json", TUNE_NAMES, force=args.force)
     from ..errors import HwksError

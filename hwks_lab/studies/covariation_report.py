@@ -20,7 +20,7 @@ import numpy as np
 
 from .._atomic import write_bytes, write_text
 from ..errors import HwksError
-from . import covariation as cv
+from ..stats import covariation as cv
 from .covariation_study import MODALITIES, _fields_of, _template, covariation, field_block, \
     neutral_rows, shape_block
 

@@ -7,7 +7,7 @@ the order of the similarity CSVs):
   each row z-scored per column over the template vertices (:func:`hwks_lab.measure.zscore`,
   eq. 16, as the similarity does) to make the ``fields`` block;
 - ``DIR/fields/<modality>_positions.npy`` (rows, template vertices, 3): template-vertex
-  positions, superimposed by :func:`~hwks_lab.studies.covariation.gpa` to make the ``shape``
+  positions, superimposed by :func:`~hwks_lab.stats.covariation.gpa` to make the ``shape``
   block;
 - ``DIR/template_<modality>.ply`` (or ``DIR/fields/<modality>_template.{ply,obj,off}``;
   optional): the template mesh, on which the
@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import HwksError
-from . import covariation as cv
-from . import identification as idf
+from ..stats import covariation as cv
+from ..stats import identification as idf
 
 MODALITIES = ("skull", "face")
 AXES = 5
@@ -157,7 +157,7 @@ def covariation(blocks: dict, subjects, groups=None, S_skull=None, S_face=None,
     **options
         Passed to :func:`block_statistics`.
     """
-    from . import stats
+    from ..stats import mantel as stats
 
     doc, loadings = {"subjects": len(subjects), "permutations": int(permutations),
                      "seed": int(seed), "rows": "neutral row of each subject"}, {}

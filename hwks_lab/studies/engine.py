@@ -122,7 +122,7 @@ def prepare_modality(manifest, modality: str, k: int | None = None, corresponden
     import dask
 
     from .._threads import solve_threads
-    from .manifest import read_manifest
+    from ..manifest import read_manifest
 
     manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
     if modality not in manifest.meshes:

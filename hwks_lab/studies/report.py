@@ -108,7 +108,7 @@ def scatter_plot(matrices: dict, subjects, relationship: dict, path) -> None:
     """Skull against face similarity over all between-subject pairs, with a fitted line."""
     from matplotlib.figure import Figure
 
-    from .stats import pair_index
+    from ..stats.mantel import pair_index
 
     iu, ju = pair_index(subjects)
     x = matrices["skull"].to_numpy()[iu, ju]

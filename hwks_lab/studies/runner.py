@@ -186,7 +186,7 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
         ``descriptors`` holds every descriptor's.
     """
     from .._threads import solve_threads
-    from .manifest import read_manifest, require_subjects
+    from ..manifest import read_manifest, require_subjects
     from .guards import (check_plugins_k, check_study_args, screen_rows,
                          warn_shared_files)
     from .scheduling import worker_count
@@ -322,7 +322,7 @@ def _run_tasks(plans, scheduler, workers, progress):
 
 def _descriptor_result(manifest, plans, results, name, permutations, seed, resamples) -> dict:
     """One descriptor's matrices, cache use, relationship, retrieval and seconds."""
-    from .tune import retrieval
+    from ..tuning import retrieval
 
     matrices, cache_use = {}, {}
     for m, plan in plans.items():
@@ -330,7 +330,7 @@ def _descriptor_result(manifest, plans, results, name, permutations, seed, resam
     t0 = time.perf_counter()
     rel = None
     if len(matrices) == 2:
-        from .stats import relationship
+        from ..stats.mantel import relationship
 
         rel = relationship(matrices["skull"].to_numpy(), matrices["face"].to_numpy(),
                            manifest.subjects, permutations, seed, resamples)
@@ -388,7 +388,7 @@ def _assemble(manifest, plan, results, name):
 
 
 def _per_group(manifest, matrices, permutations, seed, resamples):
-    from .stats import relationship
+    from ..stats.mantel import relationship
 
     groups = {}
     for g in sorted(set(manifest.groups) - {""}):

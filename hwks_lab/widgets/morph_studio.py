@@ -93,7 +93,7 @@ class MorphStudio(W.VBox):
 
     Parameters
     ----------
-    manifest : path of a manifest CSV, or a :class:`~hwks_lab.studies.manifest.Manifest`
+    manifest : path of a manifest CSV, or a :class:`~hwks_lab.manifest.Manifest`
     subject_a, subject_b : str or None
         Labels to start with (default: the first two).
     modality : "skull" or "face"
@@ -116,7 +116,7 @@ class MorphStudio(W.VBox):
                  methods=None, steps: int = 4, k: int = 100, correspondence: str = "zoomout",
                  autorun: bool = True, width: int = 380, height: int = 340, cache="default"):
         from .. import descriptors
-        from ..studies.manifest import Manifest, read_manifest
+        from ..manifest import Manifest, read_manifest
 
         self.manifest = manifest if isinstance(manifest, Manifest) else read_manifest(manifest)
         labels = list(self.manifest.labels)

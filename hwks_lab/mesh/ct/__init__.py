@@ -1,9 +1,9 @@
 """CT volumes to skull and face meshes, one volume (:func:`ct_to_meshes`) or a cohort
-(:func:`hwks_lab.mesh.ct.cohort.ct_cohort`).
+(:func:`hwks_lab.cohorts.ct.ct_cohort`).
 
 Modules: :mod:`.volume` (reading, HU), :mod:`.anatomy` (envelope, frame, skull base,
 skull parts), :mod:`.surface` (marching cubes to a clean mesh), :mod:`.extract` (the steps
-and their options), :mod:`.cohort` (a folder of scans to a study manifest).
+and their options), and :mod:`hwks_lab.cohorts.ct` (a folder of scans to a study manifest).
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..descriptors.hwks import TabulatedHWKS  # noqa: F401  (its home moved to descriptors)
+from .descriptors.hwks import TabulatedHWKS  # noqa: F401  (its home moved to descriptors)
 
 #: criterion -> (True if larger is better)
 CRITERIA = {
@@ -229,7 +229,7 @@ def _fold_mean(scores) -> dict:
 def check_folds(folds, n_subjects: int) -> int:
     """``folds`` checked against the subjects (None: one per subject up to 10, else 5);
     a value that does not fit is refused, never replaced."""
-    from .._checks import check_int
+    from ._checks import check_int
 
     if folds is None:
         return n_subjects if n_subjects <= 10 else 5
@@ -239,8 +239,8 @@ def check_folds(folds, n_subjects: int) -> int:
 
 def check_grid(grid, base) -> list:
     """``grid`` as a non-empty list of settings, each of which ``base`` accepts."""
-    from .._checks import OptionError
-    from ..errors import HwksError
+    from ._checks import OptionError
+    from .errors import HwksError
 
     if grid is None:
         return default_grid(type(base))
@@ -301,7 +301,7 @@ def tidy_sweep(matrices: dict, subjects, sequence=None, step=None):
 # ---------------------------------------------------------------------------------------
 def _morph_columns(manifest, n_rows):
     """Optional ``sequence`` and ``step`` columns of the manifest (morph sequences), from the
-    columns a :class:`~hwks_lab.studies.manifest.Manifest` keeps uninterpreted."""
+    columns a :class:`~hwks_lab.manifest.Manifest` keeps uninterpreted."""
     import pandas as pd
 
     from .manifest import read_manifest
@@ -330,12 +330,12 @@ def tune(manifest, descriptor: str = "hwks", modality: str = "face", grid=None,
     """
     import time
 
-    from .. import descriptors
-    from .engine import prepare_modality, similarity_matrix
+    from . import descriptors
+    from .studies.engine import prepare_modality, similarity_matrix
     from .manifest import read_manifest, require_subjects
 
-    from .._checks import check_choice, check_int, check_required_k
-    from .scheduling import check_scheduler
+    from ._checks import check_choice, check_int, check_required_k
+    from .studies.scheduling import check_scheduler
 
     t0 = time.perf_counter()
     check_choice(criterion, "--criterion", sorted(CRITERIA))
@@ -343,7 +343,7 @@ def tune(manifest, descriptor: str = "hwks", modality: str = "face", grid=None,
     base = descriptors.for_modality(descriptor, modality)
     grid = check_grid(grid, base)
     if prepared is None:
-        from .tasks import resolve_correspondence, study_options
+        from .studies.tasks import resolve_correspondence, study_options
 
         check_scheduler(scheduler)
         opts = study_options(k, mesh_options, spectrum_options, None, **fields)
@@ -412,7 +412,7 @@ def plot_hl_heatmap(table, criterion: str, path, title=None):
                 cbar_kws={"label": criterion})
     ax.set_title(title or f"{criterion} over the HWKS energy levels (H, L)")
     fig.tight_layout()
-    from .._atomic import atomic_path
+    from ._atomic import atomic_path
 
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=110)
@@ -430,9 +430,9 @@ def write_tune(result: TuneResult, out, force: bool = False) -> dict:
     (:func:`hwks_lab.outdir.prepare_out`, ``force`` as there) here and should be checked
     before tuning too, as the CLI does.
     """
-    from .. import _json as strict_json
-    from .._atomic import write_text
-    from ..outdir import prepare_out, run_record
+    from . import _json as strict_json
+    from ._atomic import write_text
+    from .outdir import prepare_out, run_record
 
     out = prepare_out(out, "tune", "choice.json", TUNE_NAMES, force=force)
     out.mkdir(parents=True, exist_ok=True)

@@ -21,7 +21,7 @@ import numpy as np
 
 from .._threads import blas_threads
 from ..errors import HwksError
-from .stats import permutation_p
+from .mantel import permutation_p
 
 PERMUTATIONS = 999
 RIDGE_GRID = tuple(10.0 ** np.arange(-3, 4))  # CCA ridge, in units of the mean variance

@@ -17,7 +17,7 @@ import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import HwksError
+from .errors import HwksError
 
 MODALITIES = ("skull", "face")
 OPTIONAL = ("group", "expression")
@@ -200,7 +200,7 @@ def write_manifest(path, rows: list[dict]) -> Path:
     """Write a manifest CSV (atomically) from dictionaries with the manifest's columns."""
     import io
 
-    from .._atomic import write_text
+    from ._atomic import write_text
 
     columns = [c for c in ("subject", "group", "skull", "face", "expression")
                if any(c in r for r in rows)]

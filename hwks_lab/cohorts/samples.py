@@ -6,7 +6,7 @@ Every subject has a skull and a face, each in one topology shared by the whole c
 Model
 -----
 Units: millimetres; axes: ``x`` to the subject's side, ``y`` up, ``z`` to the front; the
-origin is the skull's centre (:data:`hwks_lab.studies.samples_head.CENTRE` of the head
+origin is the skull's centre (:data:`hwks_lab.cohorts.samples_head.CENTRE` of the head
 basis, inside the cranium behind the eyes).
 
 - **Heads** come from a compact basis derived from the ICT FaceKit morphable model (MIT
@@ -36,7 +36,7 @@ basis, inside the cranium behind the eyes).
   shape-mode coefficients by ``+-GROUP_EFFECT/2`` standard deviations (size, brow, jaw);
   the face inherits it through ``rho`` only.
 - **Planted coupling** (``coupling=REGION``, one of
-  :data:`hwks_lab.studies.sample_regions.REGIONS`): the coefficients (shape and identity)
+  :data:`hwks_lab.cohorts.sample_regions.REGIONS`): the coefficients (shape and identity)
   become per vertex, ``c(d) = m(d) c_shared + (1 - m(d)) c_own`` on the skull and on the
   face, with ``m`` the region's smooth mask over the directions from the centre (a 5-degree
   fade) and ``c_own`` drawn independently for skull (with the group effect) and face:
@@ -84,6 +84,8 @@ from .sample_regions import check_region, region_mask
 from .sample_regions import unit as _unit
 from .samples_head import TISSUE_MODES
 
+#: the ``generator`` of ``cohort.json``: the name of this generator's format, written since it
+#: lived in ``hwks_lab.studies`` and kept so that earlier sample folders stay ours to rewrite
 GENERATOR = "hwks_lab.studies.samples"
 FORMAT = 2
 RELATIONSHIPS = {"strong": 0.9, "none": 0.0}
@@ -351,7 +353,7 @@ def make_cohort(subjects: int = 8, seed: int = 0, relationship="strong",
     Parameters
     ----------
     coupling : str, optional
-        A region of :data:`hwks_lab.studies.sample_regions.REGIONS`: only there does the
+        A region of :data:`hwks_lab.cohorts.sample_regions.REGIONS`: only there does the
         face follow the skull (with the cohort's rho); elsewhere skull and face take their
         own independent coefficients (per-point blend through the region's smooth mask).
     face_vertices, skull_vertices : int, optional
@@ -621,7 +623,7 @@ def _readme(meta: dict) -> str:
 
 Written by the project's own generator ({meta['generator']}) from a compact head basis
 derived from the ICT FaceKit morphable model (MIT licence, {meta['basis']['attribution']};
-the licence text is `hwks_lab/studies/data/LICENSE-ICT-FaceKit.txt`); no person's scan is in
+the licence text is `hwks_lab/cohorts/data/LICENSE-ICT-FaceKit.txt`); no person's scan is in
 it. Regenerate it, byte for byte, from the folder above this one with:
 
 ```bash
@@ -635,7 +637,7 @@ it. Regenerate it, byte for byte, from the folder above this one with:
   shape modes: {ft['vertices']} vertices, {ft['faces']} faces, {ft['components']} component,
   {ft['boundary_loops']} boundary loops (outline, eyes, mouth).
 - Skulls: the head moved inward by a soft-tissue depth field that varies by region (mean
-  depths in mm at landmarks: {depths}; see hwks_lab.studies.samples_head for the sources),
+  depths in mm at landmarks: {depths}; see hwks_lab.cohorts.samples_head for the sources),
   with the shape modes: {st['vertices']} vertices, {st['faces']} faces,
   {st['components']} component, {st['boundary_loops']} boundary loops (orbits, nasal aperture,
   foramen magnum).

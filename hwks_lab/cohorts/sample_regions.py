@@ -1,5 +1,5 @@
 """Regions over the directions of the sample cohorts (planted coupling) and sphere point sets
-of any size (the ``--skull-vertices`` topology), for :mod:`hwks_lab.studies.samples`."""
+of any size (the ``--skull-vertices`` topology), for :mod:`hwks_lab.cohorts.samples`."""
 
 from __future__ import annotations
 

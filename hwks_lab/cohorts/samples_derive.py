@@ -1,9 +1,9 @@
 """Derive the sample cohort's compact head basis from the ICT FaceKit morphable model.
 
-The package ships ``hwks_lab/studies/data/ict_head_basis.npz`` (written by this script) so
+The package ships ``hwks_lab/cohorts/data/ict_head_basis.npz`` (written by this script) so
 that ``hwks-lab samples`` needs nothing from outside. Redo the derivation with::
 
-    python -m hwks_lab.studies.samples_derive PATH/TO/ict_head_model.npz
+    python -m hwks_lab.cohorts.samples_derive PATH/TO/ict_head_model.npz
 
 where the input is the compact form of the ICT FaceKit model (``vertices`` (11248, 3) in cm,
 ``faces``, ``identity_deltas`` (50, 11248, 3), ``expression_deltas`` (8, 11248, 3) with
@@ -21,7 +21,7 @@ vertices are the face, the rest head and neck). What it does:
    with them deterministically and rounds its coordinates to 1e-4 mm.
 
 ICT FaceKit: MIT licence, "Copyright (c) 2020 USC Institute for Creative Technologies"
-(the licence text is ``hwks_lab/studies/data/LICENSE-ICT-FaceKit.txt``).
+(the licence text is ``hwks_lab/cohorts/data/LICENSE-ICT-FaceKit.txt``).
 """
 
 from __future__ import annotations

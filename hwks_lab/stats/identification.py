@@ -15,7 +15,7 @@ import numpy as np
 
 from .._threads import blas_threads
 from ..errors import HwksError
-from .stats import permutation_p
+from .mantel import permutation_p
 
 COMPONENTS = 3
 FOLDS = 5  # at most; fewer for small cohorts (auto_folds)

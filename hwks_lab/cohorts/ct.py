@@ -25,9 +25,9 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-from ... import _json as strict_json
-from .extract import CtOptions
-from .volume import VolumeError
+from .. import _json as strict_json
+from ..mesh.ct.extract import CtOptions
+from ..mesh.ct.volume import VolumeError
 
 VOLUME_SUFFIXES = (".nrrd", ".nhdr", ".mhd")
 MARKER = "ct_report.json"
@@ -36,7 +36,7 @@ MARKER = "ct_report.json"
 def find_volumes(folder) -> list[dict]:
     """The volumes of ``folder``: ``[{"subject", "path", "files"}]`` (``files``: the DICOM
     files of a series, else None), sorted by subject."""
-    from .volume import dicom_series
+    from ..mesh.ct.volume import dicom_series
 
     folder = Path(folder)
     if not folder.is_dir():
@@ -96,9 +96,9 @@ def _done(sub_dir: Path, key: str) -> dict | None:
 
 def _extract_one(vol: dict, sub_dir: str, opts: CtOptions, key: str) -> dict:
     """Worker: one volume to its folder (the report, written last, marks it done)."""
-    from ..._atomic import write_text
-    from .extract import ct_to_meshes
-    from .volume import read_dicom_files
+    from .._atomic import write_text
+    from ..mesh.ct.extract import ct_to_meshes
+    from ..mesh.ct.volume import read_dicom_files
 
     sub_dir = Path(sub_dir)
     source = read_dicom_files(vol["files"], vol["path"]) if vol["files"] else vol["path"]
@@ -111,8 +111,8 @@ def _extract_one(vol: dict, sub_dir: str, opts: CtOptions, key: str) -> dict:
 
 def surfaces_picture(folder, png, title: str = "") -> Path:
     """A small picture of a subject's skull and face (front and side views)."""
-    from ...render import render_grid
-    from .. import load_mesh
+    from ..render import render_grid
+    from ..mesh import load_mesh
 
     panels = []
     for name in ("skull", "face"):
@@ -121,7 +121,7 @@ def surfaces_picture(folder, png, title: str = "") -> Path:
             panels.append((m, m.vertices[:, 2], f"{name} ({view})", view))
     fig = render_grid(panels, ncols=4, panel_size=(2.2, 2.2), suptitle=title or None,
                       colorbar=False, cmap="bone")
-    from ..._atomic import atomic_path
+    from .._atomic import atomic_path
 
     with atomic_path(png) as tmp:
         fig.savefig(tmp, format="png", dpi=70)
@@ -140,8 +140,8 @@ def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int = 2,
 
     from tqdm.auto import tqdm
 
-    from ..._atomic import write_text
-    from ...studies.manifest import write_manifest
+    from .._atomic import write_text
+    from ..manifest import write_manifest
 
     opts = options or CtOptions()
     if not isinstance(jobs, int) or jobs < 1:

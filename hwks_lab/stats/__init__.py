@@ -1,0 +1,12 @@
+"""Pure array statistics of a cohort: no disk, no Dask, no study folder.
+
+- :mod:`.mantel`: Pearson, Spearman, the Mantel and partial Mantel tests and the bootstrap
+  interval of two similarity matrices (``relationship.json``), permuting and resampling
+  subjects;
+- :mod:`.covariation`: GPA, two-block PLS, RV and ridge CCA on blocks reduced to subject space;
+- :mod:`.identification`: which face belongs to this skull (leave-one-out PLS prediction,
+  CMC curve, permutation test);
+- :mod:`.retrieval`: identity retrieval and separation scores of one similarity matrix;
+- :mod:`.options`: :class:`StatsOptions` (permutations, resamples, seed), the one home of
+  their defaults.
+"""
