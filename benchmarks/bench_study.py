@@ -82,6 +82,7 @@ def _cpu_s() -> float:
 def run_one(args) -> dict:
     """One configuration in this (fresh) process; prints one JSON line."""
     from hwks_lab.cache import ArrayCache
+    from hwks_lab.studies.options import options_from_keywords
     from hwks_lab.studies.runner import run_study
 
     cache = ArrayCache(tempfile.mkdtemp(prefix="bench_study_cache_"))
@@ -105,9 +106,9 @@ def run_one(args) -> dict:
         cpu0 = sum(client.run(_cpu_s).values())
     else:
         cpu0 = _cpu_s()
-    res = run_study(args.manifest, None, k=args.k, correspondence=args.correspondence,
-                    scheduler=scheduler, cache=cache, progress=False, permutations=999,
-                    resamples=199)
+    res = run_study(args.manifest, None, **options_from_keywords(
+        k=args.k, correspondence=args.correspondence, scheduler=scheduler, cache=cache,
+        progress=False, permutations=999, resamples=199))
     c = res.cache
     out = {
         "meshes": sum(x["meshes"] for x in c.values()),

@@ -55,6 +55,7 @@ def ict_manifest(root: Path, n: int) -> Path:
 
 def run_one(cohort: str, n: int, distance: str, k: int) -> dict:
     """One study in this process (called in a fresh process by :func:`measure`)."""
+    from hwks_lab.studies.options import options_from_keywords
     from hwks_lab.studies.runner import run_study
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -70,8 +71,9 @@ def run_one(cohort: str, n: int, distance: str, k: int) -> dict:
         corr = {"correspondence": "identity"} if distance == "identity" else \
             {"correspondence": "template", "distance": distance}
         t0, cpu0 = time.perf_counter(), _cpu()
-        res = run_study(manifest, root / "out", k=k, scheduler="serial", progress=False,
-                        permutations=999, resamples=999, cache=root / "cache", **corr)
+        res = run_study(manifest, root / "out", **options_from_keywords(
+            k=k, scheduler="serial", progress=False, permutations=999, resamples=999,
+            cache=root / "cache", **corr))
         wall, cpu = time.perf_counter() - t0, _cpu() - cpu0
     return {"cohort": cohort, "n": n, "distance": distance, "wall": wall, "cpu": cpu,
             "pair_seconds": sum(v["pair_seconds"] for v in res.cache.values()),

@@ -48,6 +48,7 @@ sys.path.insert(0, str(HERE.parent))
 def run_one(method: str, n: int, k: int, refine: int | None, sizes: dict | None = None) -> dict:
     """One study in this process (called in a fresh process by :func:`measure`); ``sizes``:
     ``face_vertices`` / ``skull_vertices`` of ``hwks-lab samples`` (None: the samples' own)."""
+    from hwks_lab.studies.options import options_from_keywords
     from hwks_lab.studies.runner import run_study
     from hwks_lab.cohorts.samples import write_samples
 
@@ -59,10 +60,10 @@ def run_one(method: str, n: int, k: int, refine: int | None, sizes: dict | None 
         if method == "template-space":  # --distance template: no pair maps at all
             kw["distance"] = "template"
         t0, cpu0 = time.perf_counter(), _cpu()
-        res = run_study(root / "samples" / "manifest.csv", root / "out", k=k,
-                        correspondence="zoomout" if method == "pairwise" else "template",
-                        scheduler="serial", progress=False, permutations=999, resamples=999,
-                        cache=root / "cache", **kw)
+        res = run_study(root / "samples" / "manifest.csv", root / "out", **options_from_keywords(
+            k=k, correspondence="zoomout" if method == "pairwise" else "template",
+            scheduler="serial", progress=False, permutations=999, resamples=999,
+            cache=root / "cache", **kw))
         wall, cpu = time.perf_counter() - t0, _cpu() - cpu0
     c = res.cache
     meshes = sum(v["meshes"] for v in c.values())

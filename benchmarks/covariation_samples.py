@@ -61,6 +61,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     from hwks_lab.studies import run_study
+    from hwks_lab.studies.options import options_from_keywords
     from hwks_lab.cohorts.samples import write_samples
 
     print("| subjects | relationship | block | PLS1 cov. fraction | r-PLS | p | Z | RV (p) | "
@@ -73,10 +74,11 @@ def main(argv=None):
                 write_samples(folder, subjects=n, seed=0, relationship=rel)
                 t0 = time.perf_counter()
                 write_fields(folder, args.k)
-                res = run_study(folder / "manifest.csv", folder / "study", k=args.k,
-                                correspondence="identity", scheduler="serial", progress=False,
-                                permutations=args.permutations, resamples=99, cache=Path(tmp) / "cache",
-                                force=True)
+                res = run_study(folder / "manifest.csv", folder / "study", force=True,
+                                **options_from_keywords(
+                                    k=args.k, correspondence="identity", scheduler="serial",
+                                    progress=False, permutations=args.permutations,
+                                    resamples=99, cache=Path(tmp) / "cache"))
                 seconds = time.perf_counter() - t0
                 doc = json.loads((folder / "study" / "covariation.json").read_text())
                 for kind in ("fields", "shape"):

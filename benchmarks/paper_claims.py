@@ -40,7 +40,7 @@ def ict_retrieval(data: Path, k: int, correspondence: str, methods=("hks", "wks"
     from hwks_lab.measure import field_distance, d_cosine, point_map
     from hwks_lab.mesh import load_mesh
     from hwks_lab.spectral import compute_spectrum
-    from hwks_lab.tuning import retrieval, separation
+    from hwks_lab.stats.retrieval import retrieval, separation
 
     files = sorted((data / "faces" / "ict").glob("ict_id*_*.ply"))
     meshes = [load_mesh(f) for f in files]

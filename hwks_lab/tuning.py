@@ -20,11 +20,24 @@ H=60, L=10). Here the same step is a tool:
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .descriptors.hwks import TabulatedHWKS  # noqa: F401  (its home moved to descriptors)
+from . import _json as strict_json
+from . import descriptors
+from ._atomic import atomic_path, write_text
+from ._checks import OptionError, check_choice, check_int, check_required_k
+from .correspondence.options import MapOptions
+from .descriptors.hwks import HWKS, TabulatedHWKS  # noqa: F401  (TabulatedHWKS: its home moved)
+from .errors import HwksError
+from .manifest import read_manifest, require_subjects
+from .outdir import prepare_out, run_record
+from .spectral.options import SpectrumOptions
+from .stats.retrieval import score
+from .studies import engine
+from .studies.options import SERIAL
 
 #: criterion -> (True if larger is better)
 CRITERIA = {
@@ -35,95 +48,8 @@ CRITERIA = {
     "morph_tau": False,      # mean Kendall tau of similarity vs morph step (-1 = monotone)
 }
 
-#: the paper's HWKS defaults, scored beside the choice
-PAPER_DEFAULTS = {"face": {"H": 80, "L": 30}, "skull": {"H": 60, "L": 10}}
-
-
-# ---------------------------------------------------------------------------------------
-# criteria on a similarity matrix (pure functions)
-# ---------------------------------------------------------------------------------------
-def retrieval(S: np.ndarray, subjects, queries=None) -> dict:
-    """Top-1 accuracy and mean rank of identity retrieval.
-
-    Each query row is compared with every *other* row (the gallery); a query counts when its
-    subject has at least one other row. ``queries`` restricts which rows are queries.
-    """
-    S = np.asarray(S, dtype=float)
-    subjects = np.asarray(subjects)
-    n = len(subjects)
-    rows = range(n) if queries is None else queries
-    hits, ranks = [], []
-    for i in rows:
-        others = np.array([j for j in range(n) if j != i])
-        same = subjects[others] == subjects[i]
-        if not same.any():
-            continue
-        order = np.argsort(-S[i, others], kind="stable")
-        first = int(np.flatnonzero(same[order])[0])
-        hits.append(first == 0)
-        ranks.append(first + 1)
-    if not hits:
-        return {"top1": np.nan, "mean_rank": np.nan, "queries": 0}
-    return {"top1": float(np.mean(hits)), "mean_rank": float(np.mean(ranks)), "queries": len(hits)}
-
-
-def separation(S: np.ndarray, subjects, rows=None) -> dict:
-    """ROC AUC and d' of same-subject vs different-subject similarities (pairs touching ``rows``)."""
-    S = np.asarray(S, dtype=float)
-    subjects = np.asarray(subjects)
-    n = len(subjects)
-    keep = np.zeros(n, bool)
-    keep[list(range(n)) if rows is None else list(rows)] = True
-    iu, ju = np.triu_indices(n, 1)
-    sel = keep[iu] | keep[ju]
-    vals = S[iu[sel], ju[sel]]
-    same = subjects[iu[sel]] == subjects[ju[sel]]
-    if same.sum() == 0 or (~same).sum() == 0:
-        return {"separation_auc": np.nan, "separation_d": np.nan}
-    a, b = vals[same], vals[~same]
-    # Mann-Whitney U / (n_a n_b), ties counted half
-    greater = (a[:, None] > b[None, :]).sum() + 0.5 * (a[:, None] == b[None, :]).sum()
-    auc = float(greater / (len(a) * len(b)))
-    pooled = np.sqrt(0.5 * (a.var() + b.var()))
-    d = float((a.mean() - b.mean()) / pooled) if pooled > 0 else np.inf
-    return {"separation_auc": auc, "separation_d": d}
-
-
-def morph_monotonicity(S: np.ndarray, sequence, step, rows=None) -> dict:
-    """Mean Kendall tau of similarity-to-step-0 against step over the morph sequences."""
-    from scipy.stats import kendalltau
-
-    S = np.asarray(S, dtype=float)
-    sequence = np.asarray(sequence)
-    step = np.asarray(step)
-    taus = []
-    for seq in np.unique(sequence[~_isnan(sequence)]):
-        idx = np.flatnonzero(sequence == seq)
-        if rows is not None and not set(idx) & set(rows):
-            continue
-        order = idx[np.argsort(step[idx])]
-        if len(order) < 3:
-            continue
-        sims = S[order[0], order]
-        taus.append(kendalltau(step[order], sims).statistic)
-    return {"morph_tau": float(np.mean(taus)) if taus else np.nan}
-
-
-def _isnan(a):
-    try:
-        return np.isnan(a.astype(float))
-    except (TypeError, ValueError):
-        return np.array([x is None or x == "" for x in a])
-
-
-def score(S, subjects, rows=None, sequence=None, step=None) -> dict:
-    """Every criterion that applies, on the queries ``rows`` (all rows by default)."""
-    out = {}
-    out.update({k: v for k, v in retrieval(S, subjects, rows).items() if k != "queries"})
-    out.update(separation(S, subjects, rows))
-    if sequence is not None and step is not None:
-        out.update(morph_monotonicity(S, sequence, step, rows))
-    return out
+#: the paper's HWKS defaults, scored beside the choice: the plugin's own presets (one home)
+PAPER_DEFAULTS = HWKS.presets
 
 
 # ---------------------------------------------------------------------------------------
@@ -229,8 +155,6 @@ def _fold_mean(scores) -> dict:
 def check_folds(folds, n_subjects: int) -> int:
     """``folds`` checked against the subjects (None: one per subject up to 10, else 5);
     a value that does not fit is refused, never replaced."""
-    from ._checks import check_int
-
     if folds is None:
         return n_subjects if n_subjects <= 10 else 5
     return check_int(folds, "--folds", minimum=2, maximum=n_subjects,
@@ -239,9 +163,6 @@ def check_folds(folds, n_subjects: int) -> int:
 
 def check_grid(grid, base) -> list:
     """``grid`` as a non-empty list of settings, each of which ``base`` accepts."""
-    from ._checks import OptionError
-    from .errors import HwksError
-
     if grid is None:
         return default_grid(type(base))
     if isinstance(grid, dict) or not hasattr(grid, "__iter__") or isinstance(grid, str):
@@ -302,9 +223,7 @@ def tidy_sweep(matrices: dict, subjects, sequence=None, step=None):
 def _morph_columns(manifest, n_rows):
     """Optional ``sequence`` and ``step`` columns of the manifest (morph sequences), from the
     columns a :class:`~hwks_lab.manifest.Manifest` keeps uninterpreted."""
-    import pandas as pd
-
-    from .manifest import read_manifest
+    import pandas as pd  # heavy: loaded when the manifest has morph columns
 
     extra = (manifest if hasattr(manifest, "extra") else read_manifest(manifest)).extra
     if {"sequence", "step"} <= set(extra) and len(extra["sequence"]) == n_rows:
@@ -316,85 +235,89 @@ def _morph_columns(manifest, n_rows):
 
 
 def tune(manifest, descriptor: str = "hwks", modality: str = "face", grid=None,
-         criterion: str = "top1", k: int | None = None, correspondence="zoomout", folds=None,
-         seed=0, scheduler="serial", cache="default", progress=True, weighted=False,
-         prepared=None, *, mesh_options=None, spectrum_options=None, threads=None,
-         **fields) -> TuneResult:
+         criterion: str = "top1", folds=None, seed=0, weighted=False, prepared=None, *,
+         mesh=None, spectrum=None, maps=None, run=None) -> TuneResult:
     """Sweep a descriptor's parameters on a cohort and choose them by cross-validation.
+
+    ``mesh``, ``spectrum``, ``maps`` (a correspondence plugin's pairwise maps) and ``run``
+    (default :data:`hwks_lab.studies.options.SERIAL`) are a study's option groups
+    (:mod:`hwks_lab.studies.options`); ``prepared`` (:func:`~hwks_lab.studies.engine.
+    prepare_modality`'s result) replaces them.
 
     Returns a :class:`TuneResult` with the tidy ``sweep`` table (one row per setting and
     criterion, scored on all rows), and ``choice``: the parameters chosen on all subjects, the
-    cross-validated score of the choice procedure (leave-subjects-out), the paper defaults
-    scored on the same folds, the number of folds and subjects, and the timings that show
-    what the sweep reused.
+    cross-validated score of the choice procedure (leave-subjects-out), the plugin's preset
+    of the modality (HWKS: the paper's defaults) scored on the same folds, the number of folds
+    and subjects, and the timings that show what the sweep reused.
     """
-    import time
-
-    from . import descriptors
-    from .studies.engine import prepare_modality, similarity_matrix
-    from .manifest import read_manifest, require_subjects
-
-    from ._checks import check_choice, check_int, check_required_k
-    from .studies.scheduling import check_scheduler
-
     t0 = time.perf_counter()
     check_choice(criterion, "--criterion", sorted(CRITERIA))
     check_int(seed, "--seed", minimum=0)
     base = descriptors.for_modality(descriptor, modality)
     grid = check_grid(grid, base)
     if prepared is None:
-        from .studies.tasks import resolve_correspondence, study_options
-
-        check_scheduler(scheduler)
-        opts = study_options(k, mesh_options, spectrum_options, None, **fields)
-        check_required_k([base.set_params(**g) for g in grid]
-                         + [resolve_correspondence(correspondence)], opts.k)
+        maps, spectrum = maps or MapOptions(), spectrum or SpectrumOptions()
+        run = run or SERIAL
+        check_required_k([base.set_params(**g) for g in grid] + [maps.plugin()], spectrum.k)
         manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
         require_subjects(manifest, 2, "tuning")
         check_folds(folds, len(set(manifest.subjects)))
-        prepared = prepare_modality(manifest, modality, k=k, correspondence=correspondence,
-                                    scheduler=scheduler, cache=cache, progress=progress,
-                                    mesh_options=mesh_options,
-                                    spectrum_options=spectrum_options, threads=threads,
-                                    **fields)
+        prepared = engine.prepare_modality(manifest, modality, mesh=mesh, spectrum=spectrum,
+                                           maps=maps, run=run)
     t_prepare = time.perf_counter() - t0
     subjects = np.asarray(prepared.subjects)
     sequence, step = (_morph_columns(manifest, len(subjects)) if manifest is not None
                       else (None, None))
-    cls = type(base)
-    defaults = PAPER_DEFAULTS.get(modality, {}) if cls.name == "hwks" else {}
+    # the plugin's own setting for the modality (HWKS: the paper's), scored beside the choice
+    defaults = dict(type(base).presets.get(modality, {}))
     if defaults and setting_key(defaults) not in {setting_key(g) for g in grid}:
         grid.append(dict(defaults))
     t1 = time.perf_counter()
-    matrices = sweep_matrices(lambda p: similarity_matrix(prepared, p, weighted=weighted).to_numpy(),
-                              base, grid, progress=progress)
+    matrices = sweep_matrices(
+        lambda p: engine.similarity_matrix(prepared, p, weighted=weighted).to_numpy(), base, grid,
+        progress=run.progress if run is not None else True)
     t_sweep = time.perf_counter() - t1
+    scores = _choice(matrices, subjects, criterion, folds, seed, sequence, step, defaults)
+    table = scores.pop("_table")
+    choice = _ordered({"descriptor": type(base).name, "modality": modality, **scores,
+                       "settings": len(grid), "k": int(prepared.spectra[0].k),
+                       "seconds": {"prepare": t_prepare, "sweep": t_sweep,
+                                   "per_setting": t_sweep / max(1, len(grid))},
+                       "prepare_info": prepared.info})
+    return TuneResult(table, choice, matrices)
+
+
+_CHOICE_ORDER = ("descriptor", "modality", "criterion", "larger_is_better", "chosen",
+                 "chosen_in_sample_score", "cross_validated_score", "folds", "scored_folds",
+                 "subjects", "rows", "fold_details", "settings", "k", "seconds", "prepare_info")
+
+
+def _ordered(choice: dict) -> dict:
+    """``choice.json``'s keys in the order every earlier version wrote them."""
+    return {**{k: choice[k] for k in _CHOICE_ORDER},
+            **{k: v for k, v in choice.items() if k not in _CHOICE_ORDER}}
+
+
+def _choice(matrices, subjects, criterion, folds, seed, sequence, step, defaults) -> dict:
+    """The scores of ``choice.json`` (and, under ``_table``, the tidy sweep)."""
     table = tidy_sweep(matrices, subjects, sequence, step)
     cv = cross_validate(matrices, subjects, criterion, folds=folds, seed=seed,
                         sequence=sequence, step=step)
-    larger = CRITERIA[criterion]
     full = table[table["criterion"] == criterion].set_index("setting")["value"]
     wide = table.pivot_table(index="setting", columns="criterion", values="value", sort=False)
     best_key = min(wide.index, key=lambda key: _order_key(wide.loc[key].to_dict(), criterion))
-    choice = {
-        "descriptor": cls.name, "modality": modality, "criterion": criterion,
-        "larger_is_better": larger,
-        "chosen": json.loads(best_key), "chosen_in_sample_score": float(full[best_key]),
-        "cross_validated_score": cv["cv_score"], "folds": cv["n_folds"],
-        "scored_folds": cv["scored_folds"],
-        "subjects": cv["n_subjects"], "rows": int(len(subjects)), "fold_details": cv["folds"],
-        "settings": len(grid), "k": int(prepared.spectra[0].k),
-        "seconds": {"prepare": t_prepare, "sweep": t_sweep,
-                    "per_setting": t_sweep / max(1, len(grid))},
-        "prepare_info": prepared.info,
-    }
+    choice = {"criterion": criterion, "larger_is_better": CRITERIA[criterion],
+              "chosen": json.loads(best_key), "chosen_in_sample_score": float(full[best_key]),
+              "cross_validated_score": cv["cv_score"], "folds": cv["n_folds"],
+              "scored_folds": cv["scored_folds"], "subjects": cv["n_subjects"],
+              "rows": int(len(subjects)), "fold_details": cv["folds"], "_table": table}
     if defaults:
         key = setting_key(defaults)
         choice["paper_defaults"] = defaults
         choice["paper_defaults_in_sample_score"] = float(full[key])
         choice["paper_defaults_cross_validated_score"] = cv_score_of(
             matrices[key], subjects, criterion, cv, sequence, step)
-    return TuneResult(table, choice, matrices)
+    return choice
 
 
 def plot_hl_heatmap(table, criterion: str, path, title=None):
@@ -412,8 +335,6 @@ def plot_hl_heatmap(table, criterion: str, path, title=None):
                 cbar_kws={"label": criterion})
     ax.set_title(title or f"{criterion} over the HWKS energy levels (H, L)")
     fig.tight_layout()
-    from ._atomic import atomic_path
-
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=110)
     plt.close(fig)
@@ -430,10 +351,6 @@ def write_tune(result: TuneResult, out, force: bool = False) -> dict:
     (:func:`hwks_lab.outdir.prepare_out`, ``force`` as there) here and should be checked
     before tuning too, as the CLI does.
     """
-    from . import _json as strict_json
-    from ._atomic import write_text
-    from .outdir import prepare_out, run_record
-
     out = prepare_out(out, "tune", "choice.json", TUNE_NAMES, force=force)
     out.mkdir(parents=True, exist_ok=True)
     names = ["sweep.csv", "choice.json"]

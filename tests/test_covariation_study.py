@@ -157,7 +157,8 @@ def test_study_outputs_include_the_covariation(tmp_path):
     from hwks_lab.stats import mantel as stats
     import re
 
-    from hwks_lab.studies.runner import STUDY_NAMES, StudyResult, write_outputs
+    from hwks_lab.studies.outputs import STUDY_NAMES, write_outputs
+    from hwks_lab.studies.runner import StudyResult
 
     manifest, matrices, _ = _study(tmp_path, n=12)
     labels = list(matrices["skull"].index)

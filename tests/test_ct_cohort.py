@@ -45,6 +45,7 @@ def test_find_volumes(scans):
 
 def test_cohort_to_study(scans, tmp_path, capsys):
     from hwks_lab.cli import main
+    from hwks_lab.studies.options import options_from_keywords
     from hwks_lab.studies.runner import run_study
 
     out = tmp_path / "cohort"
@@ -79,9 +80,9 @@ def test_cohort_to_study(scans, tmp_path, capsys):
     assert (out / "subjects" / "anna" / "face.ply").stat().st_mtime_ns == before
 
     # the manifest is ready for a study
-    res = run_study(out / "manifest.csv", tmp_path / "study", k=12, correspondence="nearest",
-                    scheduler="serial", progress=False, permutations=99, resamples=49,
-                    cache=tmp_path / "cache")
+    res = run_study(out / "manifest.csv", tmp_path / "study", **options_from_keywords(
+        k=12, correspondence="nearest", scheduler="serial", progress=False, permutations=99,
+        resamples=49, cache=tmp_path / "cache"))
     assert (tmp_path / "study" / "face_similarity.csv").is_file()
     assert (tmp_path / "study" / "skull_similarity.csv").is_file()
     assert res is not None

@@ -65,14 +65,16 @@ def test_local_cluster_gives_the_serial_result_exactly(cohort, serial, cluster, 
 def test_prepared_maps_on_the_cluster_are_the_serial_ones(cohort, cluster, tmp_path):
     from hwks_lab import descriptors
     from hwks_lab.studies.engine import prepare_modality, similarity_matrix
+    from hwks_lab.studies.options import options_from_keywords
 
     plugin = descriptors.get("hwks", preset="skull")
     with distributed.Client(cluster) as client:
-        on_cluster = prepare_modality(cohort, "skull", k=K, correspondence="identity",
-                                      scheduler=client, cache=ArrayCache(tmp_path / "a"),
-                                      progress=False)
-    here = prepare_modality(cohort, "skull", k=K, correspondence="identity", scheduler="serial",
-                            cache=ArrayCache(tmp_path / "b"), progress=False)
+        on_cluster = prepare_modality(cohort, "skull", **options_from_keywords(
+            k=K, correspondence="identity", scheduler=client, cache=ArrayCache(tmp_path / "a"),
+            progress=False))
+    here = prepare_modality(cohort, "skull", **options_from_keywords(
+        k=K, correspondence="identity", scheduler="serial", cache=ArrayCache(tmp_path / "b"),
+        progress=False))
     for a, b in zip(on_cluster.spectra, here.spectra):
         assert np.array_equal(a.eigenvectors, b.eigenvectors)
     assert np.array_equal(similarity_matrix(on_cluster, plugin).to_numpy(),

@@ -129,6 +129,7 @@ def test_the_cli_refuses_bad_values_with_one_line_and_no_folder(cohort, tmp_path
 ])
 def test_tune_refuses_bad_options_before_any_work(cohort, monkeypatch, kw, message):
     import hwks_lab.studies.engine as engine
+    from hwks_lab.studies.options import options_from_keywords
     from hwks_lab.tuning import tune
 
     def boom(*a, **k):
@@ -136,7 +137,8 @@ def test_tune_refuses_bad_options_before_any_work(cohort, monkeypatch, kw, messa
 
     monkeypatch.setattr(engine, "prepare_modality", boom)
     with pytest.raises(HwksError, match=message):
-        tune(cohort, "hwks", "face", **kw)
+        tune(cohort, "hwks", "face", **options_from_keywords(
+            ("grid", "criterion", "folds", "seed"), **kw))
 
 
 def test_a_fold_without_a_query_is_not_scored_and_never_becomes_zero():

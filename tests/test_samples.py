@@ -384,11 +384,12 @@ def test_expression_rows_stay_nearest_their_own_face_in_hwks(default_samples, tm
     own neutral face is below the median distance between two subjects' neutral faces; at
     the ICT blendshapes' full weight, seed 1, a smile's was 6 times that median, an open
     jaw's 3 times)."""
+    from hwks_lab.studies.options import options_from_keywords
     from hwks_lab.studies.runner import run_study
 
-    res = run_study(default_samples / "manifest.csv", None, k=80, correspondence="identity",
-                    scheduler="serial", progress=False, cache=tmp_path / "c",
-                    permutations=9, resamples=9)
+    res = run_study(default_samples / "manifest.csv", None, **options_from_keywords(
+        k=80, correspondence="identity", scheduler="serial", progress=False,
+        cache=tmp_path / "c", permutations=9, resamples=9))
     F = res.matrices["face"]
     names = list(F.index)
     D = 1.0 - F.to_numpy()

@@ -137,7 +137,7 @@ def test_expression_robustness_on_real_faces():
     """A face is more similar to itself with another expression than to another identity."""
     from hwks_lab.mesh import load_mesh
     from hwks_lab.spectral import compute_spectrum
-    from hwks_lab.tuning import retrieval
+    from hwks_lab.stats.retrieval import retrieval
     from hwks_lab.measure import d_cosine, field_distance
 
     files = [requires_real("faces", "ict", f"ict_id{i}_{e}.ply")

@@ -63,9 +63,11 @@ def make_cohort(root, n=6, related=True, seed=0, expressions=(), modalities=("sk
 def study(manifest, out=None, **kw):
     from hwks_lab.studies.runner import run_study
 
+    from hwks_lab.studies.options import options_from_keywords
+
     kw = {"k": K, "correspondence": "identity", "scheduler": "serial", "progress": False,
           "permutations": 999, "resamples": 199, **kw}
-    return run_study(manifest, out, **kw)
+    return run_study(manifest, out, **options_from_keywords(("descriptor", "presets", "weighted", "top", "force"), **kw))
 
 
 # ---------------------------------------------------------------------------------------
@@ -143,9 +145,10 @@ def test_matrix_entries_are_the_pairwise_similarity(result):
 def test_prepared_modality_gives_the_same_matrix(result, tmp_path):
     from hwks_lab import descriptors
     from hwks_lab.studies.engine import prepare_modality, similarity_matrix
+    from hwks_lab.studies.options import options_from_keywords
 
-    prep = prepare_modality(result.manifest, "face", k=K, correspondence="identity",
-                            cache=ArrayCache(tmp_path), progress=False)
+    prep = prepare_modality(result.manifest, "face", **options_from_keywords(
+        k=K, correspondence="identity", cache=ArrayCache(tmp_path), progress=False))
     assert len(prep.maps) == len(prep.labels) * (len(prep.labels) - 1) // 2
     S = similarity_matrix(prep, descriptors.get("hwks", preset="face"))
     assert np.array_equal(S.to_numpy(), result.matrices["face"].to_numpy())

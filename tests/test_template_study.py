@@ -34,9 +34,11 @@ OUTPUTS = ("skull_similarity.csv", "face_similarity.csv", "template_skull.ply",
 def study(manifest, out=None, **kw):
     from hwks_lab.studies.runner import run_study
 
+    from hwks_lab.studies.options import options_from_keywords
+
     kw = {"k": K, "correspondence": "template", "scheduler": "serial", "progress": False,
           "permutations": 99, "resamples": 99, **kw}
-    return run_study(manifest, out, **kw)
+    return run_study(manifest, out, **options_from_keywords(("descriptor", "presets", "weighted", "top", "force"), **kw))
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ import pandas as pd
 import pytest
 
 from hwks_lab import tuning as T
+from hwks_lab.stats import retrieval as R
 
 
 def block_matrix(subjects, same=0.9, diff=0.5, noise=0.0, seed=0):
@@ -27,11 +28,11 @@ def test_retrieval_and_separation_by_hand():
                   [0.9, 1.0, 0.95, 0.3],   # row 1's nearest other row is of subject b
                   [0.5, 0.95, 1.0, 0.8],
                   [0.4, 0.3, 0.8, 1.0]])
-    r = T.retrieval(S, subjects)
+    r = R.retrieval(S, subjects)
     # rows 0 and 3 retrieve their own subject first; rows 1 and 2 find the other one first
     assert r["top1"] == pytest.approx(2 / 4)
     assert r["mean_rank"] == pytest.approx((1 + 2 + 2 + 1) / 4)
-    sep = T.separation(S, subjects)
+    sep = R.separation(S, subjects)
     # same-subject pairs 0.9, 0.8; different 0.5, 0.4, 0.95, 0.3 -> 6 of 8 comparisons won
     assert sep["separation_auc"] == pytest.approx(6 / 8)
 
@@ -39,15 +40,15 @@ def test_retrieval_and_separation_by_hand():
 def test_perfect_blocks_score_perfectly():
     subjects = np.repeat(list("abcde"), 4)
     S = block_matrix(subjects, noise=0.05)
-    r = T.retrieval(S, subjects)
+    r = R.retrieval(S, subjects)
     assert r["top1"] == 1.0 and r["mean_rank"] == 1.0
-    assert T.separation(S, subjects)["separation_auc"] == 1.0
+    assert R.separation(S, subjects)["separation_auc"] == 1.0
 
 
 def test_morph_monotonicity():
     S = np.eye(4)
     S[0, 1:] = S[1:, 0] = [0.9, 0.8, 0.7]
-    out = T.morph_monotonicity(S, np.array(["s"] * 4), np.arange(4))
+    out = R.morph_monotonicity(S, np.array(["s"] * 4), np.arange(4))
     assert out["morph_tau"] == pytest.approx(-1.0)
 
 

@@ -38,11 +38,12 @@ def _by_hand(manifest, i, j, weighted, correspondence="identity"):
 
 @pytest.mark.parametrize("correspondence", ["identity", "nearest"])
 def test_study_matrices_use_the_weighted_zscore(cohort, tmp_path, correspondence):
+    from hwks_lab.studies.options import options_from_keywords
     from hwks_lab.studies.runner import run_study
 
-    res = {w: run_study(cohort, None, k=K, correspondence=correspondence, scheduler="serial",
-                        progress=False, permutations=9, resamples=9, weighted=w,
-                        cache=ArrayCache(tmp_path / "c")) for w in (False, True)}
+    res = {w: run_study(cohort, None, weighted=w, **options_from_keywords(
+        k=K, correspondence=correspondence, scheduler="serial", progress=False,
+        permutations=9, resamples=9, cache=ArrayCache(tmp_path / "c"))) for w in (False, True)}
     S = {w: r.matrices["face"].to_numpy() for w, r in res.items()}
     assert np.abs(S[True] - S[False]).max() > 1e-4
     manifest = res[True].manifest
@@ -67,14 +68,16 @@ def test_morph_curves_use_the_weighted_zscore():
 
 def test_tune_sweeps_with_the_weighted_zscore(cohort, tmp_path):
     from hwks_lab.manifest import read_manifest, write_manifest
+    from hwks_lab.studies.options import options_from_keywords
     from hwks_lab.tuning import tune
 
     # two rows per subject, so that every fold can score a retrieval
     manifest = write_manifest(cohort.parent / "paired.csv", [
         {"subject": f"P{i // 2}", "expression": "ab"[i % 2], "face": f"face_{i}.ply"} for i in range(4)])
     grid = [{"H": 80, "L": 30}, {"H": 40, "L": 10}]
-    res = {w: tune(manifest, "hwks", "face", grid=grid, criterion="top1", k=K, correspondence="identity",
-                   folds=2, cache=ArrayCache(tmp_path / "c"), progress=False, weighted=w)
+    res = {w: tune(manifest, "hwks", "face", grid=grid, criterion="top1", folds=2, weighted=w,
+                   **options_from_keywords(k=K, correspondence="identity", scheduler="serial",
+                                           cache=ArrayCache(tmp_path / "c"), progress=False))
            for w in (False, True)}
     key = json.dumps({"H": 40, "L": 10}, sort_keys=True)
     m = read_manifest(manifest).meshes["face"]

@@ -107,6 +107,92 @@ def spectrum_options_from_args(args, k=None):
                            mass=args.mass, solver=args.solver)
 
 
+def add_map_options(p: argparse.ArgumentParser) -> None:
+    """The map option group (:class:`hwks_lab.correspondence.options.MapOptions`) of a study."""
+    from ..correspondence.options import CORRESPONDENCE, DISTANCES, TEMPLATE
+    from ..correspondence.template import DEFAULT_REFINE
+
+    g = p.add_argument_group("map options")
+    g.add_argument("--correspondence", default=CORRESPONDENCE,
+                   help=f"{CORRESPONDENCE} (default), nearest, any registered one, identity "
+                        f"(meshes that share a topology), or {TEMPLATE} (one map per subject "
+                        "to a template, pair maps composed through it)")
+    g.add_argument("--template", default=None, metavar="auto|mean|PATH",
+                   help="template studies: the shape-DNA medoid (auto, default), the "
+                        "cohort mean on it (mean), or a mesh file; per modality: "
+                        "skull=PATH,face=auto")
+    g.add_argument("--refine", type=int, default=None, metavar="STEPS",
+                   help="template studies: ZoomOut steps on each composed pair map "
+                        f"(default {DEFAULT_REFINE})")
+    g.add_argument("--distance", choices=list(DISTANCES), default=DISTANCES[0],
+                   help="maps (default): the paper's symmetric cosine distance over each "
+                        "pair's two-way map; template (template studies): the fields pulled "
+                        "back onto the template, compared by one matrix product, no pair maps")
+
+
+def map_options_from_args(args):
+    """The :class:`~hwks_lab.correspondence.options.MapOptions` of parsed arguments."""
+    from ..correspondence.options import MapOptions
+
+    return MapOptions(args.correspondence, args.template, args.refine, args.distance)
+
+
+def add_stats_options(p: argparse.ArgumentParser) -> None:
+    """The statistics option group (:class:`hwks_lab.stats.options.StatsOptions`)."""
+    from ..stats.options import PERMUTATIONS, RESAMPLES, SEED
+
+    g = p.add_argument_group("statistics options")
+    g.add_argument("--permutations", type=int, default=PERMUTATIONS,
+                   help=f"Mantel permutations ({PERMUTATIONS})")
+    g.add_argument("--resamples", type=int, default=RESAMPLES,
+                   help=f"bootstrap resamples ({RESAMPLES})")
+    g.add_argument("--seed", type=int, default=SEED,
+                   help=f"seed of the permutations and the bootstrap ({SEED})")
+
+
+def stats_options_from_args(args):
+    """The :class:`~hwks_lab.stats.options.StatsOptions` of parsed arguments."""
+    from ..stats.options import StatsOptions
+
+    return StatsOptions(args.permutations, args.resamples, args.seed)
+
+
+def add_run_options(p: argparse.ArgumentParser) -> None:
+    """The run option group (:class:`hwks_lab.studies.options.RunOptions`) of a study; its
+    cache and threads are the spectrum group's (:func:`add_spectrum_options`)."""
+    from ..studies.options import ON_ERROR, SCHEDULER
+
+    g = p.add_argument_group("run options")
+    g.add_argument("--scheduler", default=SCHEDULER,
+                   help="serial, threads, processes (default: a local Dask cluster) or the "
+                        "address of a Dask scheduler, tcp://HOST:PORT")
+    g.add_argument("--workers", type=int, default=None,
+                   help="worker processes or threads (default: every core)")
+    g.add_argument("--resume", dest="resume", action="store_true", default=True,
+                   help="reuse what the cache holds from an earlier or interrupted run (default)")
+    g.add_argument("--no-resume", dest="resume", action="store_false",
+                   help="recompute everything (results are still cached)")
+    g.add_argument("--block", type=int, default=None, metavar="ROWS",
+                   help="rows (and columns) of each tile of pairs, one task per tile "
+                        "(default: about four tiles per worker, at most 8 rows); results "
+                        "do not depend on it")
+    g.add_argument("--on-error", choices=list(ON_ERROR), default=ON_ERROR[0],
+                   help="a row whose mesh cannot be read, cleaned or solved: stop, naming its "
+                        "manifest line (default), or skip it, listing it in OUT/skipped.csv "
+                        "and the report; a failure between two good meshes (a pair's map) "
+                        "stops the study either way: the matrices cannot have holes")
+    g.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run_options_from_args(args):
+    """The :class:`~hwks_lab.studies.options.RunOptions` of parsed arguments."""
+    from ..studies.options import RunOptions
+
+    return RunOptions(scheduler=args.scheduler, workers=args.workers, cache=cache_from_args(args),
+                      resume=args.resume, block=args.block, progress=not args.no_progress,
+                      on_error=args.on_error, threads=threads_from_args(args))
+
+
 def cache_from_args(args):
     """The cache argument of the API: False with ``--no-cache``, else ``--cache``."""
     return False if args.no_cache else args.cache

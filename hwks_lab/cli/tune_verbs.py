@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from . import (add_mesh_options, add_spectrum_options, cache_from_args, mesh_options_from_args,
-               print_json, spectrum_options_from_args)
+               print_json, spectrum_options_from_args, threads_from_args)
 
 
 def register(sub) -> None:
@@ -42,11 +42,15 @@ def cmd_tune(args) -> int:
     except ValueError as exc:
         raise HwksError(f"--grid {args.grid!r} is not JSON ({exc}); give a list of settings, "
                         'e.g. \'[{"H": 80, "L": 30}]\'') from None
+    from ..correspondence.options import MapOptions
+    from ..studies.options import RunOptions
+
+    run = RunOptions(scheduler=args.scheduler, cache=cache_from_args(args),
+                     threads=threads_from_args(args))
     res = tune(args.manifest, args.descriptor, args.modality, grid=grid, criterion=args.criterion,
-               correspondence=args.correspondence, folds=args.folds, seed=args.seed,
-               scheduler=args.scheduler, cache=cache_from_args(args),
-               mesh_options=mesh_options_from_args(args),
-               spectrum_options=spectrum_options_from_args(args), threads=args.threads)
+               folds=args.folds, seed=args.seed, mesh=mesh_options_from_args(args),
+               spectrum=spectrum_options_from_args(args),
+               maps=MapOptions(args.correspondence), run=run)
     files = write_tune(res, args.out, force=args.force)
     c = res.choice
     if args.json:

@@ -37,11 +37,16 @@ from .base import PointMap
 #: range Reuter et al. use to tell shapes apart; more reach the fine detail that differs
 #: between tessellations of one shape.
 DNA_EIGENVALUES = 30
-#: ZoomOut steps run on a composed map by default (:func:`refine_composed`). Measured by
+#: ZoomOut steps run on a composed map by default (:func:`refine_composed`, ``hwks-lab
+#: correspond --via``, ``hwks-lab study --correspondence template``): one. Measured by
 #: ``benchmarks/bench_template.py`` on 10 face pairs with ground truth, the worst ratio of
 #: composed to direct ZoomOut error was 1.61 with no step (two expressions of one ICT
-#: identity, where the direct map is best), 1.13 with one, 1.09 with three.
-DEFAULT_REFINE = 3
+#: identity, where the direct map is best), 1.13 with one, 1.09 with three: one step already
+#: meets the 1.25 target, costs a third of three, and the study matrices agreed no better
+#: with the identity-map truth with three (Spearman 0.905 against 0.907; "Template maps" and
+#: "Template studies" in benchmarks/README.md). The one home of the default: a study used
+#: one step before this constant was shared, so no study result changes.
+DEFAULT_REFINE = 1
 #: Template choices besides a mesh or a path.
 TEMPLATE_CHOICES = ("auto", "mean")
 

@@ -22,8 +22,8 @@ import numpy as np
 from .._threads import blas_threads
 from ..errors import HwksError
 from .mantel import permutation_p
+from .options import PERMUTATIONS
 
-PERMUTATIONS = 999
 RIDGE_GRID = tuple(10.0 ** np.arange(-3, 4))  # CCA ridge, in units of the mean variance
 _CHUNK = 1 << 22  # elements of a block read at once for the Gram matrix
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .options import PERMUTATIONS, RESAMPLES, SEED
+
 
 def pair_index(subjects) -> tuple[np.ndarray, np.ndarray]:
     """``(iu, ju)``: the upper-triangle pairs ``i < j`` of rows of different subjects.
@@ -87,7 +89,7 @@ def permutation_p(observed, null) -> np.ndarray:
     return (1 + np.sum(null >= obs - 1e-12, axis=0)) / (1 + len(null))
 
 
-def mantel(A, B, subjects, permutations: int = 999, seed: int = 0, method: str = "pearson") -> dict:
+def mantel(A, B, subjects, permutations: int = PERMUTATIONS, seed: int = SEED, method: str = "pearson") -> dict:
     """Mantel test of the association of two similarity matrices.
 
     The statistic is the correlation (``method``: pearson or spearman) of the between-subject
@@ -121,7 +123,7 @@ def mantel(A, B, subjects, permutations: int = 999, seed: int = 0, method: str =
             "alternative": "greater"}
 
 
-def bootstrap(A, B, subjects, resamples: int = 999, level: float = 0.95, seed: int = 0) -> dict:
+def bootstrap(A, B, subjects, resamples: int = RESAMPLES, level: float = 0.95, seed: int = SEED) -> dict:
     """Percentile bootstrap interval of the Pearson correlation, resampling subjects.
 
     Each resample draws subjects with replacement and takes all their rows; pairs of two
@@ -152,8 +154,8 @@ def bootstrap(A, B, subjects, resamples: int = 999, level: float = 0.95, seed: i
     return {"low": float(lo), "high": float(hi), "level": level, "resamples": len(values)}
 
 
-def relationship(S_skull, S_face, subjects, permutations: int = 999, seed: int = 0,
-                 resamples: int = 999) -> dict:
+def relationship(S_skull, S_face, subjects, permutations: int = PERMUTATIONS, seed: int = SEED,
+                 resamples: int = RESAMPLES) -> dict:
     """Everything ``relationship.json`` holds for two similarity matrices (same row order)."""
     A = np.asarray(S_skull, dtype=np.float64)
     B = np.asarray(S_face, dtype=np.float64)
@@ -190,7 +192,7 @@ def _partial(ab, ac, bc) -> float:
     return float((ab - ac * bc) / den) if den > 0 else float("nan")
 
 
-def partial_mantel(A, B, C, subjects, permutations: int = 999, seed: int = 0) -> dict:
+def partial_mantel(A, B, C, subjects, permutations: int = PERMUTATIONS, seed: int = SEED) -> dict:
     """Partial Mantel test of A and B with C held fixed (Smouse, Long & Sokal 1986).
 
     The statistic is the partial Pearson correlation of the between-subject entries,

@@ -1,8 +1,9 @@
 """The covariation part of a study's outputs: ``covariation.json``, its loadings, figures, words.
 
-:func:`write_covariation` is what ``hwks-lab study`` calls once both similarity matrices are
-known; it does nothing when the study folder has no cohort fields (``DIR/fields/``, see
-:mod:`hwks_lab.studies.covariation_study`). :func:`html_section` is the paragraphs and tables
+:func:`study_covariation` is what ``run_study`` computes once both similarity matrices are
+known, from the cohort fields its own tasks gave (no disk); :func:`write_covariation_files`
+writes it. :func:`write_covariation` does both for a folder that holds cohort fields
+(``DIR/fields/``, see :mod:`hwks_lab.studies.covariation_study`) and does nothing without. :func:`html_section` is the paragraphs and tables
 of ``index.html``; the cohort dashboard (:mod:`hwks_lab.widgets.covariation_panel`) shows the
 same words, :func:`cmc_figure` and :func:`vertex_loadings` of :data:`LOADINGS`, and says why
 with :func:`why_no_covariation` when a folder has none.
@@ -14,15 +15,19 @@ import csv
 import html
 import io
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from .._atomic import write_bytes, write_text
+from ..correspondence.options import TEMPLATE, MapOptions
 from ..errors import HwksError
+from ..manifest import MODALITIES
+from ..render import render_grid
 from ..stats import covariation as cv
-from .covariation_study import MODALITIES, _fields_of, _template, covariation, field_block, \
-    neutral_rows, shape_block
+from .covariation_study import covariation, field_block, fields_of, neutral_rows, shape_block, \
+    template_mesh
 
 FIGURES = "figures"
 #: the loading vectors of every reported PLS axis, beside covariation.json
@@ -33,21 +38,73 @@ LOADINGS_CMAP = "magma"
 MIN_SUBJECTS = 5
 
 
-def _blocks(kinds: dict, rows: list[int], n_rows: int) -> dict:
+def _blocks(arrays: dict, rows: list[int], n_rows: int) -> dict:
+    """``{kind: (X_skull, Y_face)}`` of the neutral ``rows`` from ``{kind: {modality: (name,
+    array)}}`` (rows of the study's manifest)."""
     blocks = {}
-    for kind, paths in sorted(kinds.items()):
+    for kind, per in sorted(arrays.items()):
         pair = []
         for m in MODALITIES:
-            A = np.load(paths[m], mmap_mode="r")
+            name, A = per[m]
             if A.shape[0] != n_rows:
-                raise HwksError(f"{paths[m]}: {A.shape[0]} rows, but the study has {n_rows}")
+                raise HwksError(f"{name}: {A.shape[0]} rows, but the study has {n_rows}")
             A = np.asarray(A[rows], dtype=np.float64)
-            if kind == "shape":
-                pair.append(shape_block(A))
-            else:
-                pair.append(field_block(A, paths[m].name))
+            pair.append(shape_block(A) if kind == "shape" else field_block(A, Path(name).name))
         blocks[kind] = tuple(pair)
     return blocks
+
+
+def covariation_of(manifest, matrices: dict, arrays: dict, descriptor: str | None,
+                   permutations: int = cv.PERMUTATIONS, seed: int = 0, where="study",
+                   **options) -> tuple[dict | None, dict]:
+    """``covariation.json`` (without its figures) and the loading arrays of :data:`LOADINGS`.
+
+    ``arrays``: ``{"fields": {modality: (name, (rows, v[, d]))}, "shape": {modality: (name,
+    (rows, v, 3))}}``, one row per manifest row. ``(None, {})`` (and a warning naming
+    ``where``) when the study has fewer than :data:`MIN_SUBJECTS` subjects.
+    """
+    rows = neutral_rows(list(manifest.subjects), list(manifest.expressions))
+    if len(rows) < MIN_SUBJECTS:
+        warnings.warn(f"{where}: covariation.json not written: {_too_few(len(rows))}",
+                      stacklevel=3)
+        return None, {}
+    blocks = _blocks(arrays, rows, len(manifest.subjects))
+    S = {m: np.asarray(matrices[m], dtype=np.float64)[np.ix_(rows, rows)] for m in MODALITIES}
+    subjects = [manifest.subjects[i] for i in rows]
+    groups = [manifest.groups[i] for i in rows] if getattr(manifest, "groups", None) else None
+    doc, loadings = covariation(blocks, subjects, groups, S["skull"], S["face"], permutations,
+                                seed, **options)
+    doc["descriptor"] = descriptor if "fields" in arrays else None
+    return doc, _loading_arrays(arrays, loadings)
+
+
+def study_covariation(manifest, matrices: dict, templates: dict, descriptor: str,
+                      stats) -> tuple[dict | None, dict]:
+    """:func:`covariation_of` a template study's own cohort fields (``templates``, as
+    :func:`hwks_lab.studies.template_maps.collect_fields` gives them), ``descriptor``'s fields
+    and the positions; ``stats``: the study's :class:`~hwks_lab.stats.options.StatsOptions`."""
+    if any(m not in templates or m not in matrices for m in MODALITIES):
+        return None, {}
+    arrays = {"fields": {m: (f"{m}_{descriptor}.npy", templates[m]["fields"][descriptor])
+                         for m in MODALITIES},
+              "shape": {m: (f"{m}_positions.npy", templates[m]["positions"])
+                        for m in MODALITIES}}
+    return covariation_of(manifest, matrices, arrays, descriptor, stats.permutations,
+                          stats.seed, where=str(manifest.path.parent))
+
+
+def write_covariation_files(out, doc: dict, arrays: dict, templates: dict) -> list[str]:
+    """``covariation.json``, :data:`LOADINGS` and the figures (on ``templates``, ``{modality:
+    Mesh or None}``) into ``out``; returns them, relative to ``out``."""
+    out = Path(out)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    write_bytes(out / LOADINGS, buf.getvalue())
+    files = _figures(out, templates, doc, arrays)
+    doc["figures"] = files
+    # last: a reader that finds covariation.json finds its loadings and figures
+    write_text(out / "covariation.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    return ["covariation.json", LOADINGS] + files
 
 
 def write_covariation(out, manifest, matrices: dict, descriptor: str | None = None,
@@ -74,42 +131,30 @@ def write_covariation(out, manifest, matrices: dict, descriptor: str | None = No
     folder = out / "fields"
     if not folder.is_dir() or any(m not in matrices for m in MODALITIES):
         return [], None
-    kinds = _fields_of(folder, descriptor)
+    kinds = fields_of(folder, descriptor)
     if not kinds:
         return [], None
-    rows = neutral_rows(list(manifest.subjects), list(manifest.expressions))
-    if len(rows) < MIN_SUBJECTS:
-        import warnings
-
-        warnings.warn(f"{out}: covariation.json not written: {_too_few(len(rows))}", stacklevel=2)
+    arrays = {kind: {m: (str(p), np.load(p, mmap_mode="r")) for m, p in per.items()}
+              for kind, per in kinds.items()}
+    name = next((p["skull"].stem[6:] for k, p in kinds.items() if k == "fields"), None)
+    doc, loadings = covariation_of(manifest, matrices, arrays, name, permutations, seed,
+                                   where=str(out), **options)
+    if doc is None:
         return [], None
-    blocks = _blocks(kinds, rows, len(manifest.subjects))
-    S = {m: np.asarray(matrices[m], dtype=np.float64)[np.ix_(rows, rows)] for m in MODALITIES}
-    subjects = [manifest.subjects[i] for i in rows]
-    groups = [manifest.groups[i] for i in rows] if getattr(manifest, "groups", None) else None
-    doc, loadings = covariation(blocks, subjects, groups, S["skull"], S["face"], permutations,
-                                seed, **options)
-    doc["descriptor"] = next((p["skull"].stem[6:] for k, p in kinds.items() if k == "fields"), None)
-    arrays = _loading_arrays(kinds, loadings)
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    write_bytes(out / LOADINGS, buf.getvalue())
-    files = _figures(out, folder, doc, arrays)
-    doc["figures"] = files
-    # last: a reader that finds covariation.json finds its loadings and figures
-    write_text(out / "covariation.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
-    return ["covariation.json", LOADINGS] + files, doc
+    files = write_covariation_files(out, doc, loadings,
+                                    {m: template_mesh(folder, m) for m in MODALITIES})
+    return files, doc
 
 
-def _loading_arrays(kinds: dict, loadings: dict) -> dict:
+def _loading_arrays(arrays: dict, loadings: dict) -> dict:
     """``{KIND_MODALITY: (axes, template vertices, c)}`` of the (p, axes) loading vectors."""
-    arrays = {}
+    out = {}
     for kind, per in loadings.items():
         for m in MODALITIES:
-            vertices = np.load(kinds[kind][m], mmap_mode="r").shape[1]
+            vertices = arrays[kind][m][1].shape[1]
             vec = np.asarray(per[m], dtype=np.float64)  # (p, axes), p = vertices * c
-            arrays[f"{kind}_{m}"] = vec.T.reshape(vec.shape[1], vertices, -1)
-    return arrays
+            out[f"{kind}_{m}"] = vec.T.reshape(vec.shape[1], vertices, -1)
+    return out
 
 
 def vertex_loadings(array, axis: int = 0) -> np.ndarray:
@@ -139,13 +184,11 @@ def block_kinds(doc: dict) -> list[str]:
     return [k for k in ("fields", "shape") if k in doc]
 
 
-def _figures(out: Path, folder: Path, doc: dict, arrays: dict) -> list[str]:
-    from ..render import render_grid
-
+def _figures(out: Path, templates: dict, doc: dict, arrays: dict) -> list[str]:
     files = []
     kind = block_kinds(doc)[0] if block_kinds(doc) else None
     for m in MODALITIES:
-        template = _template(folder, m)
+        template = templates.get(m)
         if template is None or f"{kind}_{m}" not in arrays:
             continue
         values = vertex_loadings(arrays[f"{kind}_{m}"])
@@ -271,10 +314,10 @@ def why_no_covariation(out) -> str:
     if not all(fields.is_dir() and any(fields.glob(f"{m}_*.npy")) for m in MODALITIES):
         params = _study_params(out)
         corr = params.get("correspondence")
-        if corr is not None and corr != "template":
+        if corr is not None and not MapOptions(corr).through_template:
             return (f"a pairwise study (correspondence {corr}) has no cohort fields: the "
                     "covariation needs every subject mapped onto one template; run the study "
-                    "with --correspondence template")
+                    f"with --correspondence {TEMPLATE}")
         return ("no cohort fields (fields/*.npy) in this folder: they are written by template "
                 "studies (--correspondence template)")
     with open(out / "face_similarity.csv", newline="") as fh:

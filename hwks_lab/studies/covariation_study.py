@@ -26,10 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import HwksError
+from ..manifest import MODALITIES
+from ..measure import zscore
+from ..mesh import load_mesh
 from ..stats import covariation as cv
 from ..stats import identification as idf
-
-MODALITIES = ("skull", "face")
+from ..stats import mantel as stats
 AXES = 5
 FIGURES = ("pls_skull.png", "pls_face.png", "cmc.png")
 
@@ -53,8 +55,6 @@ def neutral_rows(subjects, expressions=None) -> list[int]:
 
 def field_block(F, name: str = "field") -> np.ndarray:
     """Rows (n, v[, d]) z-scored per subject and column, flattened to (n, v * d)."""
-    from ..measure import zscore
-
     F = np.asarray(F, dtype=np.float64)
     return np.stack([zscore(row, source=f"{name} row {i}").ravel() for i, row in enumerate(F)])
 
@@ -110,7 +110,7 @@ def _strict(obj):
     return obj
 
 
-def _fields_of(folder: Path, descriptor: str | None) -> dict:
+def fields_of(folder: Path, descriptor: str | None) -> dict:
     """{kind: {modality: path}} of the cohort fields present for both modalities."""
     found = {}
     for m in MODALITIES:
@@ -126,9 +126,8 @@ def _fields_of(folder: Path, descriptor: str | None) -> dict:
     return {("fields" if k.startswith("fields:") else k): v for k, v in both.items()}
 
 
-def _template(folder: Path, modality: str):
-    from ..mesh import load_mesh
-
+def template_mesh(folder: Path, modality: str):
+    """The template mesh of ``modality`` beside a study's cohort fields ``folder``, or None."""
     # the study writes DIR/template_<modality>.ply beside DIR/fields/ (issue 13's contract)
     candidates = [folder.parent / f"template_{modality}.ply"]
     candidates += [folder / f"{modality}_template.{ext}" for ext in ("ply", "obj", "off")]
@@ -157,8 +156,6 @@ def covariation(blocks: dict, subjects, groups=None, S_skull=None, S_face=None,
     **options
         Passed to :func:`block_statistics`.
     """
-    from ..stats import mantel as stats
-
     doc, loadings = {"subjects": len(subjects), "permutations": int(permutations),
                      "seed": int(seed), "rows": "neutral row of each subject"}, {}
     for kind, (X, Y) in blocks.items():

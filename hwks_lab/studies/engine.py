@@ -30,7 +30,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import descriptors
+from .._threads import solve_threads
+from ..correspondence.options import MapOptions
 from ..errors import HwksError
+from ..manifest import read_manifest
+from ..measure import PairSide, compare_pair, d_cosine, descriptor_field, identity_map
+from ..mesh.options import MeshOptions
+from ..spectral.options import SpectrumOptions
+from . import blocks
+from .guards import located_mesh_task
+from .options import SERIAL
 from .scheduling import (SCHEDULERS, Runner, one_blas_thread, open_scheduler,  # noqa: F401
                          progress_bar, worker_count)
 from .tasks import (PAIR_NAMESPACE, PAIR_VERSION, MeshData, PairwiseMaps,  # noqa: F401
@@ -79,9 +89,7 @@ def unique_rows(hashes: list[str]) -> tuple[list[str], list[int]]:
 
 def mesh_delayeds(manifest, modality, uniq, options, cache, descriptors=None, maps=None):
     """``{file hash: Delayed MeshData}`` for the distinct files ``uniq`` of one modality."""
-    import dask
-
-    from .guards import located_mesh_task
+    import dask  # heavy: loaded when the tasks are made
 
     paths, where = {}, {}
     for i, (h, p) in enumerate(zip(manifest.file_hashes(modality), manifest.meshes[modality])):
@@ -93,45 +101,39 @@ def mesh_delayeds(manifest, modality, uniq, options, cache, descriptors=None, ma
             for h in uniq}
 
 
-def prepare_modality(manifest, modality: str, k: int | None = None, correspondence="zoomout",
-                     scheduler="serial", cache="default", progress=True, workers=None,
-                     resume: bool = True, *, mesh_options=None, spectrum_options=None,
-                     threads=None, **fields) -> Prepared:
+def prepare_modality(manifest, modality: str, *, mesh=None, spectrum=None, maps=None,
+                     run=None) -> Prepared:
     """Spectra and two-way maps of every pair of one modality (the expensive, reusable part).
 
     Parameters
     ----------
     manifest : Manifest or path
     modality : {"skull", "face"}
-    k : int, optional
-        Eigenpairs per mesh (overrides ``spectrum_options.k``; default 300).
-    correspondence : str or Correspondence
-    scheduler : "serial", "threads", "processes", "tcp://HOST:PORT", a Client or a Runner
-    cache : "default", path, ArrayCache or False
-    progress : bool or tqdm-like
-    mesh_options, spectrum_options : option objects (hwks_lab.mesh / hwks_lab.spectral)
-    threads : int, optional
-        BLAS threads of each solve (default: the study policy, ``max(1, cores // workers)``).
-    fields : laplacian, mass, solver, cleanup, components, normalize_area (override the
-        option objects' fields)
+    mesh, spectrum : MeshOptions, SpectrumOptions, optional
+    maps : MapOptions, optional
+        The correspondence of the pair maps (a correspondence plugin: pairwise maps only).
+    run : RunOptions, optional
+        Scheduler (default :data:`SERIAL`'s, in this process), workers, cache (False: none),
+        resume, progress and threads (default: the study policy, ``max(1, cores //
+        workers)``).
 
     Returns
     -------
     Prepared
     """
-    import dask
+    import dask  # heavy: loaded when the tasks are made
 
-    from .._threads import solve_threads
-    from ..manifest import read_manifest
-
+    maps, run = maps or MapOptions(), run or SERIAL
+    if maps.planner != "pairwise":
+        raise HwksError(f"prepare_modality maps each pair by a correspondence plugin; "
+                        f"{maps.correspondence!r} is a map planner of studies (run_study)")
     manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
     if modality not in manifest.meshes:
         raise HwksError(f"{manifest.path}: the manifest has no {modality!r} column")
-    n_threads = solve_threads("auto" if threads is None else threads,
-                              worker_count(scheduler, workers))
-    options = study_options(k, mesh_options, spectrum_options, n_threads, **fields)
-    store = resolve_cache(cache, resume)
-    maps = PairwiseMaps(resolve_correspondence(correspondence))
+    n_threads = solve_threads(run.threads, worker_count(run.scheduler, run.workers))
+    options = StudyOptions(mesh or MeshOptions(), spectrum or SpectrumOptions(), n_threads)
+    store = resolve_cache(run.cache, run.resume)
+    maps = PairwiseMaps(maps.plugin())
     uniq, row_of = unique_rows(manifest.file_hashes(modality))
     meshes = mesh_delayeds(manifest, modality, uniq, options, store, maps=maps)
     pairs = {}
@@ -140,13 +142,13 @@ def prepare_modality(manifest, modality: str, k: int | None = None, corresponden
             pairs[(u, v)] = dask.delayed(maps.pair_map, pure=False)(
                 meshes[uniq[u]], meshes[uniq[v]], store,
                 dask_key_name=f"map-{modality}-{uniq[u][:12]}-{uniq[v][:12]}")
-    bar = progress_bar(len(meshes) + len(pairs), f"{modality} spectra and maps", progress)
+    bar = progress_bar(len(meshes) + len(pairs), f"{modality} spectra and maps", run.progress)
     t0 = time.perf_counter()
-    with open_scheduler(scheduler, workers) as runner:
+    with open_scheduler(run.scheduler, run.workers) as runner:
         out = runner.run({**{("mesh", h): d for h, d in meshes.items()},
                           **{("map", u, v): d for (u, v), d in pairs.items()}},
                          progress=None if bar is None else (lambda name, value: bar.update(1)))
-    if bar is not None and progress is True:
+    if bar is not None and run.progress is True:
         bar.close()
     data = [out[("mesh", h)] for h in uniq]
     maps_by_row = _row_maps(len(manifest), row_of, data, out)
@@ -155,7 +157,7 @@ def prepare_modality(manifest, modality: str, k: int | None = None, corresponden
             "spectra_computed": sum(not d.info["spectrum_from_cache"] for d in data),
             "maps_from_cache": sum(bool(out[("map",) + p].info.get("from_cache")) for p in pairs),
             "maps_computed": sum(not out[("map",) + p].info.get("from_cache") for p in pairs),
-            "seconds": time.perf_counter() - t0, "scheduler": str(scheduler),
+            "seconds": time.perf_counter() - t0, "scheduler": str(run.scheduler),
             "threads_per_solve": n_threads}
     return Prepared(modality, list(manifest.labels), list(manifest.subjects),
                     [d.mesh for d in rows], [d.spectrum for d in rows], maps_by_row, options,
@@ -164,8 +166,6 @@ def prepare_modality(manifest, modality: str, k: int | None = None, corresponden
 
 def _row_maps(n, row_of, data, out) -> dict:
     """``(i, j) -> PointMap`` from row i to row j, for every pair of manifest rows."""
-    from ..measure import identity_map
-
     maps = {}
     for i in range(n):
         for j in range(i + 1, n):
@@ -190,10 +190,7 @@ def similarity_matrix(prepared: Prepared, descriptor_plugin, weighted: bool = Fa
     pandas.DataFrame
         Square, labels as index and columns, symmetric, diagonal exactly 1.
     """
-    import pandas as pd
-
-    from .. import descriptors
-    from ..measure import PairSide, compare_pair, d_cosine, descriptor_field
+    import pandas as pd  # heavy: loaded when the first matrix is made
 
     plugin = descriptors.for_modality(descriptor_plugin, prepared.modality)
     sides: dict[int, PairSide] = {}
@@ -261,9 +258,7 @@ def plan_modality(manifest, modality, descriptors, options: StudyOptions, corres
     which reads its meshes' results back from the cache; a pair computes only the
     descriptors it misses. ``pairs=False`` (a template-space distance) plans no pair at all.
     """
-    import dask
-
-    from . import blocks
+    import dask  # heavy: loaded when the tasks are made
 
     if not isinstance(descriptors, dict):
         descriptors = {descriptors.name: descriptors}

@@ -1,4 +1,10 @@
-"""What a study writes: one descriptor's files, and the comparison of several descriptors.
+"""What a study writes, all in one place: the folder check, every file, and ``study.json``.
+
+:func:`write_outputs` writes a finished :class:`~hwks_lab.studies.runner.StudyResult`:
+the template meshes and cohort fields of a template study (:func:`write_template_outputs`),
+``covariation.json`` and its figures (:mod:`.covariation_report`), one descriptor's files or
+every descriptor's and their comparison, and ``skipped.csv`` (``on_error="skip"``);
+:func:`write_marker` writes ``study.json`` (first pending, then complete).
 
 With one descriptor the folder holds ``skull_similarity.csv``, ``face_similarity.csv``,
 ``relationship.json`` (both modalities), ``rankings.csv``, ``figures/`` and ``index.html``.
@@ -10,20 +16,107 @@ compares them side by side (the table and one row of heatmaps per descriptor).
 
 from __future__ import annotations
 
+import csv
 import html
+import io
+import os
 from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
 
 from .. import _json as strict_json
-from .._atomic import write_text
+from .._atomic import atomic_path, write_text
+from ..mesh.io import write_ply
+from ..outdir import prepare_out, run_record
+from .covariation_report import write_covariation, write_covariation_files
+from .report import SKIPPED, skipped_html, write_report
 
 DESCRIPTOR_TABLE = "descriptors.csv"
+MARKER = "study.json"
+SKIPPED_COLUMNS = ("line", "subject", "modality", "file", "reason")
+# with several descriptors, each one's files are in a folder named after it
+STUDY_NAMES = (r"([A-Za-z0-9_.-]+/)?((skull|face)_similarity\.csv|relationship\.json|"
+               r"rankings\.csv|covariation\.json|covariation_loadings\.npz|index\.html|"
+               r"figures/[^/]+\.png)|descriptors\.csv|"
+               r"study\.json|skipped\.csv|"
+               r"template_(skull|face)\.ply|fields/(skull|face)_[A-Za-z0-9_.-]+\.npy")
+
+
+def check_out_folder(out: Path, force: bool = False) -> None:
+    """Refuse, before any work, an ``out`` a study cannot or must not write (:mod:`hwks_lab.outdir`)."""
+    prepare_out(out, "study", MARKER, STUDY_NAMES, force=force)
+
+
+def write_outputs(result, top: int = 5) -> list[str]:
+    """Every output file into ``result.out``; returns them, relative to it."""
+    result.out.mkdir(parents=True, exist_ok=True)
+    template_files = (write_template_outputs(result.out, result.templates)
+                      if result.templates else [])
+    covariation_files = template_files + _write_covariation(result)  # before the report
+    files = write_several(result, top) if result.descriptors else write_single(result, top)
+    files += covariation_files
+    if result.params.get("on_error") == "skip":
+        files.append(write_skipped(result.out, result.skipped))
+    result.files = files
+    return files
+
+
+def _write_covariation(result) -> list[str]:
+    """covariation.json and its figures: from the study's own cohort fields (computed in
+    :func:`~hwks_lab.studies.runner.run_study`), else from a folder's ``fields/``."""
+    if result.relationship is None:
+        return []
+    if result.covariation is not None:
+        meshes = {m: t["template"] for m, t in result.templates.items()}
+        return write_covariation_files(result.out, result.covariation, result.loadings, meshes)
+    files, result.covariation = write_covariation(
+        result.out, result.manifest, result.matrices,
+        descriptor=next(iter(result.descriptors), None),  # several: the first one's fields
+        permutations=result.params["permutations"], seed=result.params["seed"])
+    return files
+
+
+def write_template_outputs(out, collected) -> list[str]:
+    """``template_<modality>.ply`` and ``fields/*.npy`` into ``out`` from
+    ``{modality: collect_fields(...)}``; returns the files written, relative to ``out``."""
+    files = []
+    for m, c in collected.items():
+        t = c["template"]
+        write_ply(out / f"template_{m}.ply", t.vertices, t.faces)
+        files.append(f"template_{m}.ply")
+        arrays = {**{f"{m}_{name}": a for name, a in c["fields"].items()},
+                  f"{m}_positions": c["positions"]}
+        for stem, a in arrays.items():
+            with atomic_path(out / "fields" / f"{stem}.npy") as tmp:
+                np.save(tmp, np.ascontiguousarray(a))
+            files.append(f"fields/{stem}.npy")
+    return files
+
+
+def write_skipped(out, skipped: list[dict]) -> str:
+    """``out/skipped.csv`` (header only when nothing was left out); returns its name."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=SKIPPED_COLUMNS, extrasaction="ignore",
+                       lineterminator="\n")
+    w.writeheader()
+    w.writerows(skipped)
+    write_text(out / SKIPPED, buf.getvalue())
+    return SKIPPED
+
+
+def write_marker(result) -> None:
+    """``study.json``: the run record, the parameters, cache use, timings and rows."""
+    data = {**run_record("study", set(result.files) | {MARKER}, pending=not result.files),
+            "params": result.params, "cache": result.cache, "seconds": result.seconds,
+            "rows": len(result.manifest), "labels": list(result.manifest.labels),
+            "pid": os.getpid()}
+    write_text(result.out / MARKER, strict_json.dumps(data) + "\n")
 
 
 def write_single(result, top: int = 5) -> list[str]:
     """Matrices, relationship, rankings, figures and index.html of one descriptor into
     ``result.out``; returns the files written, relative to it."""
-    from .report import write_report
-
     out = result.out
     out.mkdir(parents=True, exist_ok=True)
     files = []
@@ -39,7 +132,7 @@ def write_single(result, top: int = 5) -> list[str]:
 
 def descriptor_table(result):
     """The ``descriptors.csv`` table (pandas DataFrame), one row per descriptor."""
-    import pandas as pd
+    import pandas as pd  # heavy: loaded when a study of several descriptors writes its table
 
     rows = []
     for name, r in result.descriptors.items():
@@ -75,8 +168,6 @@ def write_several(result, top: int = 5) -> list[str]:
 def render_comparison(result, table, files) -> str:
     """``index.html`` of a study of several descriptors: the table, then one row of
     heatmaps per descriptor, each linking to that descriptor's own report."""
-    from .guards import skipped_html
-
     e = html.escape
     m = result.manifest
     shown = table.drop(columns=["params"])

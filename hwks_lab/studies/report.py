@@ -22,8 +22,14 @@ import re
 import numpy as np
 
 from .._atomic import write_bytes, write_text
+from ..mesh import load_mesh
+from ..render import render_grid
+from ..stats.mantel import pair_index
+from .covariation_report import html_section
 
 FIGURES = "figures"
+#: the rows an ``on_error="skip"`` study left out (written by :mod:`.outputs`)
+SKIPPED = "skipped.csv"
 
 
 def rankings(matrices: dict, manifest):
@@ -108,8 +114,6 @@ def scatter_plot(matrices: dict, subjects, relationship: dict, path) -> None:
     """Skull against face similarity over all between-subject pairs, with a fitted line."""
     from matplotlib.figure import Figure
 
-    from ..stats.mantel import pair_index
-
     iu, ju = pair_index(subjects)
     x = matrices["skull"].to_numpy()[iu, ju]
     y = matrices["face"].to_numpy()[iu, ju]
@@ -149,9 +153,6 @@ def cohort_figure(manifest, path, subjects: int = COHORT_SUBJECTS) -> str:
     the manifest), seen from the front of the subject's face (:func:`front_direction`; +z
     without a face) with +y up, shaded and coloured by the distance from the mesh's
     centroid: what the study read. Returns the figure's caption."""
-    from ..mesh import load_mesh
-    from ..render import render_grid
-
     rows, seen = [], set()
     for i, s in enumerate(manifest.subjects):
         if s not in seen and len(rows) < subjects:
@@ -241,10 +242,6 @@ def render_html(result, rank, figures, top: int = 5) -> str:
              f"<p>Manifest <code>{e(str(m.path.name))}</code>; descriptor "
              f"{e('; '.join(f'{k}: {v}' for k, v in result.params['descriptor'].items()))}; "
              f"correspondence {e(result.params['correspondence'])}; k = {result.params['k']}.</p>"]
-    from .guards import skipped_html
-
-    from .template_maps import suspect_html
-
     parts.append(skipped_html(getattr(result, "skipped", [])))
     parts.append(suspect_html(result.params))
     rel = result.relationship
@@ -263,8 +260,6 @@ def render_html(result, rank, figures, top: int = 5) -> str:
         parts.append("<h2>Skull against face similarity</h2>")
         parts.append(_table(pd.DataFrame(rows, columns=["statistic", "value"]), "{}"))
     if getattr(result, "covariation", None):
-        from .covariation_report import html_section
-
         parts.append(html_section(result.covariation))
     parts.append("<h2>Figures</h2>")
     for name, caption in figures:
@@ -294,3 +289,40 @@ def render_html(result, rank, figures, top: int = 5) -> str:
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             f"<title>hwks-lab study</title><style>{style}</style></head><body>\n"
             + "\n".join(parts) + "\n</body></html>\n")
+
+
+# ---------------------------------------------------------------------------------------
+# the sections on rows left out and on template maps that look wrong
+# ---------------------------------------------------------------------------------------
+def skipped_html(skipped: list[dict]) -> str:
+    """The report's section on the rows left out ("" when none)."""
+    if not skipped:
+        return ""
+    e = html.escape
+    rows = "".join(f"<tr><td>{s['line']}</td><td>{e(s['subject'])}</td><td>{e(s['modality'])}"
+                   f"</td><td><code>{e(s['file'])}</code></td><td>{e(s['reason'])}</td></tr>"
+                   for s in skipped)
+    return (f"<h2>Rows left out ({len(skipped)}, --on-error skip)</h2>"
+            f'<p>These rows could not be used and are not in any matrix or statistic '
+            f'(<a href="{SKIPPED}">{SKIPPED}</a>).</p><table class="t"><tr><th>line</th>'
+            "<th>subject</th><th>modality</th><th>file</th><th>reason</th></tr>"
+            f"{rows}</table>")
+
+
+def suspect_lines(params: dict) -> list[str]:
+    """One line per suspect template map of a study's ``params`` (none for other studies)."""
+    return [f"  {m}: template map of {s['row']} looks wrong ({s['ratio']:.1f}x the median "
+            f"misfit): check it" for m, t in (params.get("template") or {}).items()
+            if isinstance(t, dict) for s in t.get("suspect_maps", ())]
+
+
+def suspect_html(params: dict) -> str:
+    """The report's warning about suspect template maps ('' when there are none)."""
+    lines = suspect_lines(params)
+    if not lines:
+        return ""
+    items = "".join(f"<li>{html.escape(line.strip())}</li>" for line in lines)
+    return ("<h2>Template maps that look wrong</h2><p>These subjects' matched vertices fit the "
+            "template far worse than the cohort's (<code>study.json</code>, "
+            "<code>params.template</code>): their similarities and cohort fields are likely "
+            f"wrong.</p><ul>{items}</ul>")

@@ -14,7 +14,16 @@ see the same cache folder), or a ``distributed.Client``.
 from __future__ import annotations
 
 import contextlib
+import os
+import shutil
+import socket
+import tempfile
+import warnings
+from urllib.parse import urlsplit
 
+import numpy as np
+
+from .._threads import blas_threads, cores
 from ..errors import HwksError
 
 SCHEDULERS = ("serial", "threads", "processes")
@@ -27,8 +36,6 @@ def one_blas_thread():
     A dot product's rounding depends on how BLAS splits it over threads: one thread for
     every pair computation makes a task's result the same in every process.
     """
-    from .._threads import blas_threads
-
     with blas_threads(1):
         yield
 
@@ -37,16 +44,12 @@ def worker_count(scheduler, workers: int | None = None) -> int:
     """W, the workers a study's solves share the cores with: ``workers`` when given, else
     every core (whatever the scheduler, so that the thread count of a solve, and with it
     every bit of a result, is the same on every scheduler)."""
-    from .._threads import cores
-
     check_workers(workers)
     return cores() if workers is None else int(workers)
 
 
 def check_workers(workers) -> None:
     """``workers`` must be None (every core) or a positive integer."""
-    import numpy as np
-
     if workers is not None and (isinstance(workers, bool)
                                 or not isinstance(workers, (int, np.integer)) or workers < 1):
         raise HwksError(f"--workers must be a positive number of workers, got {workers!r} "
@@ -59,9 +62,6 @@ def check_scheduler(scheduler, option: str = "--scheduler") -> None:
     An address is tried with a plain TCP connection (5 s), so that a study whose results the
     cache already holds does not report success with a scheduler that could not have run it.
     """
-    import socket
-    from urllib.parse import urlsplit
-
     if isinstance(scheduler, Runner) or scheduler in (None, "sync", *SCHEDULERS):
         return
     try:
@@ -110,7 +110,7 @@ class Runner:
         names = list(delayeds)
         if self.client is not None:
             return self._run_distributed(names, delayeds, progress)
-        import dask
+        import dask  # heavy: loaded when tasks run
         from dask.callbacks import Callback
 
         wanted = {d.key: name for name, d in delayeds.items()}
@@ -179,15 +179,8 @@ def open_scheduler(scheduler="serial", workers: int | None = None):
         yield Runner("threads", workers=workers)
         return
     if scheduler == "processes":
-        import os
-        import warnings
-
+        import dask  # heavy (dask and distributed): loaded when a cluster starts
         from distributed import LocalCluster
-
-        import shutil
-        import tempfile
-
-        import dask
 
         n = workers or os.cpu_count() or 1
         # worker scratch (dask-scratch-space) in a folder of this run, removed at the end

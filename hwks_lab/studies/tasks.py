@@ -11,9 +11,17 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+from dataclasses import replace
+
 import numpy as np
 
+from .. import correspondence as corr
 from ..cache import ArrayCache, make_key, resolve
+from ..measure import canonical, canonical_map, compare_pair, descriptor_field
+from ..mesh.options import MeshOptions
+from ..outdir import check_writable
+from ..spectral import CACHE_VERSION
+from ..spectral.options import SpectrumOptions
 from .scheduling import one_blas_thread
 
 #: bumped when a change alters pair results, so that old cache entries are not reused
@@ -31,9 +39,6 @@ class StudyOptions:
     threads: int | None = 1
 
     def __post_init__(self):
-        from ..mesh.options import MeshOptions
-        from ..spectral.options import SpectrumOptions
-
         if self.mesh is None:
             object.__setattr__(self, "mesh", MeshOptions())
         if self.spectrum is None:
@@ -45,30 +50,17 @@ class StudyOptions:
 
     def key_params(self) -> dict:
         """The parameters that enter every pair's cache key."""
-        from ..spectral import CACHE_VERSION
-
         s, m = self.spectrum, self.mesh
         return {"k": s.k, "laplacian": s.laplacian, "mass": s.mass, "cleanup": m.cleanup,
                 "components": m.components, "normalize_area": m.normalize_area,
                 "spectrum_version": CACHE_VERSION}
 
 
-def study_options(k=None, mesh_options=None, spectrum_options=None, threads=None, *,
-                  laplacian=None, mass=None, solver=None, cleanup=None, components=None,
-                  normalize_area=None) -> StudyOptions:
-    """A :class:`StudyOptions` from option objects and/or single fields (fields win)."""
-    from dataclasses import replace
-
-    from ..mesh.options import MeshOptions
-    from ..spectral.options import SpectrumOptions
-
-    mesh = mesh_options or MeshOptions()
+def study_options(k=None, mesh_options=None, spectrum_options=None, threads=None) -> StudyOptions:
+    """A :class:`StudyOptions` from the option objects, ``k`` (when given) overriding theirs."""
     spec = spectrum_options or SpectrumOptions()
-    m_kw = {n: v for n, v in (("cleanup", cleanup), ("components", components),
-                              ("normalize_area", normalize_area)) if v is not None}
-    s_kw = {n: v for n, v in (("k", k), ("laplacian", laplacian), ("mass", mass),
-                              ("solver", solver)) if v is not None}
-    return StudyOptions(replace(mesh, **m_kw), replace(spec, **s_kw), threads)
+    return StudyOptions(mesh_options or MeshOptions(),
+                        spec if k is None else replace(spec, k=k), threads)
 
 
 class WriteOnlyCache(ArrayCache):
@@ -81,8 +73,6 @@ class WriteOnlyCache(ArrayCache):
 
 def resolve_cache(cache, resume: bool = True):
     """The study's :class:`ArrayCache` (write-only when ``resume`` is False), or None."""
-    from ..outdir import check_writable
-
     store = resolve(cache)
     if store is not None:
         check_writable(store.root, "--cache")  # before any work, not in the first task
@@ -94,8 +84,6 @@ def resolve_cache(cache, resume: bool = True):
 
 def resolve_correspondence(correspondence, **params):
     """A correspondence plugin from a name or a plugin (``"identity"`` included)."""
-    from .. import correspondence as corr
-
     return corr.get(correspondence, **params)
 
 
@@ -117,8 +105,6 @@ def mesh_task(path, file_hash, options: StudyOptions, cache, descriptors=None,
     ``descriptors`` maps names to plugins; ``maps`` is the study's map planner, whose
     ``prepare_mesh`` hook may add what its pair maps need (nothing, for pairwise maps).
     """
-    from ..measure import descriptor_field
-
     t0 = time.perf_counter()
     with one_blas_thread():
         mesh = options.mesh.load(path)
@@ -165,8 +151,6 @@ class PairwiseMaps:
 
     def pair_map(self, md_i: MeshData, md_j: MeshData, cache):
         """The canonical map of the pair (:func:`hwks_lab.measure.canonical`), from i to j."""
-        from ..measure import canonical, canonical_map
-
         a, b, swapped = canonical(md_i, md_j)
         with one_blas_thread():
             pm = canonical_map(a, b, self.correspondence, cache if cache is not None else False)
@@ -205,8 +189,6 @@ def pair_task(md_i: MeshData, md_j: MeshData, keys: dict, maps, cache, weighted:
     hashes, so that a cached result reads back the right way round whatever order a later
     manifest lists the two rows in.
     """
-    from ..measure import compare_pair
-
     t0 = time.perf_counter()
     pm = maps.pair_map(md_i, md_j, cache)
     t_map = time.perf_counter() - t0

@@ -17,7 +17,7 @@ modality by N subject <-> template maps (:mod:`hwks_lab.correspondence.template`
    template and pairwise studies measure the same symmetric distance.
 4. **Fields** (:func:`add_field_tasks`, one task per distinct file): every descriptor field
    pulled back onto the template vertices and the rigidly aligned positions, written by
-   :func:`write_template_outputs` as ``fields/<modality>_<descriptor>.npy`` and
+   :func:`hwks_lab.studies.outputs.write_template_outputs` as ``fields/<modality>_<descriptor>.npy`` and
    ``fields/<modality>_positions.npy`` beside ``template_<modality>.ply``.
 
 What crosses between processes: the pair tiles (:mod:`.blocks`) get cache keys and file
@@ -31,23 +31,26 @@ size), never a spectrum.
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ..correspondence import template as tp
+from ..correspondence.fmaps import neighbour_graph
+from ..correspondence.options import CORRESPONDENCE
+from ..correspondence.template import DEFAULT_REFINE, TEMPLATE_CHOICES
 from ..errors import HwksError
-from .scheduling import one_blas_thread
-from .tasks import MeshData, mesh_task
+from ..measure import canonical, descriptor_field
+from ..mesh import Mesh
+from .engine import mesh_delayeds
+from .scheduling import one_blas_thread, open_scheduler, progress_bar
+from .tasks import MeshData, mesh_task, resolve_correspondence
+from .template_space import unit_field
 
-#: ZoomOut steps on each composed pair map in a study (``--refine``). One step: with none,
-#: the worst composed/direct geodesic error ratio of the first part's accuracy benchmark was
-#: 1.61 (above the 1.25 target), with one 1.13 and with three 1.09; one step costs a third
-#: of three, and agreement with the identity-map matrix was no better with three (see the
-#: "Template studies" section of benchmarks/README.md).
-STUDY_REFINE = 1
-#: The correspondence of the subject <-> template maps.
-TEMPLATE_CORRESPONDENCE = "zoomout"
+#: The correspondence of the subject <-> template maps (a study's default correspondence).
+TEMPLATE_CORRESPONDENCE = CORRESPONDENCE
 #: 3D neighbours of the refinement's local search (as ZoomOut's).
 N_NEIGHBOURS = 16
 
@@ -62,34 +65,21 @@ class TemplateMeshData(MeshData):
     neighbours: object = None   # (n, K) int array, or None when refine == 0
 
 
-def check_template_options(correspondence, template, refine, modalities=("skull", "face")):
-    """``({modality: template}, refine)`` checked before any work, or ``(None, None)``.
+def check_template_options(maps, modalities=("skull", "face")) -> dict:
+    """``{modality: template}`` of a template study's :class:`MapOptions`, checked before any work.
 
-    ``template``: ``"auto"`` (default), ``"mean"``, a mesh path (a study of one modality
-    only), ``{modality: choice}``, or the text ``"skull=PATH,face=auto"``. ``template`` and
-    ``refine`` belong to ``correspondence="template"`` only.
+    ``maps.template``: ``"auto"`` (default), ``"mean"``, a mesh path (a study of one modality
+    only), ``{modality: choice}``, or the text ``"skull=PATH,face=auto"``.
     """
-    from ..correspondence.template import TEMPLATE_CHOICES
-
-    if correspondence != "template":
-        if template is not None or refine is not None:
-            raise HwksError("template and refine choose how a template study maps its pairs: "
-                            f"give correspondence='template' (got {correspondence!r})")
-        return None, None
-    per = _per_modality(template, list(modalities))
+    per = _per_modality(maps.template, list(modalities))
     for m, t in per.items():
         if not (isinstance(t, str) and t in TEMPLATE_CHOICES) and not Path(str(t)).is_file():
             raise HwksError(f"template for {m}: must be one of {TEMPLATE_CHOICES} or the path "
                             f"of a mesh file; {t!r} is neither")
-    refine = STUDY_REFINE if refine is None else refine
-    if isinstance(refine, bool) or not isinstance(refine, (int, np.integer)) or refine < 0:
-        raise HwksError(f"refine must be a whole number of ZoomOut steps >= 0, got {refine!r}")
-    return per, int(refine)
+    return per
 
 
 def _per_modality(template, modalities) -> dict:
-    from ..correspondence.template import TEMPLATE_CHOICES
-
     if template is None:
         template = "auto"
     if isinstance(template, str) and "=" in template:
@@ -129,10 +119,8 @@ class TemplateMaps:
 
     name = "template"
 
-    def __init__(self, template, template_key, options, refine=STUDY_REFINE, kind="auto",
+    def __init__(self, template, template_key, options, refine=DEFAULT_REFINE, kind="auto",
                  correspondence=None):
-        from .tasks import resolve_correspondence
-
         self.template = template
         self.template_key = template_key
         self.options = options
@@ -154,9 +142,6 @@ class TemplateMaps:
 
     def prepare_mesh(self, md: MeshData, cache) -> TemplateMeshData:
         """Map the subject to the template (cached) and build its neighbour graph."""
-        from ..correspondence import template as tp
-        from ..correspondence.fmaps import neighbour_graph
-
         t0 = time.perf_counter()
         with one_blas_thread():
             if md.key == self.template_key:
@@ -173,13 +158,10 @@ class TemplateMaps:
 
     def pair_map(self, md_i, md_j, cache):
         """The composed, refined map from row i's mesh to row j's (canonical order inside)."""
-        from ..correspondence.template import composed_map
-        from ..measure import canonical
-
         a, b, swapped = canonical(md_i, md_j)
         t0 = time.perf_counter()
         with one_blas_thread():
-            pm = composed_map(a.tmap, b.tmap, a.mesh, a.spectrum, b.mesh, b.spectrum,
+            pm = tp.composed_map(a.tmap, b.tmap, a.mesh, a.spectrum, b.mesh, b.spectrum,
                               refine=self.refine, neighbours=(a.neighbours, b.neighbours)
                               if self.refine else None)
         pm.info["seconds"] = time.perf_counter() - t0
@@ -191,18 +173,14 @@ class TemplateMaps:
 # ---------------------------------------------------------------------------------------
 def dna_task(path, file_hash, options, cache) -> np.ndarray:
     """One subject's shape-DNA (its spectrum solved or read, and stored in the cache)."""
-    from ..correspondence.template import shape_dna
-
     md = mesh_task(path, file_hash, options, cache)
-    return shape_dna(md.spectrum, md.mesh.area)
+    return tp.shape_dna(md.spectrum, md.mesh.area)
 
 
 def positions_task(path, file_hash, options, cache, planner) -> np.ndarray:
     """One subject's aligned positions on the medoid template (the first round of ``mean``)."""
-    from ..correspondence.template import aligned_positions
-
     md = planner.prepare_mesh(mesh_task(path, file_hash, options, cache), cache)
-    return aligned_positions(md.mesh, planner.template, md.tmap)
+    return tp.aligned_positions(md.mesh, planner.template, md.tmap)
 
 
 def _distinct_paths(manifest, modality) -> dict:
@@ -213,8 +191,6 @@ def _distinct_paths(manifest, modality) -> dict:
 
 
 def _run(runner, tasks, desc, progress):
-    from .scheduling import progress_bar
-
     bar = progress_bar(len(tasks), desc, progress)
     out = runner.run(tasks, None if bar is None else (lambda n, v: bar.update(1)))
     if bar is not None and progress is True:
@@ -223,7 +199,7 @@ def _run(runner, tasks, desc, progress):
 
 
 def plan_templates(manifest, options, cache, scheduler, workers, progress, template,
-                   refine=STUDY_REFINE) -> tuple[dict, dict]:
+                   refine=DEFAULT_REFINE) -> tuple[dict, dict]:
     """``({modality: TemplateMaps}, {modality: choice info, "seconds": ...})``.
 
     ``template``: ``{modality: "auto" | "mean" | path}`` (:func:`check_template_options`).
@@ -231,10 +207,7 @@ def plan_templates(manifest, options, cache, scheduler, workers, progress, templ
     study's scheduler; only a few numbers per subject (and, for ``mean``, its positions on
     the medoid) come back.
     """
-    import dask
-
-    from ..correspondence.template import choose_from_dna
-    from .scheduling import open_scheduler
+    import dask  # heavy (and its scheduler): loaded only when a study plans its tasks
 
     chosen = [m for m in manifest.modalities if template[m] in ("auto", "mean")]
     paths = {m: _distinct_paths(manifest, m) for m in chosen}
@@ -252,7 +225,7 @@ def plan_templates(manifest, options, cache, scheduler, workers, progress, templ
         dna = _run(runner, tasks, "study: spectra for the template", progress)
         for m in chosen:
             hashes = list(paths[m])
-            choice = choose_from_dna([dna[(m, h)] for h in hashes], hashes)
+            choice = tp.choose_from_dna([dna[(m, h)] for h in hashes], hashes)
             h_t = hashes[choice.index]
             planners[m] = TemplateMaps(options.mesh.load(paths[m][h_t]), h_t, options, refine)
             label = manifest.labels[manifest.file_hashes(m).index(h_t)]
@@ -273,9 +246,7 @@ def plan_templates(manifest, options, cache, scheduler, workers, progress, templ
 def _mean_round(runner, paths, planners, options, cache, progress):
     """Replace each modality's medoid template by the mean of the subjects mapped onto it
     (:func:`hwks_lab.correspondence.template.mean_shape`, from task results)."""
-    import dask
-
-    from ..mesh import Mesh
+    import dask  # heavy (and its scheduler): loaded only when a study plans its tasks
 
     tasks = {(m, h): dask.delayed(positions_task, pure=False)(
                 p, h, options, cache, planners[m], dask_key_name=f"meanpos-{m}-{h[:16]}")
@@ -299,23 +270,19 @@ def subject_fields(md: TemplateMeshData, descriptors: dict, template, units=Fals
     ``units``: also each field's unit vector of the template-space distance
     (:func:`hwks_lab.studies.template_space.unit_field`, under ``"units"``).
     """
-    from ..correspondence.template import aligned_positions, map_residual, pull_back
-    from ..measure import descriptor_field
-    from .template_space import unit_field
-
     out, unit = {}, {}
     with one_blas_thread():
         for name, plugin in descriptors.items():
             values = md.fields.get(name)
             if values is None:
                 values = descriptor_field(plugin, md.spectrum, md.mesh)
-            out[name] = pull_back(values, md.tmap)
+            out[name] = tp.pull_back(values, md.tmap)
             if units:
                 unit[name] = unit_field(values, md.tmap, md.spectrum.mass if weighted else None,
                                         md.mesh.name)
-        positions = aligned_positions(md.mesh, template, md.tmap)
+        positions = tp.aligned_positions(md.mesh, template, md.tmap)
     return {"fields": out, "positions": positions, "flip_detected": md.info["flip_detected"],
-            "map_residual": map_residual(positions, template),
+            "map_residual": tp.map_residual(positions, template),
             "units": unit,
             "template_map_seconds": md.info["template_map_seconds"],
             "template_map_from_cache": md.info["template_map_from_cache"]}
@@ -323,9 +290,7 @@ def subject_fields(md: TemplateMeshData, descriptors: dict, template, units=Fals
 
 def add_field_tasks(plan, manifest, cache) -> None:
     """A fields task for every distinct file of ``plan`` (reusing its mesh tasks)."""
-    import dask
-
-    from .engine import mesh_delayeds
+    import dask  # heavy (and its scheduler): loaded only when a study plans its tasks
 
     missing = [h for h in plan.uniq if h not in plan.meshes]
     meshes = {**plan.meshes, **mesh_delayeds(manifest, plan.modality, missing, plan.options,
@@ -343,8 +308,6 @@ def collect_fields(plan, results, labels=None) -> dict:
     cohort's (:func:`hwks_lab.correspondence.template.suspect_maps`), each with the first
     row (of ``labels``, the manifest's) that uses it, its residual and its ratio to the median.
     """
-    from ..correspondence.template import median_residual, suspect_maps
-
     per = [results[(plan.modality, "fields", plan.uniq[u])] for u in plan.row_of]
     fields = {}
     for name in plan.descriptors:
@@ -354,9 +317,9 @@ def collect_fields(plan, results, labels=None) -> dict:
     residuals = np.array([r["map_residual"] for r in distinct])
     labels = list(labels) if labels is not None else [str(i) for i in range(len(plan.row_of))]
     first_row = {u: labels[i] for i, u in reversed(list(enumerate(plan.row_of)))}
-    median = median_residual(residuals)
+    median = tp.median_residual(residuals)
     suspects = [{"row": first_row[int(u)], "residual": float(residuals[u]),
-                 "ratio": float(residuals[u] / median)} for u in suspect_maps(residuals)]
+                 "ratio": float(residuals[u] / median)} for u in tp.suspect_maps(residuals)]
     return {"template": plan.maps.template, "fields": fields,
             "map_residual_median": median, "suspect_maps": suspects,
             "positions": np.stack([r["positions"] for r in per]),
@@ -368,59 +331,13 @@ def collect_fields(plan, results, labels=None) -> dict:
 def warn_suspect_maps(modality: str, suspects: list) -> None:
     """A warning naming the rows whose template map looks wrong (see :func:`collect_fields`);
     the study goes on, and ``study.json`` lists them under ``params.template``."""
-    import warnings
-
-    from ..correspondence.template import SUSPECT_FACTOR
-
     if not suspects:
         return
     rows = ", ".join(f"{s['row']} ({s['ratio']:.1f}x)" for s in suspects)
     warnings.warn(
         f"{modality}: the template maps of {len(suspects)} file(s) fit the template more than "
-        f"{SUSPECT_FACTOR:g} times worse than the cohort's median map (after a similarity fit): "
+        f"{tp.SUSPECT_FACTOR:g} times worse than the cohort's median map (after a similarity fit): "
         f"{rows}. Such a map is likely wrong (matched points from elsewhere on the mesh), and "
         f"so are these rows' similarities and cohort fields: look at them (fields/"
         f"{modality}_positions.npy), clean the meshes, or give a template (--template PATH).",
         stacklevel=2)
-
-
-def suspect_lines(params: dict) -> list[str]:
-    """One line per suspect template map of a study's ``params`` (none for other studies)."""
-    return [f"  {m}: template map of {s['row']} looks wrong ({s['ratio']:.1f}x the median "
-            f"misfit): check it" for m, t in (params.get("template") or {}).items()
-            if isinstance(t, dict) for s in t.get("suspect_maps", ())]
-
-
-def suspect_html(params: dict) -> str:
-    """The report's warning about suspect template maps ('' when there are none)."""
-    import html
-
-    lines = suspect_lines(params)
-    if not lines:
-        return ""
-    items = "".join(f"<li>{html.escape(line.strip())}</li>" for line in lines)
-    return ("<h2>Template maps that look wrong</h2><p>These subjects' matched vertices fit the "
-            "template far worse than the cohort's (<code>study.json</code>, "
-            "<code>params.template</code>): their similarities and cohort fields are likely "
-            f"wrong.</p><ul>{items}</ul>")
-
-
-def write_template_outputs(out, collected) -> list[str]:
-    """``template_<modality>.ply`` and ``fields/*.npy`` into ``out`` from
-    ``{modality: collect_fields(...)}``; returns the files written, relative to ``out``."""
-    from .._atomic import atomic_path
-    from ..mesh.io import write_ply
-
-    files = []
-    for m, c in collected.items():
-        t = c["template"]
-        write_ply(out / f"template_{m}.ply", t.vertices, t.faces)
-        files.append(f"template_{m}.ply")
-        arrays = {**{f"{m}_{name}": a for name, a in c["fields"].items()},
-                  f"{m}_positions": c["positions"]}
-        for stem, a in arrays.items():
-            with atomic_path(out / "fields" / f"{stem}.npy") as tmp:
-                np.save(tmp, np.ascontiguousarray(a))
-            files.append(f"fields/{stem}.npy")
-    return files
-

@@ -1,6 +1,7 @@
 """The template-space distance of a template study: every pair by one matrix product.
 
-``hwks-lab study --correspondence template --distance template`` skips the pair maps: each
+``hwks-lab study --correspondence template --distance template`` (the ``template-space``
+map planner of :mod:`hwks_lab.studies.planners`) skips the pair maps: each
 subject's descriptor field is z-scored on its own vertices (eq. 16, area-weighted with
 ``--weighted``), pulled back onto the template vertices through the subject's template map
 (``Z[p2p_ts]``) and scaled to unit norm (``U_i``, one row of length ``n_t d``); the distance
@@ -22,19 +23,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..correspondence.template import pull_back
 from ..errors import HwksError
-
-#: ``distance`` choices of a study; the first is the default (the paper's measure).
-DISTANCES = ("maps", "template")
-
-
-def check_distance(distance, correspondence) -> None:
-    """``distance`` is one of :data:`DISTANCES`; ``"template"`` needs a template study."""
-    if distance not in DISTANCES:
-        raise HwksError(f"distance must be one of {', '.join(DISTANCES)}, got {distance!r}")
-    if distance == "template" and correspondence != "template":
-        raise HwksError("distance 'template' compares fields on a template: give "
-                        f"correspondence='template' (got {correspondence!r})")
+from ..measure import zscore
 
 
 def unit_field(values: np.ndarray, tmap, weights=None, source=None) -> np.ndarray:
@@ -53,9 +44,6 @@ def unit_field(values: np.ndarray, tmap, weights=None, source=None) -> np.ndarra
     -------
     (n_t * d,) float64 array
     """
-    from ..correspondence.template import pull_back
-    from ..measure import zscore
-
     u = pull_back(zscore(values, weights, source), tmap).ravel(order="F")
     norm = np.linalg.norm(u)
     if norm == 0:

@@ -21,9 +21,8 @@ from pathlib import Path
 import numpy as np
 import ipywidgets as W
 
+from ..manifest import MODALITIES
 from .filters import figure_png
-
-MODALITIES = ("skull", "face")
 
 
 class CovariationPanel(W.VBox):
@@ -115,7 +114,7 @@ class CovariationPanel(W.VBox):
 
     def _load_loadings(self, study: Path) -> None:
         from ..studies.covariation_report import LOADINGS
-        from ..studies.covariation_study import _template
+        from ..studies.covariation_study import template_mesh
 
         if not (study / LOADINGS).is_file():
             self._note(f"{LOADINGS} is not in this folder (a study written before the "
@@ -124,7 +123,7 @@ class CovariationPanel(W.VBox):
             return
         with np.load(study / LOADINGS, allow_pickle=False) as z:
             loadings = {k: z[k] for k in z.files}
-        templates = {m: _template(study / "fields", m) for m in MODALITIES}
+        templates = {m: template_mesh(study / "fields", m) for m in MODALITIES}
         missing = [f"template_{m}.ply" for m, t in templates.items() if t is None]
         if missing:
             self._note(f"{' and '.join(missing)} not in this folder: the 3D loadings cannot "

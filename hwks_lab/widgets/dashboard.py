@@ -118,7 +118,9 @@ class CohortDashboard(W.VBox):
     reference : str or None
         Reference subject of the ranking table (default: the first).
     run_kwargs : dict
-        Passed to :func:`hwks_lab.studies.run_study` (e.g. ``k``, ``descriptor``).
+        Passed to :func:`hwks_lab.studies.run_study` (e.g. ``descriptor``, or option groups
+        such as ``spectrum=SpectrumOptions(k=100)``; flat options through
+        :func:`hwks_lab.studies.options.options_from_keywords`).
 
     Attributes
     ----------

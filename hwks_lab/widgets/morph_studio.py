@@ -19,6 +19,7 @@ import numpy as np
 import ipywidgets as W
 import pythreejs as p3
 
+from ..morph import DEFAULT_METHODS
 from .filters import figure_png
 from .linked import LinkedViews
 from .viewer import MeshViewer
@@ -97,7 +98,8 @@ class MorphStudio(W.VBox):
     subject_a, subject_b : str or None
         Labels to start with (default: the first two).
     modality : "skull" or "face"
-    methods : descriptors whose curves are drawn (default: those of hks, wks, hwks installed)
+    methods : descriptors whose curves are drawn (default: those of
+        :data:`hwks_lab.morph.DEFAULT_METHODS` installed)
     steps : int
         Morphs between the two subjects (the paper: 4).
     k : int
@@ -124,7 +126,7 @@ class MorphStudio(W.VBox):
             raise ValueError("a morph needs a manifest with at least two rows")
         installed = descriptors.available()
         if methods is None:
-            methods = [m for m in ("hks", "wks", "hwks") if m in installed]
+            methods = [m for m in DEFAULT_METHODS if m in installed]
         self.cache = cache
         self.correspondence = correspondence
         self._size = (width, height)

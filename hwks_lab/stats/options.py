@@ -1,0 +1,44 @@
+"""Which statistics a study reports: the one home of the permutation and resample defaults."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+from .._checks import check_int
+
+#: Mantel (and PLS, RV, partial Mantel) permutations of every study and test: with 999 the
+#: smallest reachable p-value is 0.001, enough for the report's p-value to mean something
+PERMUTATIONS = 999
+#: bootstrap resamples of the interval of the Pearson r (subjects resampled)
+RESAMPLES = 999
+#: seed of the permutations and of the bootstrap
+SEED = 0
+
+
+@dataclass(frozen=True)
+class StatsOptions:
+    """The statistics of a study (``relationship.json``, ``covariation.json``).
+
+    Parameters
+    ----------
+    permutations : int
+        Permutations of the Mantel and covariation tests (default :data:`PERMUTATIONS`).
+    resamples : int
+        Bootstrap resamples (default :data:`RESAMPLES`).
+    seed : int
+        Seed of the permutations and of the bootstrap (default :data:`SEED`).
+    """
+
+    permutations: int = PERMUTATIONS
+    resamples: int = RESAMPLES
+    seed: int = SEED
+
+    def __post_init__(self):
+        object.__setattr__(self, "permutations", check_int(self.permutations, "--permutations",
+                                                           hint="Mantel permutations"))
+        object.__setattr__(self, "resamples", check_int(self.resamples, "--resamples",
+                                                        hint="bootstrap resamples"))
+        object.__setattr__(self, "seed", check_int(self.seed, "--seed", minimum=0))
+
+    def as_dict(self) -> dict:
+        return asdict(self)
