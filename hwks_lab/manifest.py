@@ -14,9 +14,11 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ._atomic import write_text
 from .errors import HwksError
 
 MODALITIES = ("skull", "face")
@@ -98,7 +100,7 @@ class Manifest:
 
     def to_frame(self):
         """The manifest as a pandas DataFrame indexed by label (absolute mesh paths)."""
-        import pandas as pd
+        import pandas as pd  # heavy: loaded when a frame is asked for
 
         data = {"subject": self.subjects, "group": self.groups, "expression": self.expressions}
         data.update({m: [str(p) for p in self.meshes[m]] for m in self.modalities})
@@ -198,10 +200,6 @@ def read_manifest(path) -> Manifest:
 
 def write_manifest(path, rows: list[dict]) -> Path:
     """Write a manifest CSV (atomically) from dictionaries with the manifest's columns."""
-    import io
-
-    from ._atomic import write_text
-
     columns = [c for c in ("subject", "group", "skull", "face", "expression")
                if any(c in r for r in rows)]
     buf = io.StringIO()

@@ -207,7 +207,7 @@ def cv_score_of(matrices_one, subjects, criterion, folds_info, sequence=None, st
 
 def tidy_sweep(matrices: dict, subjects, sequence=None, step=None):
     """One row per setting and criterion, scored on all rows (the in-sample view)."""
-    import pandas as pd
+    import pandas as pd  # heavy: loaded when a sweep is tabulated
 
     rows = []
     for key, S in matrices.items():
@@ -241,8 +241,8 @@ def tune(manifest, descriptor: str = "hwks", modality: str = "face", grid=None,
 
     ``mesh``, ``spectrum``, ``maps`` (a correspondence plugin's pairwise maps) and ``run``
     (default :data:`hwks_lab.studies.options.SERIAL`) are a study's option groups
-    (:mod:`hwks_lab.studies.options`); ``prepared`` (:func:`~hwks_lab.studies.engine.
-    prepare_modality`'s result) replaces them.
+    (:mod:`hwks_lab.studies.options`); ``prepared`` (the result of
+    :func:`~hwks_lab.studies.engine.prepare_modality`) replaces them.
 
     Returns a :class:`TuneResult` with the tidy ``sweep`` table (one row per setting and
     criterion, scored on all rows), and ``choice``: the parameters chosen on all subjects, the
@@ -322,7 +322,7 @@ def _choice(matrices, subjects, criterion, folds, seed, sequence, step, defaults
 
 def plot_hl_heatmap(table, criterion: str, path, title=None):
     """Heatmap of a criterion over (H, L) (HWKS sweeps)."""
-    import matplotlib
+    import matplotlib  # heavy (with seaborn): loaded when the heatmap is drawn
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt

@@ -26,8 +26,12 @@ from dataclasses import asdict
 from pathlib import Path
 
 from .. import _json as strict_json
-from ..mesh.ct.extract import CtOptions
-from ..mesh.ct.volume import VolumeError
+from .._atomic import atomic_path, write_text
+from ..manifest import write_manifest
+from ..mesh import load_mesh
+from ..mesh.ct.extract import CtOptions, ct_to_meshes
+from ..mesh.ct.volume import VolumeError, dicom_series, read_dicom_files
+from ..render import render_grid
 
 VOLUME_SUFFIXES = (".nrrd", ".nhdr", ".mhd")
 MARKER = "ct_report.json"
@@ -36,8 +40,6 @@ MARKER = "ct_report.json"
 def find_volumes(folder) -> list[dict]:
     """The volumes of ``folder``: ``[{"subject", "path", "files"}]`` (``files``: the DICOM
     files of a series, else None), sorted by subject."""
-    from ..mesh.ct.volume import dicom_series
-
     folder = Path(folder)
     if not folder.is_dir():
         raise VolumeError(folder, "no such folder" if not folder.exists() else "not a folder")
@@ -66,7 +68,7 @@ def find_volumes(folder) -> list[dict]:
 
 
 def _series_number(path, default: int) -> str:
-    import pydicom
+    import pydicom  # heavy and needed only for DICOM series: loaded on first use
 
     ds = pydicom.dcmread(str(path), stop_before_pixels=True)
     return str(getattr(ds, "SeriesNumber", default + 1))
@@ -96,10 +98,6 @@ def _done(sub_dir: Path, key: str) -> dict | None:
 
 def _extract_one(vol: dict, sub_dir: str, opts: CtOptions, key: str) -> dict:
     """Worker: one volume to its folder (the report, written last, marks it done)."""
-    from .._atomic import write_text
-    from ..mesh.ct.extract import ct_to_meshes
-    from ..mesh.ct.volume import read_dicom_files
-
     sub_dir = Path(sub_dir)
     source = read_dicom_files(vol["files"], vol["path"]) if vol["files"] else vol["path"]
     rep = ct_to_meshes(source, sub_dir, options=opts)
@@ -111,9 +109,6 @@ def _extract_one(vol: dict, sub_dir: str, opts: CtOptions, key: str) -> dict:
 
 def surfaces_picture(folder, png, title: str = "") -> Path:
     """A small picture of a subject's skull and face (front and side views)."""
-    from ..render import render_grid
-    from ..mesh import load_mesh
-
     panels = []
     for name in ("skull", "face"):
         m = load_mesh(Path(folder) / f"{name}.ply", components="all")
@@ -121,8 +116,6 @@ def surfaces_picture(folder, png, title: str = "") -> Path:
             panels.append((m, m.vertices[:, 2], f"{name} ({view})", view))
     fig = render_grid(panels, ncols=4, panel_size=(2.2, 2.2), suptitle=title or None,
                       colorbar=False, cmap="bone")
-    from .._atomic import atomic_path
-
     with atomic_path(png) as tmp:
         fig.savefig(tmp, format="png", dpi=70)
     return Path(png)
@@ -140,8 +133,6 @@ def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int = 2,
 
     from tqdm.auto import tqdm
 
-    from .._atomic import write_text
-    from ..manifest import write_manifest
 
     opts = options or CtOptions()
     if not isinstance(jobs, int) or jobs < 1:

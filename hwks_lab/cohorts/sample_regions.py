@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._checks import check_choice
+
 #: planted-coupling regions: name -> elliptical caps (centre direction, angular semi-axes
 #: (side-ish, up-ish) in radians); a region with several caps is their union. Axes: x side,
 #: y up, z front (the samples' frame).
@@ -48,8 +50,6 @@ def _smoothstep(x):
 
 def check_region(region) -> str:
     """``region`` (case and spaces ignored) when it names one of :data:`REGIONS`."""
-    from .._checks import check_choice
-
     name = region.strip().lower() if isinstance(region, str) else region
     return check_choice(name, "--coupling", sorted(REGIONS))
 

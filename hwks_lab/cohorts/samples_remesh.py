@@ -15,11 +15,14 @@ import warnings
 import numpy as np
 import scipy.sparse as sp
 
+from ..mesh import from_arrays
+from ..mesh.topology import unique_rows
+
 
 def barycentric_operator(vertices, faces, points) -> sp.csr_matrix:
     """Sparse ``W`` (len(points), len(vertices)): ``W @ vertices`` is each point's closest
     point on the mesh, as barycentric weights of the three corners of its triangle."""
-    import open3d as o3d
+    import open3d as o3d  # heavy (about 1 s): loaded when a mesh is remeshed
 
     v = np.asarray(vertices, dtype=np.float32)
     f = np.asarray(faces, dtype=np.uint32)
@@ -40,8 +43,6 @@ def barycentric_operator(vertices, faces, points) -> sp.csr_matrix:
 def subdivide_operator(n_vertices: int, faces) -> tuple[sp.csr_matrix, np.ndarray]:
     """One midpoint subdivision: ``(S, new_faces)``; ``S @ vertices`` are the old vertices
     followed by one midpoint per edge (each triangle becomes four)."""
-    from ..mesh.topology import unique_rows
-
     f = np.asarray(faces, dtype=np.int64)
     e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
     first, inverse, _ = unique_rows(e)
@@ -62,9 +63,8 @@ def subdivide_operator(n_vertices: int, faces) -> tuple[sp.csr_matrix, np.ndarra
 def decimate(vertices, faces, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
     """Quadric decimation (open3d, boundaries kept) to about ``n_vertices`` vertices, cleaned
     to one vertex-manifold component. Returns ``(vertices, faces)``."""
-    import open3d as o3d
+    import open3d as o3d  # heavy (about 1 s): loaded when a mesh is remeshed
 
-    from ..mesh import from_arrays
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)

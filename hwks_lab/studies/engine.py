@@ -113,7 +113,8 @@ def prepare_modality(manifest, modality: str, *, mesh=None, spectrum=None, maps=
     maps : MapOptions, optional
         The correspondence of the pair maps (a correspondence plugin: pairwise maps only).
     run : RunOptions, optional
-        Scheduler (default :data:`SERIAL`'s, in this process), workers, cache (False: none),
+        Scheduler (default :data:`hwks_lab.studies.options.SERIAL`: in this process),
+        workers, cache (False: none),
         resume, progress and threads (default: the study policy, ``max(1, cores //
         workers)``).
 

@@ -1,7 +1,7 @@
 """The map planners of a study: how its pairs get their maps, one registered class each.
 
 A planner is chosen by :attr:`hwks_lab.correspondence.options.MapOptions.planner` from
-:data:`PLANNERS`; :func:`~hwks_lab.studies.runner.run_study` calls its hooks, never the
+:data:`PLANNERS` (:func:`planner_for`); :func:`~hwks_lab.studies.runner.run_study` calls its hooks, never the
 implementations:
 
 - ``pairwise`` (:class:`Pairwise`): one map per pair by a correspondence plugin
@@ -119,7 +119,8 @@ class TemplateSpace(Template):
     pairs = False
 
 
-#: every map planner, by the name :attr:`MapOptions.planner` gives
+#: every map planner, by the name
+#: :attr:`~hwks_lab.correspondence.options.MapOptions.planner` gives
 PLANNERS = {cls.name: cls for cls in (Pairwise, Template, TemplateSpace)}
 
 

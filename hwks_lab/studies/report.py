@@ -38,7 +38,7 @@ def rankings(matrices: dict, manifest):
     Ranked by face similarity when the study has faces (as the paper's Fig. 16-17), else by
     the one modality it has; rows of the reference's own subject come first and are marked.
     """
-    import pandas as pd
+    import pandas as pd  # heavy: loaded when the report is written
 
     by = "face" if "face" in matrices else next(iter(matrices))
     labels = list(manifest.labels)
@@ -70,8 +70,8 @@ def _save(fig, path) -> None:
 
 def heatmap(S, title: str, path, center=None, cmap="viridis", vmin=None, vmax=None) -> None:
     """A seaborn heatmap of a labelled square matrix (annotated when small)."""
-    import seaborn as sns
-    from matplotlib.figure import Figure
+    import seaborn as sns  # heavy (with matplotlib): loaded when a figure is drawn
+    from matplotlib.figure import Figure  # heavy: loaded when a figure is drawn
 
     n = len(S)
     size = min(14.0, 2.5 + 0.45 * n)
@@ -88,7 +88,7 @@ def heatmap(S, title: str, path, center=None, cmap="viridis", vmin=None, vmax=No
 
 def trend_plot(matrices: dict, i: int, labels, path) -> None:
     """Skull and face similarity of row ``i`` against the others, by falling face similarity."""
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # heavy: loaded when a figure is drawn
 
     by = "face" if "face" in matrices else next(iter(matrices))
     others = [j for j in range(len(labels)) if j != i]
@@ -112,7 +112,7 @@ def trend_plot(matrices: dict, i: int, labels, path) -> None:
 
 def scatter_plot(matrices: dict, subjects, relationship: dict, path) -> None:
     """Skull against face similarity over all between-subject pairs, with a fitted line."""
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # heavy: loaded when a figure is drawn
 
     iu, ju = pair_index(subjects)
     x = matrices["skull"].to_numpy()[iu, ju]
@@ -234,7 +234,7 @@ def _table(frame, float_format="{:.4f}") -> str:
 
 def render_html(result, rank, figures, top: int = 5) -> str:
     """The self-contained ``index.html`` (inline CSS, relative links to the PNGs and CSVs)."""
-    import pandas as pd
+    import pandas as pd  # heavy: loaded when the report is written
 
     e = html.escape
     m = result.manifest

@@ -17,7 +17,8 @@ modality by N subject <-> template maps (:mod:`hwks_lab.correspondence.template`
    template and pairwise studies measure the same symmetric distance.
 4. **Fields** (:func:`add_field_tasks`, one task per distinct file): every descriptor field
    pulled back onto the template vertices and the rigidly aligned positions, written by
-   :func:`hwks_lab.studies.outputs.write_template_outputs` as ``fields/<modality>_<descriptor>.npy`` and
+   :func:`hwks_lab.studies.outputs.write_template_outputs` as
+   ``fields/<modality>_<descriptor>.npy`` and
    ``fields/<modality>_positions.npy`` beside ``template_<modality>.ply``.
 
 What crosses between processes: the pair tiles (:mod:`.blocks`) get cache keys and file
