@@ -225,3 +225,28 @@ def test_saved_loadings_are_the_singular_vectors_of_the_cross_covariance(tmp_pat
                                            np.linalg.norm(ref[m][k], axis=1), atol=1e-8)
     with pytest.raises(HwksError, match="PLS axis 6 asked for, 5 saved"):
         vertex_loadings(saved["fields_face"], 5)
+
+
+def test_the_study_covariation_from_memory_is_the_folder_covariation(tmp_path):
+    """run_study computes covariation.json from the fields its tasks just gave (no disk):
+    the same document as read back from the folder those fields are written to."""
+    from hwks_lab.mesh import load_mesh
+    from hwks_lab.stats.options import StatsOptions
+    from hwks_lab.studies.covariation_report import study_covariation
+
+    manifest, matrices, _ = _study(tmp_path, n=12)
+    fields = tmp_path / "fields"
+    templates = {m: {"fields": {"hwks": np.load(fields / f"{m}_hwks.npy")},
+                     "positions": np.load(fields / f"{m}_positions.npy"),
+                     "template": load_mesh(fields / f"{m}_template.ply", cleanup=False)}
+                 for m in ("skull", "face")}
+    doc, loadings = study_covariation(manifest, matrices, templates, "hwks",
+                                      StatsOptions(permutations=19, seed=2))
+    _, on_disk = write_covariation(tmp_path, manifest, matrices, permutations=19, seed=2)
+    assert doc["descriptor"] == on_disk["descriptor"] == "hwks"
+    assert json.dumps(doc) == json.dumps({k: v for k, v in on_disk.items() if k != "figures"})
+    with np.load(tmp_path / "covariation_loadings.npz") as z:
+        assert sorted(z.files) == sorted(loadings)
+        assert all(np.array_equal(z[k], loadings[k]) for k in z.files)
+    assert study_covariation(manifest, matrices, {"face": templates["face"]}, "hwks",
+                             StatsOptions()) == (None, {})

@@ -67,7 +67,8 @@ def study(manifest, out=None, **kw):
 
     kw = {"k": K, "correspondence": "identity", "scheduler": "serial", "progress": False,
           "permutations": 999, "resamples": 199, **kw}
-    return run_study(manifest, out, **options_from_keywords(("descriptor", "presets", "weighted", "top", "force"), **kw))
+    own = ("descriptor", "presets", "weighted", "top", "force")  # run_study's own parameters
+    return run_study(manifest, out, **options_from_keywords(own, **kw))
 
 
 # ---------------------------------------------------------------------------------------

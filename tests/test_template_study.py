@@ -38,7 +38,8 @@ def study(manifest, out=None, **kw):
 
     kw = {"k": K, "correspondence": "template", "scheduler": "serial", "progress": False,
           "permutations": 99, "resamples": 99, **kw}
-    return run_study(manifest, out, **options_from_keywords(("descriptor", "presets", "weighted", "top", "force"), **kw))
+    own = ("descriptor", "presets", "weighted", "top", "force")  # run_study's own parameters
+    return run_study(manifest, out, **options_from_keywords(own, **kw))
 
 
 @pytest.fixture(scope="module")

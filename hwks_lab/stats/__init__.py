@@ -7,6 +7,6 @@
 - :mod:`.identification`: which face belongs to this skull (leave-one-out PLS prediction,
   CMC curve, permutation test);
 - :mod:`.retrieval`: identity retrieval and separation scores of one similarity matrix;
-- :mod:`.options`: :class:`StatsOptions` (permutations, resamples, seed), the one home of
-  their defaults.
+- :mod:`.options`: :class:`~hwks_lab.stats.options.StatsOptions` (permutations, resamples,
+  seed), the one home of their defaults.
 """

@@ -90,7 +90,7 @@ def study_covariation(manifest, matrices: dict, templates: dict, descriptor: str
               "shape": {m: (f"{m}_positions.npy", templates[m]["positions"])
                         for m in MODALITIES}}
     return covariation_of(manifest, matrices, arrays, descriptor, stats.permutations,
-                          stats.seed, where=str(manifest.path.parent))
+                          stats.seed, where=str(getattr(manifest, "path", "study")))
 
 
 def write_covariation_files(out, doc: dict, arrays: dict, templates: dict) -> list[str]:

@@ -14,7 +14,7 @@ implementations:
   (:mod:`hwks_lab.studies.template_space`).
 
 The hooks, in the order a study calls them: :meth:`MapPlanner.check` (the manifest's
-modalities, before any work), :attr:`~MapPlanner.correspondence` (whose eigenpairs are
+modalities, before any work), ``MapPlanner.correspondence`` (whose eigenpairs are
 checked), :meth:`~MapPlanner.screen` (the plugin that plans ``on_error="skip"``'s screen),
 :meth:`~MapPlanner.prepare` (the per-modality map planners of the tasks, after any task of its
 own), :meth:`~MapPlanner.add_tasks`, :meth:`~MapPlanner.collect` (after the tasks) and
