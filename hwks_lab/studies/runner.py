@@ -234,7 +234,7 @@ def study_params(specs, map_params, options, weighted, stats, run, store, *, n_s
     return {"descriptor": {m: repr(first[m]) for m in plans},
             "descriptors": {n: {m: repr(p) for m, p in per.items()} for n, per in specs.items()},
             "correspondence": map_params["correspondence"], "k": options.k, "weighted": weighted,
-            **stats.as_dict(),
+            "permutations": stats.permutations, "seed": stats.seed, "resamples": stats.resamples,
             "scheduler": str(run.scheduler), "resume": run.resume, "cache": str(store.root),
             "mesh_options": options.key_params(), "threads_per_solve": options.threads,
             "manifest": str(manifest.path), "on_error": run.on_error,
