@@ -33,7 +33,9 @@ from .covariation_report import write_covariation, write_covariation_files
 from .report import SKIPPED, skipped_html, write_report
 
 DESCRIPTOR_TABLE = "descriptors.csv"
+#: the study's own record (parameters, cache use, timings, files); it marks the folder as a study's
 MARKER = "study.json"
+#: the columns of ``skipped.csv``, one row per manifest row an ``on_error="skip"`` study left out
 SKIPPED_COLUMNS = ("line", "subject", "modality", "file", "reason")
 # with several descriptors, each one's files are in a folder named after it
 STUDY_NAMES = (r"([A-Za-z0-9_.-]+/)?((skull|face)_similarity\.csv|relationship\.json|"

@@ -99,7 +99,7 @@ class MorphStudio(W.VBox):
         Labels to start with (default: the first two).
     modality : "skull" or "face"
     methods : descriptors whose curves are drawn (default: those of
-        :data:`hwks_lab.morph.DEFAULT_METHODS` installed)
+        ``hwks_lab.morph.DEFAULT_METHODS`` installed)
     steps : int
         Morphs between the two subjects (the paper: 4).
     k : int
