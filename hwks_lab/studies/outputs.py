@@ -69,7 +69,9 @@ def _write_covariation(result) -> list[str]:
     :func:`~hwks_lab.studies.runner.run_study`), else from a folder's ``fields/``."""
     if result.relationship is None:
         return []
-    if result.covariation is not None:
+    if result.templates:  # the study's own fields (too few subjects: None, warned once)
+        if result.covariation is None:
+            return []
         meshes = {m: t["template"] for m, t in result.templates.items()}
         return write_covariation_files(result.out, result.covariation, result.loadings, meshes)
     files, result.covariation = write_covariation(
