@@ -42,7 +42,7 @@ sys.path.insert(0, str(HERE.parent))
 
 
 def ict_manifest(root: Path, n: int) -> Path:
-    from hwks_lab.studies.manifest import write_manifest
+    from hwks_lab.manifest import write_manifest
 
     data = Path(os.environ.get("HWKS_LAB_REAL_DATA", HERE.parent.parent / "shared" / "data"))
     files = sorted((data / "faces" / "ict").glob("ict_id*_*.ply"))[:n]
@@ -55,12 +55,13 @@ def ict_manifest(root: Path, n: int) -> Path:
 
 def run_one(cohort: str, n: int, distance: str, k: int) -> dict:
     """One study in this process (called in a fresh process by :func:`measure`)."""
+    from hwks_lab.studies.options import options_from_keywords
     from hwks_lab.studies.runner import run_study
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         if cohort == "samples":
-            from hwks_lab.studies.samples import write_samples
+            from hwks_lab.cohorts.samples import write_samples
 
             write_samples(root / "cohort", subjects=n)
             manifest = root / "cohort" / "manifest.csv"
@@ -70,8 +71,9 @@ def run_one(cohort: str, n: int, distance: str, k: int) -> dict:
         corr = {"correspondence": "identity"} if distance == "identity" else \
             {"correspondence": "template", "distance": distance}
         t0, cpu0 = time.perf_counter(), _cpu()
-        res = run_study(manifest, root / "out", k=k, scheduler="serial", progress=False,
-                        permutations=999, resamples=999, cache=root / "cache", **corr)
+        res = run_study(manifest, root / "out", **options_from_keywords(
+            k=k, scheduler="serial", progress=False, permutations=999, resamples=999,
+            cache=root / "cache", **corr))
         wall, cpu = time.perf_counter() - t0, _cpu() - cpu0
     return {"cohort": cohort, "n": n, "distance": distance, "wall": wall, "cpu": cpu,
             "pair_seconds": sum(v["pair_seconds"] for v in res.cache.values()),

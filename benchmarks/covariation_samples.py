@@ -31,7 +31,7 @@ def write_fields(folder: Path, k: int) -> None:
     from hwks_lab.mesh import load_mesh
     from hwks_lab.mesh.io import write_mesh
     from hwks_lab.spectral import compute_spectrum
-    from hwks_lab.studies.manifest import read_manifest
+    from hwks_lab.manifest import read_manifest
 
     manifest = read_manifest(folder / "manifest.csv")
     fields = folder / "study" / "fields"
@@ -61,7 +61,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     from hwks_lab.studies import run_study
-    from hwks_lab.studies.samples import write_samples
+    from hwks_lab.studies.options import options_from_keywords
+    from hwks_lab.cohorts.samples import write_samples
 
     print("| subjects | relationship | block | PLS1 cov. fraction | r-PLS | p | Z | RV (p) | "
           "CCA r1 (ridge, r_cv) | rank-1 (chance, p) | seconds |")
@@ -73,10 +74,11 @@ def main(argv=None):
                 write_samples(folder, subjects=n, seed=0, relationship=rel)
                 t0 = time.perf_counter()
                 write_fields(folder, args.k)
-                res = run_study(folder / "manifest.csv", folder / "study", k=args.k,
-                                correspondence="identity", scheduler="serial", progress=False,
-                                permutations=args.permutations, resamples=99, cache=Path(tmp) / "cache",
-                                force=True)
+                res = run_study(folder / "manifest.csv", folder / "study", force=True,
+                                **options_from_keywords(
+                                    k=args.k, correspondence="identity", scheduler="serial",
+                                    progress=False, permutations=args.permutations,
+                                    resamples=99, cache=Path(tmp) / "cache"))
                 seconds = time.perf_counter() - t0
                 doc = json.loads((folder / "study" / "covariation.json").read_text())
                 for kind in ("fields", "shape"):

@@ -19,7 +19,7 @@ from hwks_lab.correspondence.fmaps import nearest, neighbour_graph
 from hwks_lab.correspondence.template import TemplateMap, identity_template_map
 from hwks_lab.errors import HwksError
 from hwks_lab.mesh import Mesh
-from hwks_lab.studies.samples import make_cohort
+from hwks_lab.cohorts.samples import make_cohort
 
 N = 10
 

@@ -35,7 +35,7 @@ def scans(tmp_path_factory):
 
 
 def test_find_volumes(scans):
-    from hwks_lab.mesh.ct.cohort import find_volumes
+    from hwks_lab.cohorts.ct import find_volumes
 
     vols = find_volumes(scans)
     assert [v["subject"] for v in vols] == ["anna", "ben", "broken", "carl-s3", "carl-s4"]
@@ -45,6 +45,7 @@ def test_find_volumes(scans):
 
 def test_cohort_to_study(scans, tmp_path, capsys):
     from hwks_lab.cli import main
+    from hwks_lab.studies.options import options_from_keywords
     from hwks_lab.studies.runner import run_study
 
     out = tmp_path / "cohort"
@@ -79,9 +80,9 @@ def test_cohort_to_study(scans, tmp_path, capsys):
     assert (out / "subjects" / "anna" / "face.ply").stat().st_mtime_ns == before
 
     # the manifest is ready for a study
-    res = run_study(out / "manifest.csv", tmp_path / "study", k=12, correspondence="nearest",
-                    scheduler="serial", progress=False, permutations=99, resamples=49,
-                    cache=tmp_path / "cache")
+    res = run_study(out / "manifest.csv", tmp_path / "study", **options_from_keywords(
+        k=12, correspondence="nearest", scheduler="serial", progress=False, permutations=99,
+        resamples=49, cache=tmp_path / "cache"))
     assert (tmp_path / "study" / "face_similarity.csv").is_file()
     assert (tmp_path / "study" / "skull_similarity.csv").is_file()
     assert res is not None
@@ -114,7 +115,7 @@ def test_cohort_real_headsq(tmp_path):
     from conftest import real_data_dir, requires_real
 
     requires_real("ct", "headsq", "quarter.nhdr")
-    from hwks_lab.mesh.ct.cohort import ct_cohort
+    from hwks_lab.cohorts.ct import ct_cohort
 
     s = ct_cohort(real_data_dir() / "ct", tmp_path / "out", progress=False, jobs=1)
     assert s["done"] == 1 and s["failed"] == 0

@@ -17,8 +17,8 @@ from hwks_lab.cache import ArrayCache
 from hwks_lab.errors import HwksError
 from hwks_lab.mesh import write_ply
 from hwks_lab.mesh.shapes import icosphere
-from hwks_lab.studies import stats
-from hwks_lab.studies.manifest import ManifestError, read_manifest, write_manifest
+from hwks_lab.stats import mantel as stats
+from hwks_lab.manifest import ManifestError, read_manifest, write_manifest
 
 K = 30
 
@@ -63,9 +63,12 @@ def make_cohort(root, n=6, related=True, seed=0, expressions=(), modalities=("sk
 def study(manifest, out=None, **kw):
     from hwks_lab.studies.runner import run_study
 
+    from hwks_lab.studies.options import options_from_keywords
+
     kw = {"k": K, "correspondence": "identity", "scheduler": "serial", "progress": False,
           "permutations": 999, "resamples": 199, **kw}
-    return run_study(manifest, out, **kw)
+    own = ("descriptor", "presets", "weighted", "top", "force")  # run_study's own parameters
+    return run_study(manifest, out, **options_from_keywords(own, **kw))
 
 
 # ---------------------------------------------------------------------------------------
@@ -143,9 +146,10 @@ def test_matrix_entries_are_the_pairwise_similarity(result):
 def test_prepared_modality_gives_the_same_matrix(result, tmp_path):
     from hwks_lab import descriptors
     from hwks_lab.studies.engine import prepare_modality, similarity_matrix
+    from hwks_lab.studies.options import options_from_keywords
 
-    prep = prepare_modality(result.manifest, "face", k=K, correspondence="identity",
-                            cache=ArrayCache(tmp_path), progress=False)
+    prep = prepare_modality(result.manifest, "face", **options_from_keywords(
+        k=K, correspondence="identity", cache=ArrayCache(tmp_path), progress=False))
     assert len(prep.maps) == len(prep.labels) * (len(prep.labels) - 1) // 2
     S = similarity_matrix(prep, descriptors.get("hwks", preset="face"))
     assert np.array_equal(S.to_numpy(), result.matrices["face"].to_numpy())
@@ -292,7 +296,7 @@ def test_within_subject_pairs_are_left_out():
 def _two_cohorts(tmp_path):
     """A strongly related and an independent cohort: the sample generator's when it is there."""
     try:
-        from hwks_lab.studies.samples import write_samples
+        from hwks_lab.cohorts.samples import write_samples
     except ImportError:
         return (make_cohort(tmp_path / "r", n=8, related=True, seed=3),
                 make_cohort(tmp_path / "i", n=8, related=False, seed=3), K)

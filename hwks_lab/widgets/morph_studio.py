@@ -20,8 +20,9 @@ import ipywidgets as W
 import pythreejs as p3
 
 from .. import descriptors
+from ..manifest import Manifest, read_manifest
 from ..mesh import load_mesh
-from ..morph import morph_curves, morph_sequence, plot_curves
+from ..morph import DEFAULT_METHODS, morph_curves, morph_sequence, plot_curves
 
 from .filters import figure_png
 from .linked import LinkedViews
@@ -95,11 +96,12 @@ class MorphStudio(W.VBox):
 
     Parameters
     ----------
-    manifest : path of a manifest CSV, or a :class:`~hwks_lab.studies.manifest.Manifest`
+    manifest : path of a manifest CSV, or a :class:`~hwks_lab.manifest.Manifest`
     subject_a, subject_b : str or None
         Labels to start with (default: the first two).
     modality : "skull" or "face"
-    methods : descriptors whose curves are drawn (default: those of hks, wks, hwks installed)
+    methods : descriptors whose curves are drawn (default: those of
+        ``hwks_lab.morph.DEFAULT_METHODS`` installed)
     steps : int
         Morphs between the two subjects (the paper: 4).
     k : int
@@ -117,7 +119,6 @@ class MorphStudio(W.VBox):
     def __init__(self, manifest, subject_a=None, subject_b=None, *, modality: str = "face",
                  methods=None, steps: int = 4, k: int = 100, correspondence: str = "zoomout",
                  autorun: bool = True, width: int = 380, height: int = 340, cache="default"):
-        from ..studies.manifest import Manifest, read_manifest
 
         self.manifest = manifest if isinstance(manifest, Manifest) else read_manifest(manifest)
         labels = list(self.manifest.labels)
@@ -125,7 +126,7 @@ class MorphStudio(W.VBox):
             raise ValueError("a morph needs a manifest with at least two rows")
         installed = descriptors.available()
         if methods is None:
-            methods = [m for m in ("hks", "wks", "hwks") if m in installed]
+            methods = [m for m in DEFAULT_METHODS if m in installed]
         self.cache = cache
         self.correspondence = correspondence
         self._size = (width, height)

@@ -1,10 +1,11 @@
 """Regions over the directions of the sample cohorts (planted coupling) and sphere point sets
-of any size (the ``--skull-vertices`` topology), for :mod:`hwks_lab.studies.samples`."""
+of any size (the ``--skull-vertices`` topology), for :mod:`hwks_lab.cohorts.samples`."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from .._checks import check_choice
 from ..geometry import orient_outward
 
 #: planted-coupling regions: name -> elliptical caps (centre direction, angular semi-axes
@@ -50,8 +51,6 @@ def _smoothstep(x):
 
 def check_region(region) -> str:
     """``region`` (case and spaces ignored) when it names one of :data:`REGIONS`."""
-    from .._checks import check_choice
-
     name = region.strip().lower() if isinstance(region, str) else region
     return check_choice(name, "--coupling", sorted(REGIONS))
 

@@ -29,14 +29,15 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from ... import _json as strict_json
-from ..._atomic import atomic_path, write_text
-from ...geometry import view_frame
-from ...render import CMAP, render_grid
-from .. import load_mesh
-from .anatomy import OUTPUT_FRAME
-from .extract import CtOptions, ct_to_meshes
-from .volume import VolumeError, dicom_series, read_dicom_files
+from .. import _json as strict_json
+from .._atomic import atomic_path, write_text
+from ..geometry import view_frame
+from ..manifest import write_manifest
+from ..mesh import load_mesh
+from ..mesh.ct.anatomy import OUTPUT_FRAME
+from ..mesh.ct.extract import CtOptions, ct_to_meshes
+from ..mesh.ct.volume import VolumeError, dicom_series, read_dicom_files
+from ..render import CMAP, render_grid
 
 VOLUME_SUFFIXES = (".nrrd", ".nhdr", ".mhd")
 MARKER = "ct_report.json"
@@ -136,7 +137,6 @@ def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int = 2,
     Returns a summary: ``volumes``, ``done``, ``reused``, ``failed``, and the paths of
     ``manifest``, ``report`` and ``html``.
     """
-    from ...studies.manifest import write_manifest
 
     opts = options or CtOptions()
     if not isinstance(jobs, int) or jobs < 1:
