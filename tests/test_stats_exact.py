@@ -219,10 +219,11 @@ def test_three_pairs_are_enough_and_two_are_not():
     assert m["r"] == pytest.approx(pearsonr(_upper_between(A, list("abc")), _upper_between(B, list("abc")))[0])
     two = stats.mantel(A[:2, :2], B[:2, :2], list("ab"), permutations=50)
     assert np.isnan(two["r"]) and np.isnan(two["p"]) and two["permutations"] == 0
-    # a bootstrap resample of three distinct subjects (6 of 27 draws) has three pairs and counts
+    # a bootstrap resample of three distinct subjects (6 of 27 draws) has three pairs and counts,
+    # but all of them are the cohort itself: one distinct resample, no interval (issue 27)
     (lo, hi), n = _reference_bootstrap(A, B, list("abc"), 200, 0.9, seed=4)
     got = stats.bootstrap(A, B, list("abc"), resamples=200, level=0.9, seed=4)
-    assert got["resamples"] == n > 20
-    assert (got["low"], got["high"]) == pytest.approx((lo, hi), abs=1e-12)
+    assert got["resamples"] == n > 20 and lo == pytest.approx(hi) and got["distinct"] == 1
+    assert np.isnan(got["low"]) and np.isnan(got["high"]) and "1 distinct" in got["reason"]
     none = stats.bootstrap(A[:2, :2], B[:2, :2], list("ab"), resamples=20)
     assert none["resamples"] == 0 and np.isnan(none["low"]) and np.isnan(none["high"])

@@ -26,6 +26,25 @@ from .._atomic import write_bytes, write_text
 FIGURES = "figures"
 
 
+def show_stat(value, spec: str = ".3f") -> str:
+    """A statistic as text: ``"undefined"`` where it is None or NaN (never ``nan``)."""
+    if value is None or (isinstance(value, float) and not np.isfinite(value)):
+        return "undefined"
+    return format(value, spec)
+
+
+def interval_text(rel: dict, spec: str = ".3f") -> str:
+    """``[low, high]`` of a relationship's bootstrap, or ``undefined``."""
+    if rel.get("bootstrap_low") is None or not np.isfinite(rel["bootstrap_low"]):
+        return "undefined"
+    return f"[{rel['bootstrap_low']:{spec}}, {rel['bootstrap_high']:{spec}}]"
+
+
+def undefined_lines(rel: dict, prefix: str = "") -> list[str]:
+    """One line per undefined statistic of a relationship, saying why."""
+    return [f"{prefix}{what} undefined: {why}" for what, why in (rel.get("undefined") or {}).items()]
+
+
 def rankings(matrices: dict, manifest):
     """Long table: for every reference row, every other row ranked by similarity.
 
@@ -122,7 +141,8 @@ def scatter_plot(matrices: dict, subjects, relationship: dict, path) -> None:
         ax.plot(xs, slope * xs + icpt, color="k", lw=1)
     ax.set_xlabel("skull similarity")
     ax.set_ylabel("face similarity")
-    ax.set_title(f"Mantel r = {relationship['mantel_r']:.3f}, p = {relationship['mantel_p']:.3g}",
+    ax.set_title(f"Mantel r = {show_stat(relationship['mantel_r'])}, "
+                 f"p = {show_stat(relationship['mantel_p'], '.3g')}",
                  fontsize=10)
     ax.grid(alpha=0.3)
     _save(fig, path)
@@ -249,19 +269,22 @@ def render_html(result, rank, figures, top: int = 5) -> str:
     parts.append(suspect_html(result.params))
     rel = result.relationship
     if rel:
-        rows = [("Pearson r (between-subject pairs)", f"{rel['pearson']:.4f}"),
-                ("Spearman rho", f"{rel['spearman']:.4f}"),
-                ("Mantel r", f"{rel['mantel_r']:.4f}"),
+        rows = [("Pearson r (between-subject pairs)", show_stat(rel['pearson'], ".4f")),
+                ("Spearman rho", show_stat(rel['spearman'], ".4f")),
+                ("Mantel r", show_stat(rel['mantel_r'], ".4f")),
                 (f"Mantel p (one-sided, {rel['permutations']} permutations of subjects)",
-                 f"{rel['mantel_p']:.4g}"),
+                 show_stat(rel['mantel_p'], ".4g")),
                 (f"bootstrap {int(100 * rel['bootstrap_level'])}% interval of r "
-                 f"({rel['bootstrap_resamples']} resamples of subjects)",
-                 f"[{rel['bootstrap_low']:.4f}, {rel['bootstrap_high']:.4f}]"),
+                 f"({rel['bootstrap_resamples']} resamples of subjects)", interval_text(rel, ".4f")),
                 ("pairs / subjects", f"{rel['pairs']} / {rel['subjects']}")]
+        why = undefined_lines(rel)
         for g, gr in rel.get("per_group", {}).items():
-            rows.append((f"group {g}: Mantel r, p", f"{gr['mantel_r']:.4f}, {gr['mantel_p']:.4g}"))
+            rows.append((f"group {g}: Mantel r, p", f"{show_stat(gr['mantel_r'], '.4f')}, "
+                                                    f"{show_stat(gr['mantel_p'], '.4g')}"))
+            why += undefined_lines(gr, f"group {g}: ")
         parts.append("<h2>Skull against face similarity</h2>")
         parts.append(_table(pd.DataFrame(rows, columns=["statistic", "value"]), "{}"))
+        parts += [f"<p><b>{e(line)}</b></p>" for line in why]
     if getattr(result, "covariation", None):
         from .covariation_report import html_section
 

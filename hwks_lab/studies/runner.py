@@ -88,16 +88,20 @@ class StudyResult:
                          f"({c['spectra_from_cache']} spectra from the cache, "
                          f"{c['spectra_computed']} computed, {c['meshes_not_read']} not needed)")
         r = self.relationship
+        from .report import interval_text, show_stat, undefined_lines
+
         if r:
-            lines.append(f"  skull vs face: Pearson r = {r['pearson']:.3f}, Spearman = "
-                         f"{r['spearman']:.3f}, Mantel r = {r['mantel_r']:.3f}, p = "
-                         f"{r['mantel_p']:.4f} ({r['permutations']} permutations), bootstrap "
-                         f"{int(100 * r['bootstrap_level'])}% [{r['bootstrap_low']:.3f}, "
-                         f"{r['bootstrap_high']:.3f}]")
+            lines.append(f"  skull vs face: Pearson r = {show_stat(r['pearson'])}, Spearman = "
+                         f"{show_stat(r['spearman'])}, Mantel r = {show_stat(r['mantel_r'])}, p = "
+                         f"{show_stat(r['mantel_p'], '.4f')} ({r['permutations']} permutations), "
+                         f"bootstrap {int(100 * r['bootstrap_level'])}% {interval_text(r)}")
+            lines += undefined_lines(r, "    ")
+            for g, gr in r.get("per_group", {}).items():
+                lines += undefined_lines(gr, f"    group {g}: ")
         for name, d in self.descriptors.items():
             rel = d["relationship"] or {}
-            mantel = (f"Mantel r = {rel['mantel_r']:.3f}, p = {rel['mantel_p']:.4f}; "
-                      if rel else "")
+            mantel = (f"Mantel r = {show_stat(rel['mantel_r'])}, p = "
+                      f"{show_stat(rel['mantel_p'], '.4f')}; " if rel else "")
             top1 = ", ".join(f"{m} top-1 {v:.2f}" for m, v in d["top1"].items() if v == v)
             lines.append(f"  {name}: {mantel}{top1 or 'no repeated subjects'}; "
                          f"{d['seconds']:.2f} s")

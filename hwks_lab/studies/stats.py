@@ -30,8 +30,13 @@ def pair_index(subjects) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _pearson(x, y) -> float:
-    x = np.asarray(x, dtype=np.float64) - np.mean(x)
-    y = np.asarray(y, dtype=np.float64) - np.mean(y)
+    """Pearson r; NaN where x or y does not vary (the mean of equal values, subtracted, can
+    leave rounding noise that would give a meaningless finite r)."""
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    if len(x) == 0 or np.ptp(x) == 0 or np.ptp(y) == 0:
+        return float("nan")
+    x, y = x - np.mean(x), y - np.mean(y)
     den = np.sqrt((x @ x) * (y @ y))
     return float(x @ y / den) if den > 0 else float("nan")
 
@@ -75,16 +80,21 @@ def permutation_p(observed, null) -> np.ndarray:
     """One-sided p ``(1 + #{null >= observed}) / (1 + len(null))``, per column of ``null``.
 
     The observed statistic counts as one of the permutations, so p is never 0; ties count
-    against the observed value (a small tolerance absorbs rounding).
+    against the observed value (a small tolerance absorbs rounding). An undefined statistic
+    (NaN: e.g. a correlation of values that do not vary) has an undefined p (NaN, written as
+    null): ``1 / (1 + len(null))`` beside it would read as the smallest possible p.
 
     Examples
     --------
     >>> float(permutation_p(0.5, [0.1, 0.5, 0.9]))
     0.75
+    >>> float(permutation_p(float("nan"), [0.1, 0.5, 0.9]))
+    nan
     """
     null = np.asarray(null, dtype=np.float64)
     obs = np.asarray(observed, dtype=np.float64)
-    return (1 + np.sum(null >= obs - 1e-12, axis=0)) / (1 + len(null))
+    p = (1 + np.sum(null >= obs - 1e-12, axis=0)) / (1 + len(null))
+    return np.where(np.isfinite(obs), p, np.nan)
 
 
 def mantel(A, B, subjects, permutations: int = 999, seed: int = 0, method: str = "pearson") -> dict:
@@ -121,11 +131,32 @@ def mantel(A, B, subjects, permutations: int = 999, seed: int = 0, method: str =
             "alternative": "greater"}
 
 
+def min_distinct_resamples(level: float) -> int:
+    """Distinct resamples a percentile interval at ``level`` needs: at least 20, and enough
+    that each tail, ``(1 - level) / 2`` of the values, holds one (40 at 95%).
+
+    Fewer distinct resamples (3 or 4 subjects have only 1 or 13 usable ones) give an
+    interval whose ends are a few repeated values, a point interval at worst: a certainty
+    the data cannot give.
+    """
+    return max(20, int(np.ceil(2 / (1 - level) - 1e-9)))
+
+
 def bootstrap(A, B, subjects, resamples: int = 999, level: float = 0.95, seed: int = 0) -> dict:
     """Percentile bootstrap interval of the Pearson correlation, resampling subjects.
 
     Each resample draws subjects with replacement and takes all their rows; pairs of two
-    copies of the same subject are left out.
+    copies of the same subject are left out. A resample is usable when it has at least 3
+    such pairs and a finite r; two resamples are the same when they draw the same subjects
+    (in any order). The interval is reported only where at least
+    :func:`min_distinct_resamples` distinct usable resamples exist; otherwise ``low`` and
+    ``high`` are NaN (null in JSON) and ``reason`` says why.
+
+    Returns
+    -------
+    dict
+        ``low``, ``high``, ``level``, ``resamples`` (usable), ``distinct`` (distinct usable),
+        ``reason`` (None where the interval is reported).
     """
     A = np.asarray(A, dtype=np.float64)
     B = np.asarray(B, dtype=np.float64)
@@ -133,7 +164,7 @@ def bootstrap(A, B, subjects, resamples: int = 999, level: float = 0.95, seed: i
     names, inverse = np.unique(s, return_inverse=True)
     rows = [np.flatnonzero(inverse == k) for k in range(len(names))]
     rng = np.random.default_rng(seed)
-    values = []
+    values, draws = [], set()
     for _ in range(resamples):
         pick = rng.integers(0, len(names), len(names))
         idx = np.concatenate([rows[k] for k in pick])
@@ -146,10 +177,29 @@ def bootstrap(A, B, subjects, resamples: int = 999, level: float = 0.95, seed: i
         r = _pearson(A[idx[iu[keep]], idx[ju[keep]]], B[idx[iu[keep]], idx[ju[keep]]])
         if np.isfinite(r):
             values.append(r)
-    if not values:
-        return {"low": float("nan"), "high": float("nan"), "level": level, "resamples": 0}
+            draws.add(tuple(np.sort(pick)))
+    need = min_distinct_resamples(level)
+    out = {"low": float("nan"), "high": float("nan"), "level": level, "resamples": len(values),
+           "distinct": len(draws), "reason": None}
+    if len(draws) < need:
+        out["reason"] = (f"{len(draws)} distinct usable resamples of {len(names)} subjects "
+                         f"({len(values)} of {resamples} usable); a {100 * level:g}% interval "
+                         f"needs at least {need}")
+        return out
     lo, hi = np.quantile(values, [(1 - level) / 2, (1 + level) / 2])
-    return {"low": float(lo), "high": float(hi), "level": level, "resamples": len(values)}
+    return {**out, "low": float(lo), "high": float(hi)}
+
+
+def undefined_reason(a, b, pairs: int) -> str | None:
+    """Why a correlation of the pair values ``a`` and ``b`` is undefined, or None."""
+    if pairs < 3:
+        return f"{pairs} between-subject pair(s): a correlation needs at least 3"
+    flat = [name for name, v in (("skull", a), ("face", b)) if np.ptp(v) == 0]
+    if flat:
+        return (f"every between-subject pair has the same {' and '.join(flat)} similarity "
+                "(do the rows point at one mesh?): a correlation of values that do not vary "
+                "is undefined, and so is its p-value")
+    return None
 
 
 def relationship(S_skull, S_face, subjects, permutations: int = 999, seed: int = 0,
@@ -161,6 +211,13 @@ def relationship(S_skull, S_face, subjects, permutations: int = 999, seed: int =
     m = mantel(A, B, subjects, permutations, seed)
     ms = mantel(A, B, subjects, permutations, seed, method="spearman")
     boot = bootstrap(A, B, subjects, resamples, seed=seed)
+    ju = pair_index(subjects)[1]
+    why = undefined_reason(A[iu, ju], B[iu, ju], len(iu))
+    undefined = {"correlation": why} if why else {}
+    if boot["reason"] and not why:
+        undefined["bootstrap"] = boot["reason"]
+    elif why:
+        undefined["bootstrap"] = why
     return {
         "pearson": pearson(A, B, subjects),
         "spearman": spearman(A, B, subjects),
@@ -169,6 +226,7 @@ def relationship(S_skull, S_face, subjects, permutations: int = 999, seed: int =
         "mantel_spearman_r": ms["r"], "mantel_spearman_p": ms["p"],
         "bootstrap_low": boot["low"], "bootstrap_high": boot["high"],
         "bootstrap_level": boot["level"], "bootstrap_resamples": boot["resamples"],
+        "bootstrap_distinct": boot["distinct"], "undefined": undefined,
         "pairs": int(len(iu)), "subjects": int(len(set(subjects))), "rows": int(len(A)),
         "seed": int(seed),
         "note": "between-subject pairs only; Mantel permutes subjects, one-sided (greater); "

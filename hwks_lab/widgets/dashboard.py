@@ -100,7 +100,7 @@ def relationship_html(rel: dict) -> str:
     rows = "".join(f"<tr><td>{k}</td><td>{rel[k]:.4g}</td></tr>" if isinstance(rel[k], float)
                    else f"<tr><td>{k}</td><td>{rel[k]}</td></tr>" for k in keys)
     verdict = ""
-    if isinstance(rel.get("mantel_p"), (int, float)) and isinstance(rel.get("mantel_r"), (int, float)):
+    if all(isinstance(rel.get(k), (int, float)) and np.isfinite(rel[k]) for k in ("mantel_p", "mantel_r")):
         verdict = (f"<p>Mantel test: r = {rel['mantel_r']:.3f}, p = {rel['mantel_p']:.3g} "
                    f"({'significant' if rel['mantel_p'] < 0.05 else 'not significant'} at 5%)</p>")
     return f"{verdict}<table class='hwks-relationship'>{rows}</table>"

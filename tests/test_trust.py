@@ -1,0 +1,112 @@
+"""Issue 27, trust: no p-value without a statistic, no interval without distinct resamples,
+a header that names each column once, no invented unit, one writer per output folder, no
+file replaced that the toolkit did not make, no hang on a file that is not a regular file."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hwks_lab.studies import covariation as cv
+from hwks_lab.studies import stats
+from hwks_lab.studies.manifest import ManifestError, read_manifest, write_manifest
+
+from test_study import make_cohort, study
+
+
+def _cli(*args, cwd=None, env=None, timeout=180):
+    return subprocess.run([sys.executable, "-m", "hwks_lab.cli", *map(str, args)],
+                          capture_output=True, text=True, timeout=timeout, cwd=cwd,
+                          env={**os.environ, **(env or {})})
+
+
+# ---------------------------------------------------------------------------------------
+# (1) an undefined statistic has an undefined p
+# ---------------------------------------------------------------------------------------
+def test_a_correlation_of_constant_values_has_no_p():
+    rng = np.random.default_rng(0)
+    A = rng.random((6, 6))
+    A = (A + A.T) / 2
+    flat = np.full((6, 6), 0.7)  # every face the same file: every pair equally similar
+    subjects = [f"s{i}" for i in range(6)]
+    for method in ("pearson", "spearman"):
+        m = stats.mantel(A, flat, subjects, permutations=99, method=method)
+        assert np.isnan(m["r"]) and np.isnan(m["p"]), method  # was p = 0.01
+    C = stats.group_matrix(list("ababab"))
+    assert np.isnan(stats.partial_mantel(A, flat, C, subjects, permutations=19)["p"])
+    rel = stats.relationship(A, flat, subjects, permutations=19, resamples=99)
+    assert rel["mantel_p"] is None or np.isnan(rel["mantel_p"])
+    assert np.isnan(rel["bootstrap_low"]) and np.isnan(rel["bootstrap_high"])
+    assert "face similarity" in rel["undefined"]["correlation"]
+    assert "bootstrap" in rel["undefined"]
+
+
+def test_covariation_statistics_of_a_constant_block_have_no_p():
+    rng = np.random.default_rng(1)
+    Kx = rng.normal(size=(12, 4))
+    Ky = np.zeros((12, 3))  # a block that does not vary
+    with np.errstate(all="ignore"):
+        rv = cv.rv(Kx, Ky, permutations=19)
+        pls = cv.pls(Kx, Ky, axes=2, permutations=19)
+    assert np.isnan(rv["value"]) and np.isnan(rv["p"])
+    assert all(np.isnan(a["r"]) and np.isnan(a["p"]) for a in pls["axes"])
+
+
+def test_a_study_whose_faces_are_one_file_reports_no_p_and_says_why(tmp_path):
+    manifest = make_cohort(tmp_path, n=8)
+    lines = manifest.read_text().splitlines()
+    col = lines[0].split(",").index("face")
+    rows = [ln.split(",") for ln in lines[1:]]
+    for r in rows:
+        r[col] = "face_0.ply"
+    manifest.write_text("\n".join([lines[0]] + [",".join(r) for r in rows]) + "\n")
+    out = tmp_path / "out"
+    res = study(manifest, out, permutations=99, resamples=99, cache=tmp_path / "c")
+    rel = json.loads((out / "relationship.json").read_text())
+    assert rel["mantel_r"] is None and rel["mantel_p"] is None  # was mantel_p 0.01
+    assert rel["mantel_spearman_p"] is None
+    assert rel["bootstrap_low"] is None and rel["bootstrap_high"] is None
+    assert "face similarity" in rel["undefined"]["correlation"]
+    assert set(rel["per_group"]) == {"F", "M"}
+    for g in rel["per_group"].values():
+        assert g["mantel_p"] is None and "correlation" in g["undefined"]
+    summary = res.summary()
+    assert "p = undefined" in summary and "correlation undefined" in summary
+    html = (out / "index.html").read_text()
+    assert "undefined" in html and "nan" not in html.lower().replace("nanm", "")
+
+
+# ---------------------------------------------------------------------------------------
+# (4) a bootstrap interval only where enough distinct resamples exist
+# ---------------------------------------------------------------------------------------
+def _similarity(n, rng):
+    X = rng.normal(size=(n, 3))
+    return 1 / (1 + np.linalg.norm(X[:, None] - X[None], axis=-1))
+
+
+@pytest.mark.parametrize("n", [3, 4])
+def test_a_bootstrap_of_three_or_four_subjects_gives_no_interval(n):
+    rng = np.random.default_rng(5)
+    A, B = _similarity(n, rng), _similarity(n, rng)
+    subjects = [f"s{i}" for i in range(n)]
+    b = stats.bootstrap(A, B, subjects, resamples=999, level=0.95)
+    # 3 subjects: the one usable draw is the cohort itself (a point interval before the fix)
+    assert b["distinct"] == {3: 1, 4: 13}[n]
+    assert np.isnan(b["low"]) and np.isnan(b["high"])
+    assert "distinct usable resamples" in b["reason"] and "at least 40" in b["reason"]
+    rel = stats.relationship(A, B, subjects, permutations=19, resamples=999)
+    assert "bootstrap" in rel["undefined"] and "correlation" not in rel["undefined"]
+
+
+def test_a_bootstrap_of_a_larger_cohort_still_gives_its_interval():
+    rng = np.random.default_rng(6)
+    A, B = _similarity(12, rng), _similarity(12, rng)
+    b = stats.bootstrap(A, B, [f"s{i}" for i in range(12)], resamples=300, level=0.95)
+    assert b["reason"] is None and b["distinct"] >= 40 and b["low"] < b["high"]
+    assert stats.min_distinct_resamples(0.95) == 40 and stats.min_distinct_resamples(0.5) == 20
