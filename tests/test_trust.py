@@ -110,3 +110,57 @@ def test_a_bootstrap_of_a_larger_cohort_still_gives_its_interval():
     b = stats.bootstrap(A, B, [f"s{i}" for i in range(12)], resamples=300, level=0.95)
     assert b["reason"] is None and b["distinct"] >= 40 and b["low"] < b["high"]
     assert stats.min_distinct_resamples(0.95) == 40 and stats.min_distinct_resamples(0.5) == 20
+
+
+# ---------------------------------------------------------------------------------------
+# (2) a header names each column once; rows agree with the header and with each other
+# ---------------------------------------------------------------------------------------
+def _edit_manifest(path, edit):
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(edit(lines)) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("column", ["face", "subject"])
+def test_a_header_that_names_a_column_twice_is_refused(tmp_path, column):
+    m = make_cohort(tmp_path, n=3)
+
+    def twice(lines):  # the copy's cells point at another subject's mesh (or name)
+        out = [lines[0] + f",{column}"]
+        for i, ln in enumerate(lines[1:]):
+            other = ln.split(",")[lines[0].split(",").index(column)]
+            out.append(ln + "," + (other if column == "subject" else f"face_{(i + 1) % 3}.ply"))
+        return out
+
+    _edit_manifest(m, twice)
+    with pytest.raises(ManifestError, match=rf"manifest.csv, line 1: .*'{column}' \(columns \d+, \d+\)"):
+        read_manifest(m)  # was read with the last copy, silently
+
+
+def test_a_row_with_an_extra_cell_is_refused_and_a_trailing_empty_one_is_not(tmp_path):
+    m = make_cohort(tmp_path, n=3)
+    _edit_manifest(m, lambda lines: lines[:2] + [lines[2] + ","] + [lines[3] + ",face_0.ply"])
+    with pytest.raises(ManifestError, match=r"line 4: 5 cells, the header has 4 columns.*'face_0.ply'"):
+        read_manifest(m)
+    _edit_manifest(m, lambda lines: lines[:3] + [lines[3].rsplit(",", 1)[0]])
+    assert read_manifest(m).subjects == ["S00", "S01", "S02"]
+
+
+@pytest.mark.parametrize("what", ["group", "skull"])
+def test_a_subject_whose_rows_disagree_is_refused(tmp_path, what):
+    m = read_manifest(make_cohort(tmp_path, n=3, expressions=("smile",)))
+    rows = [{"subject": s, "group": g, "skull": str(sk), "face": str(f), "expression": e}
+            for s, g, sk, f, e in zip(m.subjects, m.groups, m.meshes["skull"], m.meshes["face"],
+                                      m.expressions)]
+    rows[1][what] = "X" if what == "group" else str(m.meshes["skull"][2])  # S00/smile
+    write_manifest(tmp_path / "bad.csv", rows)
+    with pytest.raises(ManifestError, match=rf"bad.csv, line 3: subject S00 has {what} .* line 2"):
+        read_manifest(tmp_path / "bad.csv")
+
+
+def test_line_numbers_count_quoted_line_breaks(tmp_path):
+    m = make_cohort(tmp_path, n=3)
+    _edit_manifest(m, lambda lines: [lines[0], lines[1].replace(",F,", ',"F\nF",', 1)]
+                   + lines[2:] + [""] + ["S09,M,nothing.ply,face_0.ply"])
+    with pytest.raises(ManifestError, match=r"line 7 \(subject S09\): skull mesh 'nothing.ply'"):
+        read_manifest(m)

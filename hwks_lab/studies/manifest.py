@@ -105,10 +105,48 @@ class Manifest:
         return pd.DataFrame(data, index=pd.Index(self.labels, name="label"))
 
 
-def _clean_row(r: dict) -> dict:
-    # a row with more cells than the header puts the extras in a list under the key None
-    return {(k or "").strip(): (v if isinstance(v, str) else ",".join(v or [])).strip()
-            for k, v in r.items()}
+def _read_rows(path: Path):
+    """``(header, [(line, row dict)])`` of a manifest CSV; refuses a header that names a
+    column twice and a row with more (non-empty) cells than the header."""
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        reader = csv.reader(fh)
+        header = [h.strip() for h in next(reader, [])]
+        twice = sorted({h for h in header if h and header.count(h) > 1})
+        if twice:
+            where = ", ".join(f"'{h}' (columns {', '.join(str(i + 1) for i, x in enumerate(header) if x == h)})"
+                              for h in twice)
+            raise ManifestError(f"{path}, line 1: the header names {where} more than once; "
+                                "each column must appear once (which copy is meant?)")
+        rows = []
+        for cells in reader:
+            line = reader.line_num
+            cells = [c.strip() for c in cells]
+            if len(cells) > len(header) and any(cells[len(header):]):
+                raise ManifestError(f"{path}, line {line}: {len(cells)} cells, the header has "
+                                    f"{len(header)} columns ({', '.join(header)}); the extra "
+                                    f"'{','.join(c for c in cells[len(header):] if c)}' has no column")
+            rows.append((line, {h: (cells[i] if i < len(cells) else "")
+                                for i, h in enumerate(header)}))
+    return header, rows
+
+
+def _check_subjects(path, rows, meshes, modalities) -> None:
+    """One subject, one group and one mesh per modality other than the face (a subject's
+    several rows are its expressions: only the face may differ)."""
+    first: dict = {}
+    for i, (line, r) in enumerate(rows):
+        s = r["subject"]
+        if s not in first:
+            first[s] = i
+            continue
+        j = first[s]
+        kept = [("group", r.get("group", ""), rows[j][1].get("group", ""))]
+        kept += [(m, meshes[m][i], meshes[m][j]) for m in modalities if m != "face"]
+        for what, here, there in kept:
+            if here != there:
+                raise ManifestError(f"{path}, line {line}: subject {s} has {what} '{here}', "
+                                    f"but '{there}' on line {rows[j][0]}; a subject's rows "
+                                    f"(its expressions) must agree on its {what}")
 
 
 def require_subjects(manifest, n: int = 2, what: str = "a study") -> None:
@@ -126,8 +164,9 @@ def read_manifest(path) -> Manifest:
     Raises
     ------
     ManifestError
-        Naming the file and line: a missing column, an empty cell, a mesh file that does not
-        exist, a duplicated row.
+        Naming the file and line: a missing column, a column named twice in the header, a
+        row with more cells than the header, an empty cell, a mesh file that does not exist,
+        a duplicated row, a subject whose rows disagree on its group or skull.
     """
     path = Path(path)
     if path.is_dir():
@@ -135,10 +174,7 @@ def read_manifest(path) -> Manifest:
     if not path.is_file():
         raise ManifestError(f"{path}: manifest not found")
     try:
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            reader = csv.DictReader(fh)
-            header = [h.strip() for h in (reader.fieldnames or [])]
-            rows = [_clean_row(r) for r in reader]
+        header, rows = _read_rows(path)
     except UnicodeDecodeError as exc:
         raw = path.read_bytes()
         line = raw[:exc.start].count(b"\n") + 1
@@ -155,7 +191,7 @@ def read_manifest(path) -> Manifest:
     if not modalities:
         raise ManifestError(f"{path}: needs a 'skull' or a 'face' column (or both); "
                             f"columns: {', '.join(header)}")
-    rows = [(line, r) for line, r in enumerate(rows, start=2) if any(r.values())]  # skip blank lines
+    rows = [(line, r) for line, r in rows if any(r.values())]  # skip blank lines
     if not rows:
         raise ManifestError(f"{path}: the manifest has no rows")
     base = path.parent
@@ -172,6 +208,7 @@ def read_manifest(path) -> Manifest:
                 raise ManifestError(f"{path}, line {line} (subject {r['subject']}): {m} mesh "
                                     f"'{r[m]}' not found (looked for {p})")
             meshes[m].append(p.resolve())
+    _check_subjects(path, rows, meshes, modalities)
     subjects = [r["subject"] for _, r in rows]
     expressions = [r.get("expression", "") for _, r in rows]
     counts = {s: subjects.count(s) for s in subjects}
