@@ -164,3 +164,73 @@ def test_line_numbers_count_quoted_line_breaks(tmp_path):
                    + lines[2:] + [""] + ["S09,M,nothing.ply,face_0.ply"])
     with pytest.raises(ManifestError, match=r"line 7 \(subject S09\): skull mesh 'nothing.ply'"):
         read_manifest(m)
+
+
+# ---------------------------------------------------------------------------------------
+# (3) a unit is never invented: a volume without a usable voxel size is refused
+# ---------------------------------------------------------------------------------------
+def _headsq_header(tmp_path, spacings="spacings: 3.2 3.2 1.5", name="h.nhdr"):
+    from conftest import requires_real
+
+    real = requires_real("ct", "headsq", "quarter.nhdr")
+    text = real.read_text().replace("spacings: 3.2 3.2 1.5\n", spacings + "\n" if spacings else "")
+    text = text.replace("data file: quarter.%d", f"data file: {real.parent}/quarter.%d")
+    (tmp_path / name).write_text(text)
+    return tmp_path / name
+
+
+@pytest.mark.parametrize("spacings", ["spacings: 0 3.2 1.5", "spacings: -3.2 3.2 1.5",
+                                      "spacings: nan 3.2 1.5", ""])
+def test_an_nrrd_without_a_usable_spacing_is_refused_unless_a_voxel_size_is_given(tmp_path, spacings):
+    from hwks_lab.mesh.ct import VolumeError, read_volume
+
+    h = _headsq_header(tmp_path, spacings)
+    with pytest.raises(VolumeError, match=r"h.nhdr: the header.*not assumed to be 1 mm.*--voxel-size"):
+        read_volume(h)  # was read at 1 mm per voxel, silently
+    vol = read_volume(h, spacing=(3.2, 3.2, 1.5))
+    assert vol.spacing == (3.2, 3.2, 1.5) and vol.meta["spacing_from"] == "option"
+    assert read_volume(_headsq_header(tmp_path, name="ok.nhdr")).meta["spacing_from"] == "file"
+
+
+def test_a_raw_volume_needs_its_voxel_size(tmp_path):
+    from hwks_lab.mesh.ct import VolumeError, read_volume
+
+    (tmp_path / "v.raw").write_bytes(np.zeros((4, 5, 6), "<i2").tobytes())
+    with pytest.raises(VolumeError, match="a raw file has no header.*--voxel-size"):
+        read_volume(tmp_path / "v.raw", shape=(4, 5, 6))
+    assert read_volume(tmp_path / "v.raw", shape=(4, 5, 6), spacing=(1, 2, 3)).spacing == (1, 2, 3)
+
+
+def test_ct_verb_refuses_a_zero_spacing_and_takes_voxel_size(tmp_path):
+    h = _headsq_header(tmp_path, "spacings: 0 0 0")
+    r = _cli("ct", h, "--out", tmp_path / "bad", "--vertices", 3000)
+    assert r.returncode != 0 and "--voxel-size" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "bad" / "skull.ply").exists()
+    r = _cli("ct", h, "--out", tmp_path / "ok", "--vertices", 3000, "--voxel-size", 3.2, 3.2, 1.5,
+             "--json")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    assert rep["spacing_mm"] == [3.2, 3.2, 1.5] and rep["spacing_from"] == "option"
+    assert 80_000 < rep["skull"]["area"] < 90_000  # 40,269 mm^2 at the invented 1 mm
+
+
+def test_ct_cohort_refuses_a_volume_without_spacing_and_takes_voxel_size(tmp_path):
+    import nrrd
+
+    import ct_phantoms as P
+
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    nrrd.write(str(scans / "anna.nrrd"), P.phantom(scale=0.6, seed=4), {"spacings": [0, 0, 0]},
+               index_order="F")
+    iso = ["--bone-iso", P.BONE_ISO, "--skin-iso", P.SKIN_ISO, "--vertices", 600]
+    r = _cli("ct-cohort", scans, "--out", tmp_path / "out", *iso, "--jobs", 1)
+    assert r.returncode != 0 and "not assumed to be 1 mm" in r.stderr
+    rep = json.loads((tmp_path / "out" / "ct_report.json").read_text())
+    assert rep["subjects"][0]["status"] == "failed"
+    r = _cli("ct-cohort", scans, "--out", tmp_path / "out", *iso, "--jobs", 1,
+             "--voxel-size", P.VOXEL, P.VOXEL, P.VOXEL)
+    assert r.returncode == 0, r.stderr
+    rep = json.loads((tmp_path / "out" / "ct_report.json").read_text())
+    assert rep["subjects"][0]["status"] == "done"
+    assert rep["options"]["voxel_size"] == [P.VOXEL] * 3

@@ -55,8 +55,6 @@ def register(sub) -> None:
                    help="shape of a headerless raw volume")
     p.add_argument("--dtype", default="int16", help="value type of a raw volume (default int16)")
     p.add_argument("--byte-order", choices=["little", "big"], default="little")
-    p.add_argument("--spacing", type=float, nargs=3, metavar=("SX", "SY", "SZ"),
-                   help="voxel spacing in mm (overrides the file's)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_ct)
 
@@ -92,6 +90,10 @@ def _ct_options(p) -> None:
     p.add_argument("--front", default="auto", choices=["auto", "+x", "-x", "+y", "-y", "+z", "-z"],
                    help="the face's direction in the volume (default: found from the air "
                         "inside the head and the nose tip)")
+    p.add_argument("--voxel-size", "--spacing", dest="voxel_size", type=float, nargs=3,
+                   metavar=("SX", "SY", "SZ"),
+                   help="voxel size in mm, instead of the file's; required where the file has "
+                        "none (a raw file, an NRRD without usable spacings): never assumed")
     p.add_argument("--seal-mm", type=float, default=4.0,
                    help="openings of the skin narrower than twice this (nostrils, parted "
                         "lips) are closed (default 4 mm)")
@@ -104,7 +106,8 @@ def ct_options(args):
     return CtOptions(bone_iso=args.bone_iso, skin_iso=args.skin_iso,
                      vertices=None if args.faces else args.vertices, faces=args.faces,
                      face_crop=None if args.face_crop == "none" else args.face_crop,
-                     front=args.front, skull=args.skull, seal_mm=args.seal_mm)
+                     front=args.front, skull=args.skull, seal_mm=args.seal_mm,
+                     voxel_size=args.voxel_size)
 
 
 def cmd_samples(args) -> int:
@@ -135,11 +138,12 @@ def cmd_ct(args) -> int:
 
     opts = ct_options(args)
     rep = ct_to_meshes(args.volume, args.out, options=opts, shape=args.shape, dtype=args.dtype,
-                       byte_order=args.byte_order, spacing=args.spacing)
+                       byte_order=args.byte_order)
     if args.json:
         print_json(rep)
         return 0
-    print(f"{args.volume}: {rep['kind']} volume {rep['shape']}, spacing {rep['spacing_mm']} mm, "
+    print(f"{args.volume}: {rep['kind']} volume {rep['shape']}, spacing {rep['spacing_mm']} mm "
+          f"({'from --voxel-size' if rep['spacing_from'] == 'option' else 'from the file'}), "
           f"values {rep['value_range']} ({rep['units']})")
     for name in ("skull", "face"):
         r = rep[name]

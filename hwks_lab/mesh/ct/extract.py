@@ -34,7 +34,7 @@ import numpy as np
 
 from ... import _json as strict_json
 from . import anatomy, surface
-from .volume import FRONTS, Volume, VolumeError, read_volume
+from .volume import FRONTS, Volume, VolumeError, read_volume, settle_spacing
 
 #: default (bone, skin) thresholds: Hounsfield units (DICOM), and the stored values of the
 #: VTK headsq scan for other formats (whose scale the file does not say)
@@ -59,6 +59,8 @@ class CtOptions:
     skull: str = "outer"
     seal_mm: float = 4.0
     smooth: float = 0.5
+    #: voxel size (mm) to use instead of the file's (required where the file has none)
+    voxel_size: tuple | None = None
 
     def __post_init__(self):
         if self.face_crop not in (None, "none", "front"):
@@ -79,6 +81,11 @@ class CtOptions:
             raise ValueError(f"seal_mm must be a number >= 0, got {self.seal_mm}")
         if not (np.isfinite(self.smooth) and 0 <= self.smooth <= 3):
             raise ValueError(f"smooth must be in [0, 3] voxels, got {self.smooth}")
+        if self.voxel_size is not None:
+            size = tuple(float(x) for x in np.ravel(self.voxel_size))
+            if len(size) != 3 or not all(np.isfinite(x) and x > 0 for x in size):
+                raise ValueError(f"voxel_size must be 3 positive numbers (mm), got {self.voxel_size}")
+            object.__setattr__(self, "voxel_size", size)
 
     def thresholds(self, units: str) -> tuple[float, float]:
         bone, skin = DEFAULT_ISO["HU" if units == "HU" else ""]
@@ -133,9 +140,12 @@ def extract(vol: Volume, opts: CtOptions) -> tuple[dict, dict]:
     from scipy.ndimage import gaussian_filter
 
     bone_iso, skin_iso = opts.thresholds(vol.units)
+    if vol.spacing is None:  # a Volume made by hand or by a reader: never a 1 mm guess
+        settle_spacing(vol, opts.voxel_size)
     sp = tuple(float(s) for s in vol.spacing)
     report = {"volume": vol.source, "kind": vol.kind, "units": vol.units or "stored values",
               "shape": list(vol.shape), "spacing_mm": list(sp),
+              "spacing_from": vol.meta.get("spacing_from", "file"),
               "value_range": [float(np.min(vol.data)), float(np.max(vol.data))],
               "options": asdict(opts), "thresholds": {"bone": bone_iso, "skin": skin_iso},
               "threshold_check": check_thresholds(vol.data, bone_iso, skin_iso)}
@@ -199,8 +209,14 @@ def _outer_skull(keep: np.ndarray, sp, frame: dict, parts: dict) -> np.ndarray:
     return ~outside
 
 
-def read_for(volume, read_kwargs) -> Volume:
-    return volume if isinstance(volume, Volume) else read_volume(volume, **read_kwargs)
+def read_for(volume, read_kwargs, voxel_size=None) -> Volume:
+    """The Volume of a path or a Volume; ``voxel_size`` (or ``read_kwargs["spacing"]``)
+    replaces the file's, and a volume with neither is refused (:func:`settle_spacing`)."""
+    spacing = read_kwargs.pop("spacing", None)
+    spacing = voxel_size if spacing is None else spacing
+    if isinstance(volume, Volume):
+        return settle_spacing(volume, spacing)
+    return read_volume(volume, spacing=spacing, **read_kwargs)
 
 
 def ct_to_meshes(volume, out, *, options: CtOptions | None = None, force: bool = False,
@@ -226,7 +242,7 @@ def ct_to_meshes(volume, out, *, options: CtOptions | None = None, force: bool =
     files = ["skull.ply", "face.ply", "ct_report.json"]
     out = prepare_out(out, "ct", "ct_report.json", r"skull\.ply|face\.ply|ct_report\.json",
                       force=force, legacy=("files", files))
-    vol = read_for(volume, read_kwargs)
+    vol = read_for(volume, read_kwargs, opts.voxel_size)
     meshes, report = extract(vol, opts)
     for name, mesh in meshes.items():
         write_ply(out / f"{name}.ply", mesh.vertices, mesh.faces)

@@ -44,10 +44,14 @@ class VolumeError(HwksError, ValueError):
 
 @dataclass
 class Volume:
-    """A scalar volume indexed ``[x, y, z]`` with its voxel spacing (mm)."""
+    """A scalar volume indexed ``[x, y, z]`` with its voxel spacing (mm).
+
+    ``spacing`` is None while a reader has found no usable spacing in the file (``meta``'s
+    ``spacing_problem`` says why); :func:`read_volume` never returns such a volume.
+    """
 
     data: np.ndarray
-    spacing: tuple
+    spacing: tuple | None
     source: str = ""
     kind: str = ""
     meta: dict = field(default_factory=dict)
@@ -83,7 +87,13 @@ def _umask() -> int:
 # ---------------------------------------------------------------------------------------
 def read_volume(path, *, shape=None, dtype=None, spacing=None, byte_order: str = "little") -> Volume:
     """Read a CT volume: NRRD / NHDR, MetaImage, headerless raw (``shape`` and ``dtype``
-    given), or a folder with a DICOM series. ``spacing`` overrides the file's."""
+    given), or a folder with a DICOM series.
+
+    ``spacing`` (mm, 3 positive numbers) overrides the file's; ``meta["spacing_from"]`` says
+    which was used. A unit is never invented: a file without a usable voxel size (NRRD
+    ``spacings`` zero, negative, NaN or absent; a raw file; DICOM without ``PixelSpacing``)
+    is refused unless ``spacing`` is given.
+    """
     path = Path(path)
     if not path.exists():
         raise VolumeError(path, "no such file or folder")
@@ -104,11 +114,26 @@ def read_volume(path, *, shape=None, dtype=None, spacing=None, byte_order: str =
         else:
             raise VolumeError(path, "not a volume: expected .nrrd, .nhdr, .mhd, a DICOM series "
                                     "folder, or a raw file with its shape and type")
-    if spacing is not None:
-        vol.spacing = _check_spacing(path, spacing)
+    settle_spacing(vol, spacing, path)
     if vol.data.ndim != 3 or min(vol.data.shape) < 2:
         raise VolumeError(path, f"not a 3D volume (shape {vol.data.shape}); need at least 2 "
                                 "voxels along each of 3 axes")
+    return vol
+
+
+def settle_spacing(vol: Volume, spacing=None, source=None) -> Volume:
+    """Give ``vol`` the voxel size ``spacing`` (mm) when given, else keep the file's; refuse a
+    volume with neither: a unit is never invented. ``meta["spacing_from"]``: option or file."""
+    source = source if source is not None else vol.source
+    if spacing is not None:
+        vol.spacing = _check_spacing(source, spacing)
+        vol.meta["spacing_from"] = "option"
+    elif vol.spacing is None:
+        raise VolumeError(source, f"{vol.meta.get('spacing_problem', 'no voxel spacing')}: the "
+                                  "voxel size is unknown and is not assumed to be 1 mm; give it "
+                                  "(mm) with --voxel-size SX SY SZ (spacing= in Python)")
+    else:
+        vol.meta.setdefault("spacing_from", "file")
     return vol
 
 
@@ -133,7 +158,7 @@ def _read_nrrd(path: Path) -> Volume:
     sizes = [int(s) for s in header.get("sizes", [])]
     if len(sizes) != 3:
         raise VolumeError(path, f"expected a 3D NRRD volume, the header says sizes {sizes}")
-    spacing = _nrrd_spacing(header)
+    spacing, problem = _nrrd_spacing(header)
     datafile = header.get("data file") or header.get("datafile")
     series = _nrrd_series(path, datafile) if datafile else None
     if series is None:
@@ -158,18 +183,26 @@ def _read_nrrd(path: Path) -> Volume:
             raise VolumeError(path, f"the data files hold {flat.size} values, the header "
                                     f"announces {sizes} = {int(np.prod(sizes))}")
         data = flat.reshape(sizes, order="F")
-    return Volume(np.asarray(data), spacing, str(path), "nrrd",
-                  {"space": header.get("space"), "type": header.get("type")})
+    meta = {"space": header.get("space"), "type": header.get("type")}
+    if problem:
+        meta["spacing_problem"] = problem
+    return Volume(np.asarray(data), spacing, str(path), "nrrd", meta)
 
 
 def _nrrd_spacing(header) -> tuple:
+    """``(spacing, None)``, or ``(None, problem)`` where the header gives no usable one."""
     if "spacings" in header:
-        s = [float(x) for x in header["spacings"]]
-        return tuple(x if np.isfinite(x) and x > 0 else 1.0 for x in s)
-    if header.get("space directions") is not None:
+        s = [float(x) for x in np.ravel(header["spacings"])]
+        what = f"the header's spacings {' '.join(f'{x:g}' for x in s)}"
+    elif header.get("space directions") is not None:
         dirs = np.asarray(header["space directions"], dtype=float)
-        return tuple(float(np.linalg.norm(r)) if np.isfinite(r).all() else 1.0 for r in dirs)
-    return (1.0, 1.0, 1.0)
+        s = [float(np.linalg.norm(r)) if np.isfinite(r).all() else float("nan") for r in dirs]
+        what = "the header's space directions (lengths " + " ".join(f"{x:g}" for x in s) + ")"
+    else:
+        return None, "the header has neither spacings nor space directions"
+    if len(s) != 3 or not all(np.isfinite(x) and x > 0 for x in s):
+        return None, f"{what} are not 3 positive numbers"
+    return tuple(s), None
 
 
 def _nrrd_series(path: Path, datafile: str):
@@ -207,7 +240,14 @@ def _read_mhd(path: Path) -> Volume:
         raise VolumeError(path, f"not a MetaImage header (missing or unknown {exc})") from None
     if fields.get("CompressedData", "False").lower() == "true":
         raise VolumeError(path, "compressed MetaImage data is not supported")
-    spacing = [float(x) for x in fields.get("ElementSpacing", fields.get("ElementSize", "1 1 1")).split()]
+    given = fields.get("ElementSpacing", fields.get("ElementSize"))
+    try:
+        spacing = [float(x) for x in given.split()][:3] if given else []
+    except ValueError:
+        spacing = []
+    ok = len(spacing) == 3 and all(np.isfinite(x) and x > 0 for x in spacing)
+    problem = None if ok else (f"ElementSpacing {given!r} is not 3 positive numbers" if given
+                               else "the header has no ElementSpacing")
     msb = fields.get("BinaryDataByteOrderMSB", fields.get("ElementByteOrderMSB", "False")).lower() == "true"
     raw = path.parent / datafile
     if not raw.exists():
@@ -217,7 +257,8 @@ def _read_mhd(path: Path) -> Volume:
         raise VolumeError(path, f"{datafile} holds {flat.size} values, the header announces "
                                 f"{sizes}")
     data = flat.reshape(sizes, order="F")
-    return Volume(data, _check_spacing(path, spacing[:3]), str(path), "metaimage")
+    return Volume(data, tuple(spacing) if ok else None, str(path), "metaimage",
+                  {"spacing_problem": problem} if problem else {})
 
 
 def _read_headerless(path: Path, shape, dtype, byte_order) -> Volume:
@@ -230,7 +271,8 @@ def _read_headerless(path: Path, shape, dtype, byte_order) -> Volume:
                                 f"({n * dt.itemsize} bytes)")
     # skip a leading header, if any: the data are the file's last bytes
     flat = np.fromfile(path, dtype=dt, offset=size - n * dt.itemsize)
-    return Volume(flat.reshape(shape, order="F"), (1.0, 1.0, 1.0), str(path), "raw")
+    return Volume(flat.reshape(shape, order="F"), None, str(path), "raw",
+                  {"spacing_problem": "a raw file has no header"})
 
 
 def _is_dicom(path: Path) -> bool:
@@ -297,8 +339,10 @@ def read_dicom_files(files, source) -> Volume:
     if np.any(np.abs(gaps) < 1e-6):
         raise VolumeError(folder, "several slices at the same position: more than one series?")
     dz = float(np.median(gaps)) if all(hasattr(s, "ImagePositionPatient") for s in slices) \
-        else float(getattr(slices[0], "SliceThickness", 1.0) or 1.0)
-    ps = [float(x) for x in getattr(slices[0], "PixelSpacing", [1.0, 1.0])]
+        else float(getattr(slices[0], "SliceThickness", 0) or 0)
+    ps = [float(x) for x in getattr(slices[0], "PixelSpacing", [0, 0])]
+    spacing = (ps[1], ps[0], abs(dz))
+    ok = all(np.isfinite(x) and x > 0 for x in spacing)
     planes = []
     for s in slices:
         a = s.pixel_array.astype(np.float32)
@@ -307,8 +351,11 @@ def read_dicom_files(files, source) -> Volume:
         planes.append(a * slope + icpt)
     data = np.stack(planes, axis=-1).transpose(1, 0, 2)   # (rows=y, cols=x, z) -> (x, y, z)
     # PixelSpacing is (row spacing = along y, column spacing = along x)
-    return Volume(data, (ps[1], ps[0], abs(dz)), str(folder), "dicom",
-                  {"slices": len(slices), "modality": str(getattr(slices[0], "Modality", "")),
-                   "series_uid": str(getattr(slices[0], "SeriesInstanceUID", ""))}, units="HU")
+    meta = {"slices": len(slices), "modality": str(getattr(slices[0], "Modality", "")),
+            "series_uid": str(getattr(slices[0], "SeriesInstanceUID", ""))}
+    if not ok:
+        meta["spacing_problem"] = (f"the series' PixelSpacing and slice positions give the voxel "
+                                   f"size {' '.join(f'{x:g}' for x in spacing)}, not 3 positive numbers")
+    return Volume(data, spacing if ok else None, str(folder), "dicom", meta, units="HU")
 
 
