@@ -15,15 +15,28 @@ Every verb that writes a folder keeps, in the JSON of its run (``study.json``,
 
 A run killed while writing leaves its JSON marked ``pending``: files with the verb's output
 names then count as its own, so that the next run can write them again.
+
+One writer per folder: :func:`prepare_out` (and :func:`lock_folder`) takes an exclusive lock
+on ``out/.hwks-lab.lock`` (an ``flock``, which the system drops when its process ends, however
+it ends) and holds it until :func:`release` or the process's end. A second run into the same
+folder, from another process, is refused at once, naming the lock file and the process that
+holds it; the lock file of a dead process is taken over. Within one process the lock is
+re-entrant (a notebook may run a study into the same folder again).
 """
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import re
 import tempfile
 from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # Windows: no flock; folders are not locked there
+    fcntl = None
 
 from ._atomic import protect
 from .errors import HwksError
@@ -67,9 +80,17 @@ def prepare_out(out, verb: str, run_file: str, names: str, force: bool = False,
     if out.exists() and not out.is_dir():
         raise HwksError(f"{option} {out}: exists and is not a folder")
     check_writable(out, option)
-    if not out.exists():
-        return out
-    present = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()}
+    taken = lock_folder(out, verb, option)
+    try:
+        return _check_files(out, verb, run_file, names, force, option, legacy)
+    except BaseException:
+        if taken:  # refused: the folder is not ours to hold
+            release(out)
+        raise
+
+
+def _check_files(out: Path, verb, run_file, names, force, option, legacy) -> Path:
+    present = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()} - {LOCK}
     earlier = owned_files(out, verb, run_file, legacy)
     ours = set()
     if earlier is not None:
@@ -91,6 +112,63 @@ def prepare_out(out, verb: str, run_file: str, names: str, force: bool = False,
                         "toolkit wrote: move them or choose another folder")
     protect(out / f for f in foreign)
     return out
+
+
+LOCK = ".hwks-lab.lock"
+_HELD: dict = {}   # absolute folder -> open file descriptor of its lock
+
+
+def lock_folder(out, verb: str, option: str = "--out") -> bool:
+    """Take the folder ``out`` (made if missing) for this process, or refuse at once when
+    another live process writes it (see the module docstring). True where this call took it."""
+    out = Path(out)
+    key = os.path.abspath(out)
+    if key in _HELD or fcntl is None:
+        return False
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / LOCK
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.pread(fd, 200, 0).decode("utf-8", "replace").strip() or "another process"
+            os.close(fd)
+            raise HwksError(f"{option} {out}: the folder is being written by {holder} (lock "
+                            f"{path}); wait for it to finish or choose another folder") from None
+        try:  # the holder may have removed the file between our open and our lock: retry
+            same = os.stat(path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"hwks-lab {verb}, pid {os.getpid()}\n".encode(), 0)
+    _HELD[key] = (fd, created)
+    return True
+
+
+def release(out) -> None:
+    """Give up the lock of ``out`` taken by this process (nothing when it holds none)."""
+    fd, created = _HELD.pop(os.path.abspath(out), (None, False))
+    if fd is None:
+        return
+    try:
+        os.unlink(Path(out) / LOCK)  # while still locked: no one else holds this file
+        if created:
+            Path(out).rmdir()  # a folder made for a run that wrote nothing (refused): gone
+    except OSError:
+        pass
+    os.close(fd)
+
+
+@atexit.register
+def release_all() -> None:
+    """Give up every folder lock this process holds."""
+    for key in list(_HELD):
+        release(key)
 
 
 def check_out_file(path, option: str = "--out", suffixes=None) -> Path | None:

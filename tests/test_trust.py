@@ -234,3 +234,54 @@ def test_ct_cohort_refuses_a_volume_without_spacing_and_takes_voxel_size(tmp_pat
     rep = json.loads((tmp_path / "out" / "ct_report.json").read_text())
     assert rep["subjects"][0]["status"] == "done"
     assert rep["options"]["voxel_size"] == [P.VOXEL] * 3
+
+
+# ---------------------------------------------------------------------------------------
+# (5) one writer per output folder
+# ---------------------------------------------------------------------------------------
+def _holder(out):
+    """Another process that has taken ``out`` for a study and keeps writing it."""
+    code = ("import sys, time\nfrom hwks_lab.outdir import prepare_out\n"
+            f"prepare_out({str(out)!r}, 'study', 'study.json', 'x')\n"
+            "print('holding', flush=True)\ntime.sleep(120)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "holding"
+    return proc
+
+
+def test_a_second_study_into_a_folder_being_written_is_refused_at_once(tmp_path):
+    import time
+
+    manifest = make_cohort(tmp_path, n=3)
+    out = tmp_path / "out"
+    proc = _holder(out)
+    try:
+        t0 = time.perf_counter()
+        r = _cli("study", manifest, "--out", out, "-k", 20, "--correspondence", "identity",
+                 "--scheduler", "serial", "--permutations", 9, "--resamples", 9, "--cache",
+                 tmp_path / "c", "--no-progress")
+        assert r.returncode != 0  # both exited 0 before, the folder mixing the two runs
+        assert f"pid {proc.pid}" in r.stderr and ".hwks-lab.lock" in r.stderr
+        assert time.perf_counter() - t0 < 60
+        assert not (out / "study.json").exists()
+    finally:
+        proc.kill()
+        proc.wait()
+    # killed -9: its lock file stays, and the next run takes it over
+    assert (out / ".hwks-lab.lock").exists()
+    r = _cli("study", manifest, "--out", out, "-k", 20, "--correspondence", "identity",
+             "--scheduler", "serial", "--permutations", 9, "--resamples", 9, "--cache",
+             tmp_path / "c", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert (out / "study.json").exists() and not (out / ".hwks-lab.lock").exists()
+
+
+def test_the_lock_is_reentrant_in_one_process_and_a_refused_run_leaves_no_folder(tmp_path):
+    from hwks_lab import outdir
+
+    out = tmp_path / "o"
+    outdir.lock_folder(out, "study")
+    outdir.lock_folder(out, "study")  # the same process (a notebook running it again)
+    assert "pid" in (out / outdir.LOCK).read_text()
+    outdir.release(out)
+    assert not out.exists()  # made for the lock only, nothing written: removed again

@@ -187,6 +187,10 @@ def main(argv=None) -> int:
         sys.stderr.write(f"hwks-lab: error: {type(exc).__name__}: {_one_line(exc)} "
                          "(run with --debug for the traceback)\n")
         return 1
+    finally:  # one verb, one run: its output folders are free again
+        from ..outdir import release_all
+
+        release_all()
 
 
 def _one_line(exc) -> str:

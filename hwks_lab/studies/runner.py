@@ -282,6 +282,9 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
     result.seconds["total"] = time.perf_counter() - t_start
     if out is not None:
         _write_marker(result)
+        from ..outdir import release
+
+        release(out)
     return result
 
 

@@ -473,7 +473,7 @@ def write_samples(out, *, subjects: int = 8, seed: int = 0, relationship="strong
     ``skull_vertices`` are those of :func:`make_cohort`; with ``coupling`` the folder also
     holds ``coupling.json`` (:func:`coupling_record`). ``progress``: a bar over the subjects.
     """
-    from ..outdir import prepare_out, run_record
+    from ..outdir import prepare_out, release, run_record
 
     options = dict(subjects=subjects, seed=seed, relationship=relationship,
                    expression_subjects=expression_subjects, coupling=coupling,
@@ -525,6 +525,7 @@ def write_samples(out, *, subjects: int = 8, seed: int = 0, relationship="strong
                 p.unlink()
     write_text(out / "cohort.json", strict_json.dumps(meta, indent=1) + "\n")
     make_readable(*(out / f for f in files))
+    release(out)
     return meta
 
 

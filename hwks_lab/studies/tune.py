@@ -432,7 +432,7 @@ def write_tune(result: TuneResult, out, force: bool = False) -> dict:
     """
     from .. import _json as strict_json
     from .._atomic import write_text
-    from ..outdir import prepare_out, run_record
+    from ..outdir import prepare_out, release, run_record
 
     out = prepare_out(out, "tune", "choice.json", TUNE_NAMES, force=force)
     out.mkdir(parents=True, exist_ok=True)
@@ -450,4 +450,5 @@ def write_tune(result: TuneResult, out, force: bool = False) -> dict:
         plot_hl_heatmap(result.sweep, result.choice["criterion"], out / "sweep_heatmap.png")
         files["heatmap"] = str(out / "sweep_heatmap.png")
     write_text(out / "choice.json", choice(False))
+    release(out)
     return files

@@ -26,6 +26,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from ... import _json as strict_json
+from ...outdir import LOCK, lock_folder, release
 from .extract import CtOptions
 from .volume import VolumeError
 
@@ -147,9 +148,11 @@ def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int = 2,
     if not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
     out = Path(out)
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / MARKER).exists())):
+    if out.exists() and (not out.is_dir() or (any(p.name != LOCK for p in out.iterdir())
+                                              and not (out / MARKER).exists())):
         raise VolumeError(out, "exists and is not a ct-cohort output folder: give a new or "
                                "empty folder (nothing there is overwritten)")
+    lock_folder(out, "ct-cohort")
     volumes = find_volumes(folder)
     if not volumes:
         raise VolumeError(folder, "no CT volumes found (.nrrd, .nhdr, .mhd files, or "
@@ -187,7 +190,9 @@ def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int = 2,
         bar.close()
         if pool is not None:
             pool.shutdown()
-    return _write_outputs(out, folder, volumes, results, opts, write_text, write_manifest)
+    summary = _write_outputs(out, folder, volumes, results, opts, write_text, write_manifest)
+    release(out)
+    return summary
 
 
 def _call(fn, *args):

@@ -237,7 +237,7 @@ def ct_to_meshes(volume, out, *, options: CtOptions | None = None, force: bool =
     fields = set(CtOptions.__dataclass_fields__)
     opts = options or CtOptions(**{k: v for k, v in kwargs.items() if k in fields})
     read_kwargs = {k: v for k, v in kwargs.items() if k not in fields}
-    from ...outdir import prepare_out, run_record
+    from ...outdir import prepare_out, release, run_record
 
     files = ["skull.ply", "face.ply", "ct_report.json"]
     out = prepare_out(out, "ct", "ct_report.json", r"skull\.ply|face\.ply|ct_report\.json",
@@ -248,4 +248,5 @@ def ct_to_meshes(volume, out, *, options: CtOptions | None = None, force: bool =
         write_ply(out / f"{name}.ply", mesh.vertices, mesh.faces)
     report.update(run_record("ct", files))
     write_text(out / "ct_report.json", strict_json.dumps(report, indent=1) + "\n")
+    release(out)
     return report
