@@ -13,7 +13,7 @@ _PROTECTED: set = set()
 
 def protect(paths) -> None:
     """Files no write of this process may replace (a user's files beside a verb's outputs)."""
-    _PROTECTED.update(os.path.abspath(p) for p in paths)
+    _PROTECTED.update(os.path.realpath(p) for p in paths)
 
 
 @contextlib.contextmanager
@@ -25,7 +25,7 @@ def atomic_path(path, suffix: str | None = None):
     every reader sees a complete file). A path given to :func:`protect` is refused.
     """
     path = Path(path)
-    if _PROTECTED and os.path.abspath(path) in _PROTECTED:
+    if _PROTECTED and os.path.realpath(path) in _PROTECTED:
         from .errors import HwksError
 
         raise HwksError(f"{path}: refusing to replace a file that the toolkit did not write")

@@ -21,12 +21,14 @@ on ``out/.hwks-lab.lock`` (an ``flock``, which the system drops when its process
 it ends) and holds it until :func:`release` or the process's end. A second run into the same
 folder, from another process, is refused at once, naming the lock file and the process that
 holds it; the lock file of a dead process is taken over. Within one process the lock is
-re-entrant (a notebook may run a study into the same folder again).
+re-entrant (a notebook may run a study into the same folder again); functions decorated with
+:func:`releasing` give up, when they return or raise, the locks they took.
 """
 
 from __future__ import annotations
 
 import atexit
+import functools
 import json
 import os
 import re
@@ -164,6 +166,20 @@ def release(out) -> None:
     os.close(fd)
 
 
+def releasing(fn):
+    """Decorate a function that writes output folders: the locks it takes are given up when it
+    returns or raises (a failed run in a notebook does not keep its folder taken)."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        before = set(_HELD)
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            for key in set(_HELD) - before:
+                release(key)
+    return wrapper
+
+
 @atexit.register
 def release_all() -> None:
     """Give up every folder lock this process holds."""
@@ -171,10 +187,14 @@ def release_all() -> None:
         release(key)
 
 
-def check_out_file(path, option: str = "--out", suffixes=None) -> Path | None:
-    """Check, before any work, a file a verb will write: not a folder, its folder writable.
+def check_out_file(path, option: str = "--out", suffixes=None, *, force: bool = False,
+                   inputs=()) -> Path | None:
+    """Check, before any work, a file a verb will write: not a folder, its folder writable,
+    not an existing file (unless ``force``), never one of the verb's ``inputs`` (not even with
+    ``force``: the same file under another name or through a link counts too).
 
     ``suffixes``: the endings allowed (e.g. ``(".npy", ".npz")``). None passes through.
+    The inputs are also protected (:func:`hwks_lab._atomic.protect`): a second guard.
     """
     if path is None:
         return None
@@ -183,8 +203,23 @@ def check_out_file(path, option: str = "--out", suffixes=None) -> Path | None:
         raise HwksError(f"{option} {path}: the file must end in {', '.join(suffixes)}")
     if path.is_dir():
         raise HwksError(f"{option} {path}: is a folder, not a file")
+    for given in inputs:
+        if given is not None and _same_file(path, Path(given)):
+            raise HwksError(f"{option} {path}: is an input of this command ({given}); it is "
+                            "never replaced, not even with --force: choose another file")
+    protect(p for p in inputs if p is not None)
+    if (path.exists() or path.is_symlink()) and not force:
+        raise HwksError(f"{option} {path}: the file exists; choose another name, or pass "
+                        "--force to replace it")
     check_writable(path.parent, option, shown=path)
     return path
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return os.path.realpath(a) == os.path.realpath(b)
 
 
 def check_writable(out: Path, option: str, shown: Path | None = None) -> None:

@@ -285,3 +285,52 @@ def test_the_lock_is_reentrant_in_one_process_and_a_refused_run_leaves_no_folder
     assert "pid" in (out / outdir.LOCK).read_text()
     outdir.release(out)
     assert not out.exists()  # made for the lock only, nothing written: removed again
+
+
+# ---------------------------------------------------------------------------------------
+# (6) no verb writes over a file it did not make, inputs never
+# ---------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def two_meshes(tmp_path_factory):
+    from hwks_lab.mesh import write_ply
+    from hwks_lab.mesh.shapes import icosphere
+
+    root = tmp_path_factory.mktemp("meshes")
+    s = icosphere(2)
+    write_ply(root / "a.ply", s.vertices, s.faces)
+    write_ply(root / "b.ply", s.vertices * [1.0, 1.2, 0.9], s.faces)
+    return root / "a.ply", root / "b.ply"
+
+
+def _verbs(a, b, out):
+    return {"describe": ("describe", a, "-k", 20, "--no-cache", "--out", out),
+            "spectrum": ("spectrum", a, "-k", 10, "--no-cache", "--out", out),
+            "correspond": ("correspond", a, b, "--method", "nearest", "--transfer", out)}
+
+
+@pytest.mark.parametrize("verb", ["describe", "spectrum", "correspond"])
+def test_a_verb_refuses_to_replace_an_existing_file_without_force(two_meshes, tmp_path, verb):
+    a, b = two_meshes
+    out = tmp_path / {"describe": "v.npy", "spectrum": "s.npz", "correspond": "t.ply"}[verb]
+    out.write_bytes(b"my own file")
+    r = _cli(*_verbs(a, b, out)[verb])
+    assert r.returncode == 2 and "the file exists" in r.stderr and "--force" in r.stderr
+    assert out.read_bytes() == b"my own file"  # replaced before
+    r = _cli(*_verbs(a, b, out)[verb], "--force")
+    assert r.returncode == 0, r.stderr
+    assert out.read_bytes() != b"my own file"
+
+
+@pytest.mark.parametrize("verb", ["describe", "correspond"])
+def test_an_input_mesh_is_never_replaced_not_even_with_force(two_meshes, tmp_path, verb):
+    a, b = (tmp_path / "a.ply", tmp_path / "b.ply")
+    for src, dst in zip(two_meshes, (a, b)):
+        dst.write_bytes(src.read_bytes())
+    before = (a.read_bytes(), b.read_bytes())
+    target = a if verb == "describe" else b  # describe A --out A; correspond A B --transfer B
+    link = tmp_path / "link.ply"
+    link.symlink_to(target)
+    for out in (target, link):
+        r = _cli(*_verbs(a, b, out)[verb], "--force")
+        assert r.returncode == 2 and "is an input of this command" in r.stderr, r.stderr
+    assert (a.read_bytes(), b.read_bytes()) == before

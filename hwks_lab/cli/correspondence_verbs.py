@@ -25,6 +25,8 @@ def register(sub) -> None:
                         "DEFAULT_REFINE, see benchmarks/README.md)")
     p.add_argument("--transfer", metavar="OUT.ply",
                    help="write B coloured by the transferred coordinates of A")
+    p.add_argument("--force", action="store_true",
+                   help="replace existing --out / --transfer files (never an input mesh)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--list", action="store_true", help="list the installed methods and exit")
     add_spectrum_options(p, k_default=None,
@@ -111,8 +113,11 @@ def cmd_correspond(args) -> int:
     refine = _check_via(args)
     from ..outdir import check_out_file
 
-    check_out_file(args.out, suffixes=(".npy", ".npz") if args.out else None)
-    check_out_file(args.transfer, "--transfer", suffixes=(".ply",) if args.transfer else None)
+    inputs = [args.mesh_a, args.mesh_b, args.via]
+    check_out_file(args.out, suffixes=(".npy", ".npz") if args.out else None, force=args.force,
+                   inputs=inputs)
+    check_out_file(args.transfer, "--transfer", suffixes=(".ply",) if args.transfer else None,
+                   force=args.force, inputs=inputs)
     t0 = time.perf_counter()
     plugin = corr.get(args.method, **parse_params(args.param))
     mesh_a = mesh_from_args(args.mesh_a, args)

@@ -24,6 +24,8 @@ def register(sub) -> None:
     p.add_argument("--column", type=int, default=1,
                    help="1-based column shown in a .ply (default 1)")
     p.add_argument("--cmap", default="viridis", help="colormap of a .ply (default viridis)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing --out file (never the input mesh)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     add_spectrum_options(p)
     add_mesh_options(p)
@@ -59,7 +61,7 @@ def cmd_describe(args) -> int:
     from ..outdir import check_out_file
     from ..render import check_cmap
 
-    out_path = check_out_file(args.out, suffixes=OUT_FORMATS)
+    out_path = check_out_file(args.out, suffixes=OUT_FORMATS, force=args.force, inputs=[args.mesh])
     check_cmap(args.cmap)
     from .._checks import check_int, check_required_k
 

@@ -19,6 +19,8 @@ def register(sub) -> None:
     add_spectrum_options(p)
     add_mesh_options(p)
     p.add_argument("--out", help="write eigenvalues, eigenvectors and mass to FILE.npz")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing --out file (never the input mesh)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_spectrum)
 
@@ -61,7 +63,8 @@ def cmd_spectrum(args) -> int:
 
     from ..outdir import check_out_file
 
-    check_out_file(args.out, suffixes=(".npz",) if args.out else None)
+    check_out_file(args.out, suffixes=(".npz",) if args.out else None, force=args.force,
+                   inputs=[args.mesh])
 
     mesh = mesh_from_args(args.mesh, args)
     t0 = time.perf_counter()

@@ -27,6 +27,7 @@ import numpy as np
 from .. import _json as strict_json
 from .._atomic import write_text
 from ..errors import HwksError
+from ..outdir import releasing
 from .engine import plan_modality
 from .scheduling import open_scheduler, progress_bar
 from .tasks import resolve_cache, resolve_correspondence
@@ -110,6 +111,7 @@ class StudyResult:
         return "\n".join(lines)
 
 
+@releasing
 def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None = None,
               correspondence="zoomout", scheduler="processes", resume: bool = True,
               permutations: int = 999, seed: int = 0, progress=True, *, cache="default",
@@ -282,9 +284,6 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
     result.seconds["total"] = time.perf_counter() - t_start
     if out is not None:
         _write_marker(result)
-        from ..outdir import release
-
-        release(out)
     return result
 
 

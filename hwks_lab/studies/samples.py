@@ -79,6 +79,7 @@ from .. import _json as strict_json
 from .._atomic import write_text
 from ..mesh.ct import make_readable
 from ..mesh.io import write_ply
+from ..outdir import releasing
 from . import samples_head as sh
 from .sample_regions import check_region, region_mask
 from .sample_regions import unit as _unit
@@ -459,6 +460,7 @@ SAMPLE_NAMES = (r"(skulls|faces)/[^/]+\.ply|manifest\.csv|README\.md|cohort\.jso
                 r"|coupling\.json")
 
 
+@releasing
 def write_samples(out, *, subjects: int = 8, seed: int = 0, relationship="strong",
                   expression_subjects: int = 2, coupling: str | None = None,
                   face_vertices: int | None = None, skull_vertices: int | None = None,
@@ -473,7 +475,7 @@ def write_samples(out, *, subjects: int = 8, seed: int = 0, relationship="strong
     ``skull_vertices`` are those of :func:`make_cohort`; with ``coupling`` the folder also
     holds ``coupling.json`` (:func:`coupling_record`). ``progress``: a bar over the subjects.
     """
-    from ..outdir import prepare_out, release, run_record
+    from ..outdir import prepare_out, run_record
 
     options = dict(subjects=subjects, seed=seed, relationship=relationship,
                    expression_subjects=expression_subjects, coupling=coupling,
@@ -525,7 +527,6 @@ def write_samples(out, *, subjects: int = 8, seed: int = 0, relationship="strong
                 p.unlink()
     write_text(out / "cohort.json", strict_json.dumps(meta, indent=1) + "\n")
     make_readable(*(out / f for f in files))
-    release(out)
     return meta
 
 

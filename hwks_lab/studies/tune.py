@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..descriptors.hwks import TabulatedHWKS  # noqa: F401  (its home moved to descriptors)
+from ..outdir import releasing
 
 #: criterion -> (True if larger is better)
 CRITERIA = {
@@ -423,6 +424,7 @@ def plot_hl_heatmap(table, criterion: str, path, title=None):
 TUNE_NAMES = r"sweep\.csv|choice\.json|sweep_heatmap\.png"
 
 
+@releasing
 def write_tune(result: TuneResult, out, force: bool = False) -> dict:
     """``sweep.csv``, ``choice.json`` and (for two-parameter sweeps) ``sweep_heatmap.png``.
 
@@ -432,7 +434,7 @@ def write_tune(result: TuneResult, out, force: bool = False) -> dict:
     """
     from .. import _json as strict_json
     from .._atomic import write_text
-    from ..outdir import prepare_out, release, run_record
+    from ..outdir import prepare_out, run_record
 
     out = prepare_out(out, "tune", "choice.json", TUNE_NAMES, force=force)
     out.mkdir(parents=True, exist_ok=True)
@@ -450,5 +452,4 @@ def write_tune(result: TuneResult, out, force: bool = False) -> dict:
         plot_hl_heatmap(result.sweep, result.choice["criterion"], out / "sweep_heatmap.png")
         files["heatmap"] = str(out / "sweep_heatmap.png")
     write_text(out / "choice.json", choice(False))
-    release(out)
     return files

@@ -26,7 +26,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from ... import _json as strict_json
-from ...outdir import LOCK, lock_folder, release
+from ...outdir import LOCK, lock_folder, releasing
 from .extract import CtOptions
 from .volume import VolumeError
 
@@ -129,6 +129,7 @@ def surfaces_picture(folder, png, title: str = "") -> Path:
     return Path(png)
 
 
+@releasing
 def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int = 2,
               progress: bool = True) -> dict:
     """Extract every volume of ``folder`` into ``out`` (see the module's docstring for the
@@ -190,9 +191,7 @@ def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int = 2,
         bar.close()
         if pool is not None:
             pool.shutdown()
-    summary = _write_outputs(out, folder, volumes, results, opts, write_text, write_manifest)
-    release(out)
-    return summary
+    return _write_outputs(out, folder, volumes, results, opts, write_text, write_manifest)
 
 
 def _call(fn, *args):

@@ -34,6 +34,7 @@ import numpy as np
 
 from ... import _json as strict_json
 from . import anatomy, surface
+from ...outdir import releasing
 from .volume import FRONTS, Volume, VolumeError, read_volume, settle_spacing
 
 #: default (bone, skin) thresholds: Hounsfield units (DICOM), and the stored values of the
@@ -219,6 +220,7 @@ def read_for(volume, read_kwargs, voxel_size=None) -> Volume:
     return read_volume(volume, spacing=spacing, **read_kwargs)
 
 
+@releasing
 def ct_to_meshes(volume, out, *, options: CtOptions | None = None, force: bool = False,
                  **kwargs) -> dict:
     """Write ``skull.ply``, ``face.ply`` and ``ct_report.json`` from a CT volume into the
@@ -237,7 +239,7 @@ def ct_to_meshes(volume, out, *, options: CtOptions | None = None, force: bool =
     fields = set(CtOptions.__dataclass_fields__)
     opts = options or CtOptions(**{k: v for k, v in kwargs.items() if k in fields})
     read_kwargs = {k: v for k, v in kwargs.items() if k not in fields}
-    from ...outdir import prepare_out, release, run_record
+    from ...outdir import prepare_out, run_record
 
     files = ["skull.ply", "face.ply", "ct_report.json"]
     out = prepare_out(out, "ct", "ct_report.json", r"skull\.ply|face\.ply|ct_report\.json",
@@ -248,5 +250,4 @@ def ct_to_meshes(volume, out, *, options: CtOptions | None = None, force: bool =
         write_ply(out / f"{name}.ply", mesh.vertices, mesh.faces)
     report.update(run_record("ct", files))
     write_text(out / "ct_report.json", strict_json.dumps(report, indent=1) + "\n")
-    release(out)
     return report
