@@ -48,3 +48,31 @@ def check_required_k(plugins, k: int, option: str = "-k") -> None:
         if need is not None and need > k:
             raise OptionError(f"{plugin!r} needs {need} eigenpairs, {option} is {k}: use "
                             f"{option} {need} or more, or a smaller setting")
+
+
+def file_problem(path, folder_ok: bool = False) -> str | None:
+    """Why ``path`` cannot be read as an input file, or None: no such file, a broken link, a
+    link loop, a folder (unless ``folder_ok``), or not a regular file (a FIFO, a device, a
+    socket: reading one may block forever, so it is refused before it is opened)."""
+    import errno
+    import os
+    import stat
+
+    try:
+        mode = os.stat(path).st_mode
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return "a symbolic link loop (the link points back at itself)"
+        if os.path.islink(path):
+            return f"a broken symbolic link (to {os.readlink(path)}, which does not exist)"
+        if exc.errno == errno.ENOENT:
+            return "no such file"
+        return f"cannot be read ({exc.strerror or exc})"
+    if stat.S_ISDIR(mode):
+        return None if folder_ok else "is a folder, not a file"
+    if not stat.S_ISREG(mode):
+        kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a device" if
+                stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "a socket" if stat.S_ISSOCK(mode)
+                else "not a regular file")
+        return f"is {kind}, not a regular file: it is not read"
+    return None

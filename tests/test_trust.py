@@ -334,3 +334,32 @@ def test_an_input_mesh_is_never_replaced_not_even_with_force(two_meshes, tmp_pat
         r = _cli(*_verbs(a, b, out)[verb], "--force")
         assert r.returncode == 2 and "is an input of this command" in r.stderr, r.stderr
     assert (a.read_bytes(), b.read_bytes()) == before
+
+
+# ---------------------------------------------------------------------------------------
+# (8, 12) a file that is not a regular file: a clear error at once, never a hang
+# ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("verb", ["info", "study", "ct"])
+def test_a_fifo_given_as_an_input_is_refused_at_once(tmp_path, verb):
+    name = {"info": "mesh.ply", "study": "manifest.csv", "ct": "volume.nrrd"}[verb]
+    fifo = tmp_path / name
+    os.mkfifo(fifo)
+    args = {"info": ("info", fifo), "study": ("study", fifo, "--out", tmp_path / "o"),
+            "ct": ("ct", fifo, "--out", tmp_path / "o")}[verb]
+    r = _cli(*args, timeout=60)  # blocked forever before (info)
+    assert r.returncode == 2 and "FIFO" in r.stderr and name in r.stderr, r.stderr
+
+
+def test_a_link_loop_and_a_folder_are_named_for_what_they_are(tmp_path):
+    from hwks_lab.errors import MeshError
+    from hwks_lab.mesh import load_mesh
+
+    loop = tmp_path / "loop.ply"
+    loop.symlink_to(loop)
+    with pytest.raises(MeshError, match="symbolic link loop"):
+        load_mesh(loop)  # was "no such file"
+    m = make_cohort(tmp_path, n=3)
+    (tmp_path / "adir.ply").mkdir()
+    _edit_manifest(m, lambda lines: lines[:2] + [lines[2].replace("face_1.ply", "adir.ply")] + lines[3:])
+    with pytest.raises(ManifestError, match=r"line 3 .*face mesh 'adir.ply' is a folder"):
+        read_manifest(m)  # was "not found"

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import atomic_path
+from .._checks import file_problem
 from ..errors import MeshError
 
 FORMATS = (".ply", ".obj", ".stl", ".off")
@@ -32,10 +33,10 @@ def read_raw(path) -> tuple[np.ndarray, np.ndarray, dict]:
     from .readers import read_obj, read_off, read_stl
 
     path = Path(path)
-    if not path.exists():
-        raise MeshError(path, "no such file")
-    if path.is_dir():
-        raise MeshError(path, "is a directory, not a mesh file")
+    problem = file_problem(path)
+    if problem:
+        raise MeshError(path, problem.replace("is a folder, not a file",
+                                              "is a directory, not a mesh file"))
     ext = path.suffix.lower()
     if ext not in FORMATS:
         raise MeshError(path, f"unknown mesh format {ext!r}; supported: {', '.join(FORMATS)}")

@@ -17,6 +17,7 @@ import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .._checks import file_problem
 from ..errors import HwksError
 
 MODALITIES = ("skull", "face")
@@ -169,10 +170,11 @@ def read_manifest(path) -> Manifest:
         a duplicated row, a subject whose rows disagree on its group or skull.
     """
     path = Path(path)
-    if path.is_dir():
-        raise ManifestError(f"{path}: is a folder, not a manifest (a CSV file)")
-    if not path.is_file():
+    problem = file_problem(path)
+    if problem == "no such file":
         raise ManifestError(f"{path}: manifest not found")
+    if problem:
+        raise ManifestError(f"{path}: {problem.replace('a file', 'a manifest (a CSV file)')}")
     try:
         header, rows = _read_rows(path)
     except UnicodeDecodeError as exc:
@@ -204,9 +206,11 @@ def read_manifest(path) -> Manifest:
                 raise ManifestError(f"{path}, line {line} (subject {r['subject']}): empty '{m}' path")
             p = Path(r[m])
             p = p if p.is_absolute() else base / p
-            if not p.is_file():
+            problem = file_problem(p)
+            if problem:
+                what = "not found" if problem == "no such file" else problem
                 raise ManifestError(f"{path}, line {line} (subject {r['subject']}): {m} mesh "
-                                    f"'{r[m]}' not found (looked for {p})")
+                                    f"'{r[m]}' {what} (looked for {p})")
             meshes[m].append(p.resolve())
     _check_subjects(path, rows, meshes, modalities)
     subjects = [r["subject"] for _, r in rows]

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..._checks import file_problem
 from ...errors import HwksError
 
 NRRD_TYPES = {
@@ -95,8 +96,9 @@ def read_volume(path, *, shape=None, dtype=None, spacing=None, byte_order: str =
     is refused unless ``spacing`` is given.
     """
     path = Path(path)
-    if not path.exists():
-        raise VolumeError(path, "no such file or folder")
+    problem = file_problem(path, folder_ok=True)
+    if problem:
+        raise VolumeError(path, "no such file or folder" if problem == "no such file" else problem)
     if path.is_dir():
         vol = _read_dicom_series(path)
     else:
