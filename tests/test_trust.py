@@ -363,3 +363,69 @@ def test_a_link_loop_and_a_folder_are_named_for_what_they_are(tmp_path):
     _edit_manifest(m, lambda lines: lines[:2] + [lines[2].replace("face_1.ply", "adir.ply")] + lines[3:])
     with pytest.raises(ManifestError, match=r"line 3 .*face mesh 'adir.ply' is a folder"):
         read_manifest(m)  # was "not found"
+
+
+# ---------------------------------------------------------------------------------------
+# (9) every loop a user can size has a bound; options accepted silently before
+# ---------------------------------------------------------------------------------------
+def test_refine_permutations_and_resamples_have_a_bound(tmp_path, monkeypatch):
+    from hwks_lab.correspondence.template import MAX_REFINE, check_refine
+    from hwks_lab.errors import HwksError
+    from hwks_lab.studies.guards import MAX_DRAWS
+
+    manifest = make_cohort(tmp_path, n=3)
+    import hwks_lab.studies.runner as runner
+
+    monkeypatch.setattr(runner, "plan_modality", lambda *a, **k: pytest.fail("work started"))
+    with pytest.raises(HwksError, match=rf"--refine must be an integer from 0 to {MAX_REFINE}"):
+        study(manifest, correspondence="template", refine=1_000_000)  # ran a million steps
+    for opt in ("permutations", "resamples"):
+        with pytest.raises(HwksError, match=rf"--{opt} must be an integer from 1 to {MAX_DRAWS}"):
+            study(manifest, **{opt: MAX_DRAWS + 1})
+    assert check_refine(MAX_REFINE) == MAX_REFINE
+    r = _cli("correspond", manifest.parent / "face_0.ply", manifest.parent / "face_1.ply",
+             "--via", manifest.parent / "face_2.ply", "--refine", 1_000_000, "--no-cache")
+    assert r.returncode == 2 and "--refine must be an integer from 0 to" in r.stderr
+
+
+def test_refine_steps_stop_at_a_fixed_point():
+    from hwks_lab.correspondence.zoomout import zoomout_steps
+    from hwks_lab.correspondence.fmaps import neighbour_graph
+    from hwks_lab.mesh.shapes import icosphere
+    from hwks_lab.spectral import compute_spectrum
+
+    s = icosphere(2)
+    spec = compute_spectrum(s, k=20, cache=False)
+    nb = neighbour_graph(s.vertices, 8)
+    ident = np.arange(s.n_vertices)
+    calls = []
+    import hwks_lab.correspondence.zoomout as zo
+
+    real = zo.local_nearest
+
+    def counting(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    zo.local_nearest = counting
+    try:
+        fmap, p2p = zoomout_steps(ident, spec.eigenvectors, spec.eigenvectors, spec.mass, nb, 10_000)
+    finally:
+        zo.local_nearest = real
+    np.testing.assert_array_equal(p2p, ident)  # the identity is a fixed point of a mesh on itself
+    assert len(calls) == 1
+
+
+def test_template_given_twice_distance_template_with_refine_and_trailing_comma_are_refused(tmp_path):
+    from hwks_lab.errors import HwksError
+
+    manifest = make_cohort(tmp_path, n=3)
+    with pytest.raises(HwksError, match="skull given twice"):
+        study(manifest, correspondence="template", template="skull=auto,skull=mean")
+    with pytest.raises(HwksError, match="MODALITY=CHOICE"):
+        study(manifest, correspondence="template", template="skull=auto,face")
+    with pytest.raises(HwksError, match="distance 'template' maps no pair"):
+        study(manifest, correspondence="template", distance="template", refine=2)
+    for text in ("hwks,", "hwks,,hks"):
+        with pytest.raises(HwksError, match="an empty descriptor name"):
+            study(manifest, descriptor=text)

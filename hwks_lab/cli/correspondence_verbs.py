@@ -69,9 +69,9 @@ def _check_via(args) -> int:
         from ..correspondence.template import DEFAULT_REFINE
 
         return DEFAULT_REFINE
-    if args.refine < 0:
-        raise ValueError(f"--refine must be >= 0 ZoomOut steps, got {args.refine}")
-    return args.refine
+    from ..correspondence.template import check_refine
+
+    return check_refine(args.refine, "--refine")
 
 
 def _match_via(plugin, mesh_a, mesh_b, spectra, refine, args):

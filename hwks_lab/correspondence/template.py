@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._checks import check_int
 from ..errors import HwksError
 from .base import PointMap
 
@@ -42,6 +43,10 @@ DNA_EIGENVALUES = 30
 #: composed to direct ZoomOut error was 1.61 with no step (two expressions of one ICT
 #: identity, where the direct map is best), 1.13 with one, 1.09 with three.
 DEFAULT_REFINE = 3
+#: the most refinement steps (``--refine``). A step is a local search from the map before it,
+#: and the steps stop early where the map no longer changes (a fixed point,
+#: :func:`.zoomout.zoomout_steps`); the measurement above found no gain past 3.
+MAX_REFINE = 50
 #: Template choices besides a mesh or a path.
 TEMPLATE_CHOICES = ("auto", "mean")
 
@@ -192,6 +197,11 @@ def compose(map_a: TemplateMap, map_b: TemplateMap) -> PointMap:
 
 
 
+def check_refine(steps, option: str = "refine") -> int:
+    """``steps`` as an int in ``[0, MAX_REFINE]``, or an error naming ``option``."""
+    return check_int(steps, option, minimum=0, maximum=MAX_REFINE, hint="ZoomOut steps")
+
+
 def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
                     steps: int = DEFAULT_REFINE, k: int | None = None,
                     n_neighbours: int = 16, neighbours=None) -> PointMap:
@@ -218,8 +228,7 @@ def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
     from .fmaps import neighbour_graph
     from .zoomout import K_FINAL, zoomout_steps
 
-    if steps < 0:
-        raise HwksError(f"refine must be >= 0 ZoomOut steps, got {steps}")
+    check_refine(steps)
     if steps == 0:
         return pm
     t0 = time.perf_counter()

@@ -140,7 +140,8 @@ def zoomout_steps(p2p_ba: np.ndarray, evecs_a: np.ndarray, evecs_b: np.ndarray,
     mass_b : (n_b,) array, B's lumped mass
     neighbours_a : (n_a, K) int array, A's nearest vertices in 3D
     n_steps : int
-        0 returns the functional map of ``p2p_ba`` and ``p2p_ba`` itself.
+        0 returns the functional map of ``p2p_ba`` and ``p2p_ba`` itself. The steps stop
+        early where a step leaves the point map unchanged (the next would repeat it).
 
     Returns
     -------
@@ -152,8 +153,12 @@ def zoomout_steps(p2p_ba: np.ndarray, evecs_a: np.ndarray, evecs_b: np.ndarray,
     fmap_ab = None
     for _ in range(n_steps):
         fmap_ab = p2p_to_fmap(p2p_ba, evecs_a, evecs_b, mass_b)
-        p2p_ba = local_nearest(evecs_a @ fmap_ab.T, evecs_b, p2p_ba, neighbours_a,
-                               max_rounds=max_rounds)
+        new = local_nearest(evecs_a @ fmap_ab.T, evecs_b, p2p_ba, neighbours_a,
+                            max_rounds=max_rounds)
+        converged = np.array_equal(new, p2p_ba)
+        p2p_ba = new
+        if converged:  # a fixed point: every further step would repeat this one exactly
+            break
     if fmap_ab is None:
         fmap_ab = p2p_to_fmap(p2p_ba, evecs_a, evecs_b, mass_b)
     return fmap_ab, p2p_ba

@@ -95,9 +95,11 @@ def for_modality(descriptor, modality: str | None = None, preset: str | None = N
 def parse_names(text) -> list[str]:
     """``"hwks,hks"`` (or a list) -> ``["hwks", "hks"]``: registered names, each once."""
     names = [n.strip() for n in (text.split(",") if isinstance(text, str) else text)]
-    names = [n for n in names if n]
-    if not names:
+    if not any(names):
         raise PluginError(f"no descriptor named in {text!r}")
+    if not all(names):  # "hwks," or "hwks,,hks": a name left out by mistake?
+        raise PluginError(f"an empty descriptor name in {text!r}: give names separated by "
+                          "single commas, e.g. hwks,hks")
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise PluginError(f"descriptor(s) named twice: {', '.join(dup)}")

@@ -26,6 +26,11 @@ class RowError(HwksError):
     """A manifest row whose mesh cannot be used (read, cleaned, solved or described)."""
 
 
+#: the most permutations or bootstrap resamples a study runs: a p-value resolution of 1e-5,
+#: far below any threshold a study reports against; more only makes the run longer
+MAX_DRAWS = 100_000
+
+
 def check_study_args(*, scheduler, workers, permutations, resamples, seed, top, on_error,
                      resume, threads=None) -> None:
     """Refuse a bad study option before any work: one error naming the option and value."""
@@ -35,8 +40,8 @@ def check_study_args(*, scheduler, workers, permutations, resamples, seed, top, 
     if threads is not None:
         check_threads(threads, "--threads")
     check_choice(on_error, "--on-error", ON_ERROR)
-    check_int(permutations, "--permutations", hint="Mantel permutations")
-    check_int(resamples, "--resamples", hint="bootstrap resamples")
+    check_int(permutations, "--permutations", maximum=MAX_DRAWS, hint="Mantel permutations")
+    check_int(resamples, "--resamples", maximum=MAX_DRAWS, hint="bootstrap resamples")
     check_int(seed, "--seed", minimum=0)
     check_int(top, "--top", hint="rows per ranking table")
     if resume is not True and resume is not False:

@@ -206,7 +206,7 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
                      resamples=resamples, seed=seed, top=top, on_error=on_error, resume=resume,
                      threads=threads)
     check_block(block)
-    check_distance(distance, correspondence)
+    check_distance(distance, correspondence, refine)
     manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
     require_subjects(manifest, 2, "a study")
     template, refine = check_template_options(correspondence, template, refine,

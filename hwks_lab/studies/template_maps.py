@@ -81,10 +81,9 @@ def check_template_options(correspondence, template, refine, modalities=("skull"
         if not (isinstance(t, str) and t in TEMPLATE_CHOICES) and not Path(str(t)).is_file():
             raise HwksError(f"template for {m}: must be one of {TEMPLATE_CHOICES} or the path "
                             f"of a mesh file; {t!r} is neither")
-    refine = STUDY_REFINE if refine is None else refine
-    if isinstance(refine, bool) or not isinstance(refine, (int, np.integer)) or refine < 0:
-        raise HwksError(f"refine must be a whole number of ZoomOut steps >= 0, got {refine!r}")
-    return per, int(refine)
+    from ..correspondence.template import check_refine
+
+    return per, check_refine(STUDY_REFINE if refine is None else refine, "--refine")
 
 
 def _per_modality(template, modalities) -> dict:
@@ -93,8 +92,15 @@ def _per_modality(template, modalities) -> dict:
     if template is None:
         template = "auto"
     if isinstance(template, str) and "=" in template:
-        pairs = [part.split("=", 1) for part in template.split(",") if part.strip()]
-        template = {k.strip(): v.strip() for k, v in pairs}
+        pairs = [[x.strip() for x in part.split("=", 1)] for part in template.split(",")]
+        bad = [p for p in pairs if len(p) != 2 or not all(p)]
+        keys = [p[0] for p in pairs]
+        twice = sorted({k for k in keys if keys.count(k) > 1})
+        if bad or twice:
+            raise HwksError(f"template {template!r}: " + (
+                f"{', '.join(sorted(twice))} given twice (which one is meant?)" if twice else
+                "each part must be MODALITY=CHOICE (e.g. skull=auto,face=mean)"))
+        template = dict(pairs)
     if isinstance(template, dict):
         unknown = set(template) - set(modalities)
         if unknown:

@@ -28,13 +28,17 @@ from ..errors import HwksError
 DISTANCES = ("maps", "template")
 
 
-def check_distance(distance, correspondence) -> None:
-    """``distance`` is one of :data:`DISTANCES`; ``"template"`` needs a template study."""
+def check_distance(distance, correspondence, refine=None) -> None:
+    """``distance`` is one of :data:`DISTANCES`; ``"template"`` needs a template study and
+    maps no pairs, so a ``refine`` of pair maps is refused with it (it would have no effect)."""
     if distance not in DISTANCES:
         raise HwksError(f"distance must be one of {', '.join(DISTANCES)}, got {distance!r}")
     if distance == "template" and correspondence != "template":
         raise HwksError("distance 'template' compares fields on a template: give "
                         f"correspondence='template' (got {correspondence!r})")
+    if distance == "template" and refine is not None:
+        raise HwksError(f"refine {refine!r} refines the maps of pairs; distance 'template' maps "
+                        "no pair (each subject is compared on the template): leave refine out")
 
 
 def unit_field(values: np.ndarray, tmap, weights=None, source=None) -> np.ndarray:
