@@ -49,7 +49,7 @@ def test_cohort_to_study(scans, tmp_path, capsys):
 
     out = tmp_path / "cohort"
     args = ["ct-cohort", str(scans), "--out", str(out), *ISO, "--vertices", "600", "--jobs", "2"]
-    assert main(args) == 0
+    assert main(args) == 1  # one volume failed: the others are written, the exit says so
     cap = capsys.readouterr()
     failed = [ln for ln in cap.err.splitlines() if "failed:" in ln]
     assert len(failed) == 1 and failed[0].startswith("broken: failed:") and "NRRD" in failed[0]
@@ -74,7 +74,7 @@ def test_cohort_to_study(scans, tmp_path, capsys):
 
     # resumable: a second run reuses every finished volume and leaves its files alone
     before = (out / "subjects" / "anna" / "face.ply").stat().st_mtime_ns
-    assert main(args) == 0
+    assert main(args) == 1
     assert "4 extracted (4 reused), 1 failed" in capsys.readouterr().out
     assert (out / "subjects" / "anna" / "face.ply").stat().st_mtime_ns == before
 

@@ -429,3 +429,37 @@ def test_template_given_twice_distance_template_with_refine_and_trailing_comma_a
     for text in ("hwks,", "hwks,,hks"):
         with pytest.raises(HwksError, match="an empty descriptor name"):
             study(manifest, descriptor=text)
+
+
+# ---------------------------------------------------------------------------------------
+# (7) ct-cohort run again on its folder with another option: redone, consistent
+# ---------------------------------------------------------------------------------------
+def test_ct_cohort_rerun_with_a_changed_option_redoes_its_subjects_consistently(tmp_path):
+    import csv
+
+    import nrrd
+
+    import ct_phantoms as P
+    from hwks_lab.mesh import load_mesh
+
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    nrrd.write(str(scans / "anna.nrrd"), P.phantom(scale=0.6, seed=4),
+               {"spacings": [P.VOXEL] * 3}, index_order="F")
+    out = tmp_path / "out"
+    iso = ["--bone-iso", P.BONE_ISO, "--skin-iso", P.SKIN_ISO, "--jobs", 1]
+    assert _cli("ct-cohort", scans, "--out", out, *iso, "--vertices", 800).returncode == 0
+    r = _cli("ct-cohort", scans, "--out", out, *iso, "--vertices", 500)
+    assert r.returncode == 0, r.stderr  # every subject failed on its own surfaces.png before
+    assert "1 extracted (0 reused), 0 failed" in r.stdout
+    sub = json.loads((out / "subjects" / "anna" / "ct_report.json").read_text())
+    top = json.loads((out / "ct_report.json").read_text())
+    assert sub["options"]["vertices"] == top["options"]["vertices"] == 500
+    assert abs(load_mesh(out / "subjects" / "anna" / "face.ply").n_vertices - 500) <= 10
+    # a volume that now fails leaves no earlier mesh nor manifest row behind
+    (scans / "anna.nrrd").write_text("not a volume any more\n")
+    r = _cli("ct-cohort", scans, "--out", out, *iso, "--vertices", 500)
+    assert r.returncode == 1 and "anna: failed" in r.stderr
+    assert not (out / "manifest.csv").exists()
+    assert not (out / "subjects" / "anna" / "face.ply").exists()
+    assert json.loads((out / "ct_report.json").read_text())["subjects"][0]["status"] == "failed"

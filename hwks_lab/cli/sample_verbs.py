@@ -173,4 +173,4 @@ def cmd_ct_cohort(args) -> int:
           f"({summary['reused']} reused), {summary['failed']} failed")
     print(f"  manifest: {summary['manifest']}")
     print(f"  report: {summary['report']} and {summary['html']}")
-    return 0 if summary["done"] else 1
+    return 0 if summary["done"] and not summary["failed"] else 1  # a failed volume is not success

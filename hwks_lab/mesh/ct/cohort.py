@@ -32,6 +32,8 @@ from .volume import VolumeError
 
 VOLUME_SUFFIXES = (".nrrd", ".nhdr", ".mhd")
 MARKER = "ct_report.json"
+#: what ct-cohort writes in ``subjects/NAME`` (the report last)
+SUBJECT_FILES = ("skull.ply", "face.ply", "surfaces.png", MARKER)
 
 
 def find_volumes(folder) -> list[dict]:
@@ -102,12 +104,28 @@ def _extract_one(vol: dict, sub_dir: str, opts: CtOptions, key: str) -> dict:
     from .volume import read_dicom_files
 
     sub_dir = Path(sub_dir)
+    clear_subject(sub_dir)  # an earlier run's result, with other options: redone whole
     source = read_dicom_files(vol["files"], vol["path"]) if vol["files"] else vol["path"]
     rep = ct_to_meshes(source, sub_dir, options=opts)
     surfaces_picture(sub_dir, sub_dir / "surfaces.png", title=vol["subject"])
     rep["cohort_key"] = key
+    rep["files"] = sorted(set(rep.get("files", [])) | set(SUBJECT_FILES))
     write_text(sub_dir / MARKER, strict_json.dumps(rep, indent=1) + "\n")
     return rep
+
+
+def clear_subject(sub_dir: Path) -> None:
+    """Remove a subject's outputs where ct-cohort wrote them (its report holds a
+    ``cohort_key``): a result of other options or of a volume that now fails is not left
+    beside the new report. Files of other names are left alone."""
+    try:
+        rep = json.loads((sub_dir / MARKER).read_text())
+    except (OSError, ValueError):
+        return
+    if not isinstance(rep, dict) or "cohort_key" not in rep:
+        return
+    for name in SUBJECT_FILES:
+        (sub_dir / name).unlink(missing_ok=True)
 
 
 def surfaces_picture(folder, png, title: str = "") -> Path:
@@ -185,6 +203,7 @@ def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int = 2,
                 results[vol["subject"]] = {"status": "done", "report": rep}
             else:
                 results[vol["subject"]] = {"status": "failed", "error": err}
+                clear_subject(out / "subjects" / vol["subject"])
                 bar.write(f"{vol['subject']}: failed: {err}", file=sys.stderr)
             bar.update(1)
     finally:
@@ -238,6 +257,8 @@ def _write_outputs(out, folder, volumes, results, opts, write_text, write_manife
         entries.append(entry)
     if rows:
         write_manifest(out / "manifest.csv", rows)
+    else:  # an earlier run's manifest would list meshes this run did not make
+        (out / "manifest.csv").unlink(missing_ok=True)
     report = {"folder": str(folder), "options": asdict(opts), "subjects": entries}
     write_text(out / MARKER, strict_json.dumps(report, indent=1) + "\n")
     write_text(out / "ct_report.html", _html(report))
