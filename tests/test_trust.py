@@ -463,3 +463,53 @@ def test_ct_cohort_rerun_with_a_changed_option_redoes_its_subjects_consistently(
     assert not (out / "manifest.csv").exists()
     assert not (out / "subjects" / "anna" / "face.ply").exists()
     assert json.loads((out / "ct_report.json").read_text())["subjects"][0]["status"] == "failed"
+
+
+# ---------------------------------------------------------------------------------------
+# (12) encodings and layouts: CR-only OBJ, UTF-8 BOM, NRRD byte skip / line skip, dimension
+# ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("variant", ["cr", "bom", "bom+crlf"])
+def test_obj_with_classic_mac_line_ends_or_a_bom_reads_as_the_plain_file(tmp_path, variant):
+    from hwks_lab.mesh import load_mesh, write_mesh
+    from hwks_lab.mesh.shapes import icosphere
+
+    s = icosphere(1)
+    write_mesh(tmp_path / "plain.obj", s.vertices, s.faces)
+    text = (tmp_path / "plain.obj").read_bytes()
+    if "cr" in variant:
+        text = text.replace(b"\n", b"\r\n" if "crlf" in variant else b"\r")
+    if "bom" in variant:
+        text = b"\xef\xbb\xbf" + text
+    (tmp_path / "odd.obj").write_bytes(text)
+    a, b = load_mesh(tmp_path / "plain.obj"), load_mesh(tmp_path / "odd.obj")
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    np.testing.assert_array_equal(a.faces, b.faces)
+
+
+def _series(tmp_path, head: bytes, extra: str):
+    vol = (np.arange(4 * 5 * 3).reshape((4, 5, 3), order="F") * 7).astype("<i2")
+    for k in range(3):
+        (tmp_path / f"s.{k + 1}").write_bytes(head + vol[:, :, k].tobytes(order="F"))
+    (tmp_path / "v.nhdr").write_text(
+        "NRRD0004\ndimension: 3\nsizes: 4 5 3\nspacings: 1 1 2\ntype: short\nendian: little\n"
+        f"encoding: raw\n{extra}data file: s.%d 1 3 1\n\n")
+    return vol, tmp_path / "v.nhdr"
+
+
+@pytest.mark.parametrize("head, extra", [(b"\x00" * 512, "byte skip: 512\n"),
+                                         (b"junk line\nmore junk\n", "line skip: 2\n"),
+                                         (b"\x01" * 10, "byte skip: -1\n")])
+def test_nrrd_byte_skip_and_line_skip_are_honoured(tmp_path, head, extra):
+    from hwks_lab.mesh.ct import read_volume
+
+    vol, h = _series(tmp_path, head, extra)
+    np.testing.assert_array_equal(read_volume(h).data, vol)  # refused with a count error before
+
+
+def test_nrrd_dimension_that_contradicts_its_sizes_is_refused(tmp_path):
+    from hwks_lab.mesh.ct import VolumeError, read_volume
+
+    _, h = _series(tmp_path, b"", "")
+    h.write_text(h.read_text().replace("dimension: 3", "dimension: 2"))
+    with pytest.raises(VolumeError, match="dimension 2 but gives 3 sizes"):
+        read_volume(h)

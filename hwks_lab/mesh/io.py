@@ -21,6 +21,18 @@ from ..errors import MeshError
 FORMATS = (".ply", ".obj", ".stl", ".off")
 
 
+#: formats that are text only: read with any line ending (LF, CRLF, classic Mac CR) and
+#: with or without a UTF-8 byte order mark
+TEXT_FORMATS = (".obj", ".off")
+
+
+def text_bytes(data: bytes) -> bytes:
+    """``data`` without a UTF-8 byte order mark, its line endings LF."""
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    return data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
+
+
 def read_raw(path) -> tuple[np.ndarray, np.ndarray, dict]:
     """Read ``path`` -> (vertices (n,3) float64, faces (m,3) int64, notes).
 
@@ -46,6 +58,8 @@ def read_raw(path) -> tuple[np.ndarray, np.ndarray, dict]:
         raise MeshError(path, f"cannot be read ({exc.strerror or exc})") from None
     if not data.strip():
         raise MeshError(path, "the file is empty")
+    if ext in TEXT_FORMATS:
+        data = text_bytes(data)
     notes: dict = {}
     reader = {".ply": read_ply, ".obj": read_obj, ".off": read_off, ".stl": read_stl}[ext]
     v, f = reader(path, data)

@@ -160,6 +160,9 @@ def _read_nrrd(path: Path) -> Volume:
     sizes = [int(s) for s in header.get("sizes", [])]
     if len(sizes) != 3:
         raise VolumeError(path, f"expected a 3D NRRD volume, the header says sizes {sizes}")
+    if int(header.get("dimension", 3)) != len(sizes):
+        raise VolumeError(path, f"the header says dimension {header.get('dimension')} but gives "
+                                f"{len(sizes)} sizes ({' '.join(map(str, sizes))}): which is right?")
     spacing, problem = _nrrd_spacing(header)
     datafile = header.get("data file") or header.get("datafile")
     series = _nrrd_series(path, datafile) if datafile else None
@@ -176,10 +179,11 @@ def _read_nrrd(path: Path) -> Volume:
             raise VolumeError(path, f"unsupported NRRD type {header.get('type')!r}")
         dt = _np_dtype(code, header.get("endian", "little"))
         chunks = []
+        per_file = int(np.prod(sizes)) // max(len(series), 1)
         for f in series:
             if not f.exists():
                 raise VolumeError(path, f"data file {f.name} of the series is missing")
-            chunks.append(np.fromfile(f, dtype=dt))
+            chunks.append(_read_skipping(path, f, dt, header, per_file))
         flat = np.concatenate(chunks)
         if flat.size != np.prod(sizes):
             raise VolumeError(path, f"the data files hold {flat.size} values, the header "
@@ -189,6 +193,30 @@ def _read_nrrd(path: Path) -> Volume:
     if problem:
         meta["spacing_problem"] = problem
     return Volume(np.asarray(data), spacing, str(path), "nrrd", meta)
+
+
+def _read_skipping(path, f: Path, dt, header, count: int) -> np.ndarray:
+    """One raw data file of a series after its ``line skip`` lines and ``byte skip`` bytes
+    (``byte skip: -1``: the data are the file's last ``count`` values), as NRRD defines them."""
+    lines, skip = int(header.get("line skip", 0)), int(header.get("byte skip", 0))
+    raw = f.read_bytes()
+    offset = 0
+    for _ in range(lines):
+        nl = raw.find(b"\n", offset)
+        if nl < 0:
+            raise VolumeError(path, f"data file {f.name}: fewer than the {lines} lines to skip")
+        offset = nl + 1
+    if skip == -1:
+        offset = len(raw) - count * dt.itemsize
+    elif skip < -1:
+        raise VolumeError(path, f"byte skip {skip}: must be -1 or a count of bytes")
+    else:
+        offset += skip
+    if offset < 0 or offset > len(raw):
+        raise VolumeError(path, f"data file {f.name}: {len(raw)} bytes, too few for the skip "
+                                f"and {count} values")
+    usable = (len(raw) - offset) // dt.itemsize * dt.itemsize
+    return np.frombuffer(raw[offset:offset + usable], dtype=dt)
 
 
 def _nrrd_spacing(header) -> tuple:
