@@ -513,3 +513,22 @@ def test_nrrd_dimension_that_contradicts_its_sizes_is_refused(tmp_path):
     h.write_text(h.read_text().replace("dimension: 3", "dimension: 2"))
     with pytest.raises(VolumeError, match="dimension 2 but gives 3 sizes"):
         read_volume(h)
+
+
+# ---------------------------------------------------------------------------------------
+# (14) huge coordinates: refused, never nan with rc 0
+# ---------------------------------------------------------------------------------------
+def test_coordinates_near_1e200_are_refused_without_overflow_warnings(tmp_path):
+    from hwks_lab.mesh import write_mesh
+    from hwks_lab.mesh.shapes import icosphere
+
+    s = icosphere(1)  # OBJ: double precision text (a PLY holds float32)
+    write_mesh(tmp_path / "huge.obj", s.vertices * 1e200, s.faces)
+    r = _cli("info", tmp_path / "huge.obj", "--json")
+    assert r.returncode == 2 and "overflow double precision" in r.stderr, (r.returncode, r.stderr)
+    assert "RuntimeWarning" not in r.stderr and "nan" not in r.stdout
+    write_mesh(tmp_path / "big.obj", s.vertices * 1e50, s.faces)  # large, but computable
+    r = _cli("info", tmp_path / "big.obj", "--json")
+    assert r.returncode == 0 and "RuntimeWarning" not in r.stderr
+    area = json.loads(r.stdout)["area"]
+    assert area is not None and 0.9 * 4 * np.pi * 1e100 < area < 4 * np.pi * 1e100

@@ -60,6 +60,11 @@ class CleanupReport:
         return "; ".join(parts)
 
 
+#: the largest coordinate magnitude accepted: squared areas (coordinates to the 4th power,
+#: 1e240 and a few factors) stay far inside double precision (1.8e308)
+MAX_COORDINATE = 1e60
+
+
 def validate(vertices: np.ndarray, faces: np.ndarray, source=None) -> None:
     """Refuse arrays that no clean-up can mend."""
     v = np.asarray(vertices)
@@ -76,6 +81,11 @@ def validate(vertices: np.ndarray, faces: np.ndarray, source=None) -> None:
     if bad.any():
         first = np.flatnonzero(bad)[:5].tolist()
         raise MeshError(source, f"{int(bad.sum())} vertices have NaN or infinite coordinates (first: {first})")
+    big = float(np.abs(v).max())
+    if big > MAX_COORDINATE:
+        raise MeshError(source, f"coordinates up to {big:.3g}: beyond {MAX_COORDINATE:.0e} their "
+                                "squares and products (areas, distances) overflow double "
+                                "precision; rescale the mesh (e.g. to mm)")
     if not np.issubdtype(f.dtype, np.integer):
         if not np.all(np.isfinite(f)) or not np.all(f == np.round(f)):
             raise MeshError(source, "face indices must be integers")
