@@ -532,3 +532,29 @@ def test_coordinates_near_1e200_are_refused_without_overflow_warnings(tmp_path):
     assert r.returncode == 0 and "RuntimeWarning" not in r.stderr
     area = json.loads(r.stdout)["area"]
     assert area is not None and 0.9 * 4 * np.pi * 1e100 < area < 4 * np.pi * 1e100
+
+
+# ---------------------------------------------------------------------------------------
+# (10) an error names the input at fault, before any work
+# ---------------------------------------------------------------------------------------
+def test_k_1_and_a_too_coarse_template_are_refused_before_any_work_and_named(tmp_path, monkeypatch):
+    from hwks_lab.errors import HwksError
+    from hwks_lab.mesh import write_ply
+    from hwks_lab.mesh.shapes import icosphere
+
+    import hwks_lab.studies.runner as runner
+
+    manifest = make_cohort(tmp_path, n=3)
+    coarse = icosphere(0)  # 12 vertices
+    write_ply(tmp_path / "tiny.ply", coarse.vertices, coarse.faces)
+    monkeypatch.setattr(runner, "plan_modality", lambda *a, **k: pytest.fail("work started"))
+    monkeypatch.setattr(runner, "screen_rows", lambda *a, **k: pytest.fail("work started"),
+                        raising=False)
+    with pytest.raises(HwksError, match=r"needs 3 eigenpairs, -k is 1") as err:
+        study(manifest, k=1)  # was blamed on manifest line 4
+    assert "line" not in str(err.value)
+    with pytest.raises(HwksError, match=r"--template .*tiny.ply \(skull template\): the mesh has "
+                                        r"12 vertices, fewer than the 20 eigenpairs") as err:
+        study(manifest, k=20, correspondence="template", template=f"skull={tmp_path / 'tiny.ply'}",
+              on_error="skip")
+    assert "manifest" not in str(err.value) and "--on-error" not in str(err.value)

@@ -37,11 +37,15 @@ class Descriptor(Plugin):
         """Per-vertex values, shape (n, d), float64, finite."""
         raise NotImplementedError
 
+    #: the fewest eigenpairs (the zero one included) any setting needs: two non-zero ones set
+    #: the scales of an energy grid or of heat times (``-k 1`` is refused before any work)
+    min_k = 3
+
     def required_k(self) -> int | None:
-        """The eigenpairs (the zero one included) this setting needs, None when it uses
-        whatever the spectrum has; checked against ``k`` before any work
+        """The eigenpairs (the zero one included) this setting needs (at least
+        :attr:`min_k`); checked against ``k`` before any work
         (``hwks_lab._checks.check_required_k``, as a correspondence's ``required_k``)."""
-        return None
+        return self.min_k
 
     def dim(self, spectrum) -> int | None:
         """The documented number of columns ``d`` on ``spectrum`` (None: not documented)."""

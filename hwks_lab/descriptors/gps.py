@@ -56,6 +56,7 @@ class GPS(Descriptor):
     """
 
     name = "gps"
+    min_k = 2  # one non-zero eigenpair gives a column
     summary = "Global Point Signature (Rustamov 2007): phi_k / sqrt(lambda_k), sign-sensitive"
     sign_invariant: ClassVar[bool] = False
     tunable: ClassVar[dict] = {"n_eigen": "number of non-zero eigenpairs used"}
@@ -66,7 +67,7 @@ class GPS(Descriptor):
             raise ValueError(f"gps: n_eigen must be a positive integer or None, got {n_eigen!r}")
 
     def required_k(self) -> int | None:
-        return None if self.n_eigen is None else int(self.n_eigen) + 1
+        return self.min_k if self.n_eigen is None else int(self.n_eigen) + 1
 
     def dim(self, spectrum) -> int:
         k = len(nonzero_pairs(spectrum)[0])

@@ -198,7 +198,7 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
     from .scheduling import worker_count
     from .tasks import study_options
     from .blocks import check_block
-    from .template_maps import check_template_options
+    from .template_maps import check_given_templates, check_template_options
     from .template_space import check_distance
 
     t_start = time.perf_counter()
@@ -220,6 +220,7 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
     corr = None if template is not None else resolve_correspondence(correspondence)
     specs = study_descriptors(descriptor, manifest.modalities, presets)
     check_plugins_k(specs, corr, options.k)
+    check_given_templates(template, options)
     out = None if out is None else Path(out)
     if out is not None:
         check_out_folder(out, force)

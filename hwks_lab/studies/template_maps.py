@@ -86,6 +86,22 @@ def check_template_options(correspondence, template, refine, modalities=("skull"
     return per, check_refine(STUDY_REFINE if refine is None else refine, "--refine")
 
 
+def check_given_templates(template, options) -> None:
+    """Read each template given as a mesh file before any work: an error in it (unreadable,
+    fewer vertices than eigenpairs) is the template's, not a manifest row's."""
+    for m, t in (template or {}).items():
+        if isinstance(t, str) and t in ("auto", "mean"):
+            continue
+        try:
+            mesh = options.mesh.load(str(t))
+        except HwksError as exc:
+            raise HwksError(f"--template {t} ({m} template): {exc}") from None
+        if mesh.n_vertices <= options.k:
+            raise HwksError(f"--template {t} ({m} template): the mesh has {mesh.n_vertices} "
+                            f"vertices, fewer than the {options.k} eigenpairs -k asks for: give a "
+                            "finer template mesh or a smaller -k")
+
+
 def _per_modality(template, modalities) -> dict:
     from ..correspondence.template import TEMPLATE_CHOICES
 
