@@ -27,6 +27,7 @@ import numpy as np
 
 from . import _json as strict_json
 from ._atomic import atomic_path
+from .errors import CacheError
 
 
 def default_root() -> Path:
@@ -93,6 +94,7 @@ class ArrayCache:
         a check is reported with a warning, removed and recomputed.
         """
         p = self.path(namespace, key)
+        self._check_layout(p)
         if not p.exists():
             self.misses += 1
             return None
@@ -118,6 +120,19 @@ class ArrayCache:
         self.hits += 1
         return arrays, meta
 
+    def _check_layout(self, p: Path) -> None:
+        """Refuse, naming it, a folder where an entry's file should be, or a file where one of
+        its folders should be (something other than the cache put it there: it is not removed)."""
+        if p.is_dir():
+            raise CacheError(f"cache entry {p} is a folder, not a cache file: remove it, or give "
+                             "another --cache")
+        for parent in p.parents:
+            if parent == self.root.parent:
+                break
+            if parent.exists() and not parent.is_dir():
+                raise CacheError(f"cache folder {parent} is a file, where the cache needs a "
+                                 "folder: remove it, or give another --cache")
+
     def _drop(self, p: Path, why: str):
         warnings.warn(f"cache entry {p} {why}; it is not used: removed and recomputed",
                       RuntimeWarning, stacklevel=3)
@@ -135,6 +150,7 @@ class ArrayCache:
         bad = _RESERVED & set(arrays)
         if bad:
             raise ValueError(f"array names {sorted(bad)} are reserved by the cache")
+        self._check_layout(p)
         buf = io.BytesIO()
         np.savez(buf, __meta__=np.asarray(strict_json.dumps(meta or {}, indent=None)),
                  __checksum__=np.asarray(_checksum(arrays)), __key__=np.asarray(key), **arrays)

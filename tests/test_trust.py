@@ -558,3 +558,36 @@ def test_k_1_and_a_too_coarse_template_are_refused_before_any_work_and_named(tmp
         study(manifest, k=20, correspondence="template", template=f"skull={tmp_path / 'tiny.ply'}",
               on_error="skip")
     assert "manifest" not in str(err.value) and "--on-error" not in str(err.value)
+
+
+# ---------------------------------------------------------------------------------------
+# (11) a cache whose layout was changed by hand: a clear error naming the path
+# ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("damage", ["entry is a folder", "subfolder is a file"])
+def test_a_cache_entry_replaced_by_a_folder_or_a_subfolder_by_a_file_is_named(two_meshes,
+                                                                               tmp_path, damage):
+    from hwks_lab.cache import ArrayCache
+    from hwks_lab.errors import CacheError
+
+    a, _ = two_meshes
+    cache = tmp_path / "c"
+    r = _cli("spectrum", a, "-k", 10, "--cache", cache)
+    assert r.returncode == 0, r.stderr
+    entry = next(cache.rglob("*.npz"))
+    entry.unlink()
+    if damage == "entry is a folder":
+        entry.mkdir()
+        want = "is a folder, not a cache file"
+    else:
+        folder = entry.parent
+        for p in folder.iterdir():
+            p.unlink()
+        folder.rmdir()
+        folder.write_text("not a folder")
+        want = "is a file, where the cache needs a folder"
+    r = _cli("spectrum", a, "-k", 10, "--cache", cache)
+    assert r.returncode == 2 and want in r.stderr, r.stderr  # raw Errno 21 / NotADirectoryError
+    assert "Errno" not in r.stderr and "internal" not in r.stderr.lower()
+    store = ArrayCache(cache)
+    with pytest.raises(CacheError, match=want):
+        store.put(entry.parent.parent.name, entry.stem, {"x": np.zeros(2)})
