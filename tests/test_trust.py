@@ -591,3 +591,26 @@ def test_a_cache_entry_replaced_by_a_folder_or_a_subfolder_by_a_file_is_named(tw
     store = ArrayCache(cache)
     with pytest.raises(CacheError, match=want):
         store.put(entry.parent.parent.name, entry.stem, {"x": np.zeros(2)})
+
+
+# ---------------------------------------------------------------------------------------
+# (13) an optional step that fails leaves the main results written and says what it skipped
+# ---------------------------------------------------------------------------------------
+def test_a_failing_covariation_leaves_the_matrices_written_and_says_so(tmp_path, monkeypatch):
+    from hwks_lab.errors import HwksError
+    import hwks_lab.studies.covariation_report as cr
+
+    def constant_block(*a, **k):
+        raise HwksError("pls: the face block does not vary across subjects")
+
+    monkeypatch.setattr(cr, "write_covariation", constant_block)
+    manifest = make_cohort(tmp_path, n=5)
+    out = tmp_path / "out"
+    with pytest.warns(RuntimeWarning, match="covariation skipped: pls: the face block"):
+        res = study(manifest, out, permutations=19, resamples=19, cache=tmp_path / "c")
+    for name in ("skull_similarity.csv", "face_similarity.csv", "relationship.json", "index.html"):
+        assert (out / name).exists(), name  # nothing was written before (rc 2 at the very end)
+    meta = json.loads((out / "study.json").read_text())
+    assert "face block does not vary" in meta["params"]["skipped_steps"]["covariation"]
+    assert "covariation skipped" in res.summary()
+    assert "covariation skipped" in (out / "index.html").read_text()

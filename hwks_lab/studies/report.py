@@ -266,6 +266,8 @@ def render_html(result, rank, figures, top: int = 5) -> str:
     from .template_maps import suspect_html
 
     parts.append(skipped_html(getattr(result, "skipped", [])))
+    parts += [f"<p><b>{e(step)} skipped</b>: {e(why)}</p>"
+              for step, why in result.params.get("skipped_steps", {}).items()]
     parts.append(suspect_html(result.params))
     rel = result.relationship
     if rel:

@@ -106,6 +106,8 @@ class StudyResult:
             top1 = ", ".join(f"{m} top-1 {v:.2f}" for m, v in d["top1"].items() if v == v)
             lines.append(f"  {name}: {mantel}{top1 or 'no repeated subjects'}; "
                          f"{d['seconds']:.2f} s")
+        for step, why in self.params.get("skipped_steps", {}).items():
+            lines.append(f"  {step} skipped: {why}")
         if self.out is not None:
             lines.append(f"  report: {self.out / 'index.html'}")
         return "\n".join(lines)
@@ -454,10 +456,20 @@ def _write_covariation(result: StudyResult) -> list[str]:
 
     if result.relationship is None:
         return []
-    files, result.covariation = write_covariation(
-        result.out, result.manifest, result.matrices,
-        descriptor=next(iter(result.descriptors), None),  # several: the first one's fields
-        permutations=result.params.get("permutations", 999), seed=result.params.get("seed", 0))
+    try:
+        files, result.covariation = write_covariation(
+            result.out, result.manifest, result.matrices,
+            descriptor=next(iter(result.descriptors), None),  # several: the first one's fields
+            permutations=result.params.get("permutations", 999), seed=result.params.get("seed", 0))
+    except (HwksError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        # an extra: its failure leaves the similarity matrices and the relationship written
+        reason = " ".join(str(exc).split()) or type(exc).__name__
+        result.params.setdefault("skipped_steps", {})["covariation"] = reason
+        result.covariation = None
+        import warnings
+
+        warnings.warn(f"covariation skipped: {reason}", RuntimeWarning, stacklevel=2)
+        return []
     return files
 
 
