@@ -116,6 +116,22 @@ def _check_files(out: Path, verb, run_file, names, force, option, legacy) -> Pat
     return out
 
 
+def remove_stale(out: Path, earlier, now, names: str) -> list[str]:
+    """Remove the files an earlier run of the verb wrote (``earlier``, from
+    :func:`owned_files`) that this run did not (``now``): a figure of an earlier run is not
+    left beside this run's as if it were one of them. Only paths that match ``names`` (the
+    verb's output names) inside ``out``; returns those removed."""
+    keep = {Path(f).as_posix() for f in now}
+    gone = []
+    for rel in sorted(set(earlier or ()) - keep):
+        p = out / rel
+        if ".." in Path(rel).parts or not re.fullmatch(names, rel) or not p.is_file():
+            continue
+        p.unlink()
+        gone.append(rel)
+    return gone
+
+
 LOCK = ".hwks-lab.lock"
 _HELD: dict = {}   # absolute folder -> open file descriptor of its lock
 

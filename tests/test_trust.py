@@ -614,3 +614,23 @@ def test_a_failing_covariation_leaves_the_matrices_written_and_says_so(tmp_path,
     assert "face block does not vary" in meta["params"]["skipped_steps"]["covariation"]
     assert "covariation skipped" in res.summary()
     assert "covariation skipped" in (out / "index.html").read_text()
+
+
+# ---------------------------------------------------------------------------------------
+# stale outputs of an earlier run into the same folder are removed
+# ---------------------------------------------------------------------------------------
+def test_a_rerun_removes_the_outputs_of_the_earlier_run_it_does_not_write(tmp_path):
+    both = make_cohort(tmp_path, n=4)
+    m = read_manifest(both)
+    rows = [{"subject": s, "face": str(f)} for s, f in zip(m.subjects, m.meshes["face"])]
+    faces_only = write_manifest(tmp_path / "faces.csv", rows)
+    out = tmp_path / "out"
+    study(both, out, permutations=9, resamples=9, cache=tmp_path / "c")
+    first = set(json.loads((out / "study.json").read_text())["files"])
+    assert "relationship.json" in first and "skull_similarity.csv" in first
+    (out / "notes.txt").write_text("mine")
+    study(faces_only, out, permutations=9, resamples=9, cache=tmp_path / "c", force=True)
+    now = set(json.loads((out / "study.json").read_text())["files"])
+    left = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()}
+    assert left == now | {"notes.txt"}  # relationship.json, the skull CSV and figures were kept
+    assert not (out / "relationship.json").exists() and (out / "notes.txt").read_text() == "mine"

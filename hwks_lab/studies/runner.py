@@ -27,7 +27,7 @@ import numpy as np
 from .. import _json as strict_json
 from .._atomic import write_text
 from ..errors import HwksError
-from ..outdir import releasing
+from ..outdir import owned_files, releasing, remove_stale
 from .engine import plan_modality
 from .scheduling import open_scheduler, progress_bar
 from .tasks import resolve_cache, resolve_correspondence
@@ -224,8 +224,10 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
     check_plugins_k(specs, corr, options.k)
     check_given_templates(template, options)
     out = None if out is None else Path(out)
+    earlier = None
     if out is not None:
         check_out_folder(out, force)
+        earlier = (owned_files(out, "study", MARKER) or (set(), False))[0]
     store = resolve_cache(cache, resume)
     warn_shared_files(manifest)
     skipped = []
@@ -287,6 +289,7 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
     result.seconds["total"] = time.perf_counter() - t_start
     if out is not None:
         _write_marker(result)
+        remove_stale(out, earlier, set(result.files) | {MARKER}, STUDY_NAMES)
     return result
 
 
