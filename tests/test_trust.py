@@ -634,3 +634,16 @@ def test_a_rerun_removes_the_outputs_of_the_earlier_run_it_does_not_write(tmp_pa
     left = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()}
     assert left == now | {"notes.txt"}  # relationship.json, the skull CSV and figures were kept
     assert not (out / "relationship.json").exists() and (out / "notes.txt").read_text() == "mine"
+
+
+def test_dask_scratch_of_a_killed_run_is_removed_at_the_next_start(tmp_path):
+    from hwks_lab.studies.scheduling import SCRATCH_PREFIX, remove_dead_scratch
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()
+    (tmp_path / f"{SCRATCH_PREFIX}{dead}-abc123" / "dask-scratch-space").mkdir(parents=True)
+    (tmp_path / f"{SCRATCH_PREFIX}{os.getpid()}-live99").mkdir()  # a run still going
+    (tmp_path / f"{SCRATCH_PREFIX}someone").mkdir()  # not ours to judge: no pid in the name
+    assert remove_dead_scratch(tmp_path) == [f"{SCRATCH_PREFIX}{dead}-abc123"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        f"{SCRATCH_PREFIX}{os.getpid()}-live99", f"{SCRATCH_PREFIX}someone"]

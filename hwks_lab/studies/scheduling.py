@@ -14,6 +14,11 @@ see the same cache folder), or a ``distributed.Client``.
 from __future__ import annotations
 
 import contextlib
+import os
+import re
+import shutil
+import tempfile
+from pathlib import Path
 
 from ..errors import HwksError
 
@@ -154,6 +159,32 @@ class Runner:
                 cluster.close()
 
 
+SCRATCH_PREFIX = "hwks-lab-dask-"
+
+
+def remove_dead_scratch(folder=None) -> list[str]:
+    """Remove the Dask scratch folders (``hwks-lab-dask-<pid>-*``) of processes that are no
+    longer alive (a run killed -9 cannot remove its own); returns the names removed."""
+    removed = []
+    for p in Path(folder or tempfile.gettempdir()).glob(f"{SCRATCH_PREFIX}*"):
+        m = re.fullmatch(rf"{SCRATCH_PREFIX}(\d+)-\w+", p.name)
+        if not m or not p.is_dir() or _alive(int(m.group(1))):
+            continue
+        shutil.rmtree(p, ignore_errors=True)
+        removed.append(p.name)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # exists, but another user's
+        return True
+    return True
+
+
 @contextlib.contextmanager
 def open_scheduler(scheduler="serial", workers: int | None = None):
     """A :class:`Runner` for ``"serial"``, ``"threads"``, ``"processes"``, an address or a Client.
@@ -179,19 +210,17 @@ def open_scheduler(scheduler="serial", workers: int | None = None):
         yield Runner("threads", workers=workers)
         return
     if scheduler == "processes":
-        import os
         import warnings
 
         from distributed import LocalCluster
 
-        import shutil
-        import tempfile
-
         import dask
 
         n = workers or os.cpu_count() or 1
-        # worker scratch (dask-scratch-space) in a folder of this run, removed at the end
-        scratch = tempfile.mkdtemp(prefix="hwks-lab-dask-")
+        # worker scratch (dask-scratch-space) in a folder of this run, removed at the end;
+        # its name holds the pid, so that the folder of a run killed -9 goes at a next start
+        remove_dead_scratch()
+        scratch = tempfile.mkdtemp(prefix=f"{SCRATCH_PREFIX}{os.getpid()}-")
         try:
             with warnings.catch_warnings(), dask.config.set({"temporary-directory": scratch}):
                 warnings.simplefilter("ignore")  # distributed's start-up chatter
