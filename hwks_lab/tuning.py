@@ -33,7 +33,7 @@ from .correspondence.options import MapOptions
 from .descriptors.hwks import HWKS, TabulatedHWKS  # noqa: F401  (TabulatedHWKS: its home moved)
 from .errors import HwksError
 from .manifest import read_manifest, require_subjects
-from .outdir import prepare_out, run_record
+from .outdir import prepare_out, releasing, run_record
 from .render import CMAP
 from .spectral.options import SpectrumOptions
 from .stats.retrieval import score
@@ -345,6 +345,7 @@ def plot_hl_heatmap(table, criterion: str, path, title=None):
 TUNE_NAMES = r"sweep\.csv|choice\.json|sweep_heatmap\.png"
 
 
+@releasing
 def write_tune(result: TuneResult, out, force: bool = False) -> dict:
     """``sweep.csv``, ``choice.json`` and (for two-parameter sweeps) ``sweep_heatmap.png``.
 

@@ -34,6 +34,8 @@ def register(sub) -> None:
                         "DEFAULT_REFINE, see benchmarks/README.md)")
     p.add_argument("--transfer", metavar="OUT.ply",
                    help="write B coloured by the transferred coordinates of A")
+    p.add_argument("--force", action="store_true",
+                   help="replace existing --out / --transfer files (never an input mesh)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--list", action="store_true", help="list the installed methods and exit")
     add_spectrum_options(p, k_default=None,
@@ -71,9 +73,9 @@ def _check_via(args) -> int:
         from ..correspondence.template import DEFAULT_REFINE
 
         return DEFAULT_REFINE
-    if args.refine < 0:
-        raise ValueError(f"--refine must be >= 0 ZoomOut steps, got {args.refine}")
-    return args.refine
+    from ..correspondence.template import check_refine
+
+    return check_refine(args.refine, "--refine")
 
 
 def _match_via(plugin, mesh_a, mesh_b, spectra, refine, args):
@@ -100,8 +102,11 @@ def cmd_correspond(args) -> int:
     if not (args.mesh_a and args.mesh_b):
         raise ValueError("correspond needs two meshes, A and B")
     refine = _check_via(args)
-    check_out_file(args.out, suffixes=(".npy", ".npz") if args.out else None)
-    check_out_file(args.transfer, "--transfer", suffixes=(".ply",) if args.transfer else None)
+    inputs = [args.mesh_a, args.mesh_b, args.via]
+    check_out_file(args.out, suffixes=(".npy", ".npz") if args.out else None, force=args.force,
+                   inputs=inputs)
+    check_out_file(args.transfer, "--transfer", suffixes=(".ply",) if args.transfer else None,
+                   force=args.force, inputs=inputs)
     t0 = time.perf_counter()
     plugin = corr.get(args.method, **parse_params(args.param))
     mesh_a = mesh_from_args(args.mesh_a, args)

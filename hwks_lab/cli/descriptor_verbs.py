@@ -34,6 +34,8 @@ def register(sub) -> None:
     p.add_argument("--column", type=int, default=1,
                    help="1-based column shown in a .ply (default 1)")
     p.add_argument("--cmap", default=CMAP, help=f"colormap of a .ply (default {CMAP})")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing --out file (never the input mesh)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     add_spectrum_options(p)
     add_mesh_options(p)
@@ -66,7 +68,7 @@ GALLERY_NAMES = r"[A-Za-z0-9_]+\.png|gallery\.json"
 
 
 def cmd_describe(args) -> int:
-    out_path = check_out_file(args.out, suffixes=OUT_FORMATS)
+    out_path = check_out_file(args.out, suffixes=OUT_FORMATS, force=args.force, inputs=[args.mesh])
     check_cmap(args.cmap)
     check_int(args.column, "--column", hint="1-based")
     desc = descriptors.get(args.descriptor, preset=args.preset, **parse_params(args.param))

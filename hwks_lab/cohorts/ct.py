@@ -37,10 +37,13 @@ from ..mesh import load_mesh
 from ..mesh.ct.anatomy import OUTPUT_FRAME
 from ..mesh.ct.extract import CtOptions, ct_to_meshes
 from ..mesh.ct.volume import VolumeError, dicom_series, read_dicom_files
+from ..outdir import LOCK, lock_folder, releasing
 from ..render import CMAP, render_grid
 
 VOLUME_SUFFIXES = (".nrrd", ".nhdr", ".mhd")
 MARKER = "ct_report.json"
+#: what ct-cohort writes in ``subjects/NAME`` (the report last)
+SUBJECT_FILES = ("skull.ply", "face.ply", "surfaces.png", MARKER)
 
 
 def find_volumes(folder) -> list[dict]:
@@ -105,12 +108,28 @@ def _done(sub_dir: Path, key: str) -> dict | None:
 def _extract_one(vol: dict, sub_dir: str, opts: CtOptions, key: str) -> dict:
     """Worker: one volume to its folder (the report, written last, marks it done)."""
     sub_dir = Path(sub_dir)
+    clear_subject(sub_dir)  # an earlier run's result, with other options: redone whole
     source = read_dicom_files(vol["files"], vol["path"]) if vol["files"] else vol["path"]
     rep = ct_to_meshes(source, sub_dir, options=opts)
     surfaces_picture(sub_dir, sub_dir / "surfaces.png", title=vol["subject"])
     rep["cohort_key"] = key
+    rep["files"] = sorted(set(rep.get("files", [])) | set(SUBJECT_FILES))
     write_text(sub_dir / MARKER, strict_json.dumps(rep, indent=1) + "\n")
     return rep
+
+
+def clear_subject(sub_dir: Path) -> None:
+    """Remove a subject's outputs where ct-cohort wrote them (its report holds a
+    ``cohort_key``): a result of other options or of a volume that now fails is not left
+    beside the new report. Files of other names are left alone."""
+    try:
+        rep = json.loads((sub_dir / MARKER).read_text())
+    except (OSError, ValueError):
+        return
+    if not isinstance(rep, dict) or "cohort_key" not in rep:
+        return
+    for name in SUBJECT_FILES:
+        (sub_dir / name).unlink(missing_ok=True)
 
 
 def surfaces_picture(folder, png, title: str = "") -> Path:
@@ -129,6 +148,7 @@ def surfaces_picture(folder, png, title: str = "") -> Path:
     return Path(png)
 
 
+@releasing
 def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int = 2,
               progress: bool = True) -> dict:
     """Extract every volume of ``folder`` into ``out`` (see the module's docstring for the
@@ -142,9 +162,11 @@ def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int = 2,
     if not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
     out = Path(out)
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / MARKER).exists())):
+    if out.exists() and (not out.is_dir() or (any(p.name != LOCK for p in out.iterdir())
+                                              and not (out / MARKER).exists())):
         raise VolumeError(out, "exists and is not a ct-cohort output folder: give a new or "
                                "empty folder (nothing there is overwritten)")
+    lock_folder(out, "ct-cohort")
     volumes = find_volumes(folder)
     if not volumes:
         raise VolumeError(folder, "no CT volumes found (.nrrd, .nhdr, .mhd files, or "
@@ -176,6 +198,7 @@ def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int = 2,
                 results[vol["subject"]] = {"status": "done", "report": rep}
             else:
                 results[vol["subject"]] = {"status": "failed", "error": err}
+                clear_subject(out / "subjects" / vol["subject"])
                 bar.write(f"{vol['subject']}: failed: {err}", file=sys.stderr)
             bar.update(1)
     finally:
@@ -229,6 +252,8 @@ def _write_outputs(out, folder, volumes, results, opts, write_text, write_manife
         entries.append(entry)
     if rows:
         write_manifest(out / "manifest.csv", rows)
+    else:  # an earlier run's manifest would list meshes this run did not make
+        (out / "manifest.csv").unlink(missing_ok=True)
     report = {"folder": str(folder), "options": asdict(opts), "subjects": entries}
     write_text(out / MARKER, strict_json.dumps(report, indent=1) + "\n")
     write_text(out / "ct_report.html", _html(report))

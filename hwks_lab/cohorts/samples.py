@@ -82,7 +82,7 @@ from .._atomic import write_text
 from ..mesh.ct import make_readable
 from ..mesh.io import write_ply
 from ..mesh.topology import topology_summary
-from ..outdir import prepare_out, run_record
+from ..outdir import prepare_out, releasing, run_record
 from . import samples_head as sh
 from .sample_regions import FADE, REGIONS
 from .samples_head import TISSUE_MODES
@@ -112,6 +112,7 @@ SAMPLE_NAMES = (r"(skulls|faces)/[^/]+\.ply|manifest\.csv|README\.md|cohort\.jso
                 r"|coupling\.json")
 
 
+@releasing
 def write_samples(out, *, subjects: int = 8, seed: int = 0, relationship="strong",
                   expression_subjects: int = 2, coupling: str | None = None,
                   face_vertices: int | None = None, skull_vertices: int | None = None,

@@ -11,11 +11,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from ..errors import HwksError
 from . import get as get_correspondence
-from .template import DEFAULT_REFINE
+from .template import DEFAULT_REFINE, check_refine
 
 #: the correspondence plugin of a study's pair maps, and of a template study's subject maps
 CORRESPONDENCE = "zoomout"
@@ -66,10 +64,12 @@ class MapOptions:
                                 f"pairs: give correspondence='{TEMPLATE}' (got "
                                 f"{self.correspondence!r})")
             return
-        refine = self.refine_steps
-        if isinstance(refine, bool) or not isinstance(refine, (int, np.integer)) or refine < 0:
-            raise HwksError(f"refine must be a whole number of ZoomOut steps >= 0, got "
-                            f"{self.refine!r}")
+        if self.distance == DISTANCES[1] and self.refine is not None:
+            raise HwksError(f"refine {self.refine!r} refines the maps of pairs; distance "
+                            "'template' maps no pair (each subject is compared on the "
+                            "template): leave refine out")
+        object.__setattr__(self, "refine", None if self.refine is None
+                           else check_refine(self.refine, "--refine"))
 
     @property
     def through_template(self) -> bool:

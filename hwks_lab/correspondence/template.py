@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from .._checks import check_int
 from ..errors import HwksError
 from ..geometry import apply, kabsch, procrustes
 from ..mesh import Mesh, as_mesh
@@ -55,6 +56,10 @@ from .zoomout import K_FINAL, zoomout_steps
 #: "Template studies" in benchmarks/README.md). The one home of the default: a study used
 #: one step before this constant was shared, so no study result changes.
 DEFAULT_REFINE = 1
+#: the most refinement steps (``--refine``). A step is a local search from the map before it,
+#: and the steps stop early where the map no longer changes (a fixed point,
+#: :func:`.zoomout.zoomout_steps`); the measurement above found no gain past 3.
+MAX_REFINE = 50
 #: Template choices besides a mesh or a path.
 TEMPLATE_CHOICES = ("auto", "mean")
 
@@ -124,6 +129,11 @@ def compose(map_a: TemplateMap, map_b: TemplateMap) -> PointMap:
 
 
 
+def check_refine(steps, option: str = "refine") -> int:
+    """``steps`` as an int in ``[0, MAX_REFINE]``, or an error naming ``option``."""
+    return check_int(steps, option, minimum=0, maximum=MAX_REFINE, hint="ZoomOut steps")
+
+
 def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
                     steps: int = DEFAULT_REFINE, k: int | None = None,
                     n_neighbours: int = 16, neighbours=None) -> PointMap:
@@ -147,8 +157,7 @@ def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
     -------
     PointMap with both point maps refined and the functional maps they followed.
     """
-    if steps < 0:
-        raise HwksError(f"refine must be >= 0 ZoomOut steps, got {steps}")
+    check_refine(steps)
     if steps == 0:
         return pm
     t0 = time.perf_counter()

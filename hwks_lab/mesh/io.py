@@ -15,12 +15,25 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import atomic_path
+from .._checks import file_problem
 from ..errors import MeshError
 from .cleanup import merge_equal_vertices
 from .ply import read_ply
 from .readers import read_obj, read_off, read_stl
 
 FORMATS = (".ply", ".obj", ".stl", ".off")
+
+
+#: formats that are text only: read with any line ending (LF, CRLF, classic Mac CR) and
+#: with or without a UTF-8 byte order mark
+TEXT_FORMATS = (".obj", ".off")
+
+
+def text_bytes(data: bytes) -> bytes:
+    """``data`` without a UTF-8 byte order mark, its line endings LF."""
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    return data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
 
 
 def read_raw(path) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -32,10 +45,10 @@ def read_raw(path) -> tuple[np.ndarray, np.ndarray, dict]:
     with fewer than 3 corners, indices out of range), or a point cloud without faces.
     """
     path = Path(path)
-    if not path.exists():
-        raise MeshError(path, "no such file")
-    if path.is_dir():
-        raise MeshError(path, "is a directory, not a mesh file")
+    problem = file_problem(path)
+    if problem:
+        raise MeshError(path, problem.replace("is a folder, not a file",
+                                              "is a directory, not a mesh file"))
     ext = path.suffix.lower()
     if ext not in FORMATS:
         raise MeshError(path, f"unknown mesh format {ext!r}; supported: {', '.join(FORMATS)}")
@@ -45,6 +58,8 @@ def read_raw(path) -> tuple[np.ndarray, np.ndarray, dict]:
         raise MeshError(path, f"cannot be read ({exc.strerror or exc})") from None
     if not data.strip():
         raise MeshError(path, "the file is empty")
+    if ext in TEXT_FORMATS:
+        data = text_bytes(data)
     notes: dict = {}
     reader = {".ply": read_ply, ".obj": read_obj, ".off": read_off, ".stl": read_stl}[ext]
     v, f = reader(path, data)

@@ -13,6 +13,9 @@ PERMUTATIONS = 999
 RESAMPLES = 999
 #: seed of the permutations and of the bootstrap
 SEED = 0
+#: the most permutations or bootstrap resamples a study runs: a p-value resolution of 1e-5,
+#: far below any threshold a study reports against; more only makes the run longer
+MAX_DRAWS = 100_000
 
 
 @dataclass(frozen=True)
@@ -35,8 +38,10 @@ class StatsOptions:
 
     def __post_init__(self):
         object.__setattr__(self, "permutations", check_int(self.permutations, "--permutations",
+                                                           maximum=MAX_DRAWS,
                                                            hint="Mantel permutations"))
         object.__setattr__(self, "resamples", check_int(self.resamples, "--resamples",
+                                                        maximum=MAX_DRAWS,
                                                         hint="bootstrap resamples"))
         object.__setattr__(self, "seed", check_int(self.seed, "--seed", minimum=0))
 

@@ -28,7 +28,7 @@ import numpy as np
 from .. import _json as strict_json
 from .._atomic import atomic_path, write_text
 from ..mesh.io import write_ply
-from ..outdir import prepare_out, run_record
+from ..outdir import owned_files, prepare_out, remove_stale, run_record
 from .covariation_report import write_covariation, write_covariation_files
 from .report import SKIPPED, skipped_html, write_report
 
@@ -45,9 +45,19 @@ STUDY_NAMES = (r"([A-Za-z0-9_.-]+/)?((skull|face)_similarity\.csv|relationship\.
                r"template_(skull|face)\.ply|fields/(skull|face)_[A-Za-z0-9_.-]+\.npy")
 
 
-def check_out_folder(out: Path, force: bool = False) -> None:
-    """Refuse, before any work, an ``out`` a study cannot or must not write (:mod:`hwks_lab.outdir`)."""
+def check_out_folder(out: Path, force: bool = False) -> set:
+    """Refuse, before any work, an ``out`` a study cannot or must not write
+    (:mod:`hwks_lab.outdir`); returns the files an earlier study wrote there (those this
+    study does not write again go at the end: :func:`finish_outputs`)."""
     prepare_out(out, "study", MARKER, STUDY_NAMES, force=force)
+    return (owned_files(out, "study", MARKER) or (set(), False))[0]
+
+
+def finish_outputs(result, earlier: set) -> None:
+    """The final ``study.json``, then the earlier study's files this one did not write
+    (a stale figure of another run is not left beside the new ones)."""
+    write_marker(result)
+    remove_stale(result.out, earlier, set(result.files) | {MARKER}, STUDY_NAMES)
 
 
 def write_outputs(result, top: int = 5) -> list[str]:

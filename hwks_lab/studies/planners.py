@@ -43,6 +43,10 @@ class MapPlanner:
     def check(self, modalities) -> None:
         """Refuse, before any work, options that do not fit the manifest's modalities."""
 
+    def check_study(self, options) -> None:
+        """Refuse, before any work, inputs of the planner's own that do not fit the study's
+        mesh and spectrum options (nothing here)."""
+
     @functools.cached_property
     def correspondence(self):
         """The correspondence plugin of the pair maps (None: no single plugin maps pairs)."""
@@ -81,6 +85,9 @@ class Template(MapPlanner):
 
     def check(self, modalities) -> None:
         self.per_modality = tm.check_template_options(self.options, modalities)
+
+    def check_study(self, options) -> None:
+        tm.check_given_templates(self.per_modality, options)
 
     @property
     def correspondence(self):

@@ -24,8 +24,11 @@ the pairs), :class:`~hwks_lab.stats.options.StatsOptions` and
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from .. import descriptors
 from .._checks import check_int, check_required_k
@@ -34,6 +37,7 @@ from ..correspondence.options import MapOptions
 from ..errors import HwksError
 from ..manifest import read_manifest, require_subjects
 from ..mesh.options import MeshOptions
+from ..outdir import releasing
 from ..spectral.options import SpectrumOptions
 from ..stats.options import StatsOptions
 from .covariation_report import study_covariation
@@ -41,9 +45,9 @@ from .engine import plan_modality
 from .guards import screen_rows, warn_shared_files
 from .matrices import descriptor_result
 from .options import RunOptions
-from .outputs import check_out_folder, write_marker, write_outputs
+from .outputs import check_out_folder, finish_outputs, write_marker, write_outputs
 from .planners import planner_for
-from .report import suspect_lines
+from .report import interval_text, show_stat, suspect_lines, undefined_lines
 from .scheduling import open_scheduler, progress_bar, worker_count
 from .tasks import StudyOptions, resolve_cache
 
@@ -105,23 +109,28 @@ class StudyResult:
                          f"{c['spectra_computed']} computed, {c['meshes_not_read']} not needed)")
         r = self.relationship
         if r:
-            lines.append(f"  skull vs face: Pearson r = {r['pearson']:.3f}, Spearman = "
-                         f"{r['spearman']:.3f}, Mantel r = {r['mantel_r']:.3f}, p = "
-                         f"{r['mantel_p']:.4f} ({r['permutations']} permutations), bootstrap "
-                         f"{int(100 * r['bootstrap_level'])}% [{r['bootstrap_low']:.3f}, "
-                         f"{r['bootstrap_high']:.3f}]")
+            lines.append(f"  skull vs face: Pearson r = {show_stat(r['pearson'])}, Spearman = "
+                         f"{show_stat(r['spearman'])}, Mantel r = {show_stat(r['mantel_r'])}, p = "
+                         f"{show_stat(r['mantel_p'], '.4f')} ({r['permutations']} permutations), "
+                         f"bootstrap {int(100 * r['bootstrap_level'])}% {interval_text(r)}")
+            lines += undefined_lines(r, "    ")
+            for g, gr in r.get("per_group", {}).items():
+                lines += undefined_lines(gr, f"    group {g}: ")
         for name, d in self.descriptors.items():
             rel = d["relationship"] or {}
-            mantel = (f"Mantel r = {rel['mantel_r']:.3f}, p = {rel['mantel_p']:.4f}; "
-                      if rel else "")
+            mantel = (f"Mantel r = {show_stat(rel['mantel_r'])}, p = "
+                      f"{show_stat(rel['mantel_p'], '.4f')}; " if rel else "")
             top1 = ", ".join(f"{m} top-1 {v:.2f}" for m, v in d["top1"].items() if v == v)
             lines.append(f"  {name}: {mantel}{top1 or 'no repeated subjects'}; "
                          f"{d['seconds']:.2f} s")
+        for step, why in self.params.get("skipped_steps", {}).items():
+            lines.append(f"  {step} skipped: {why}")
         if self.out is not None:
             lines.append(f"  report: {self.out / 'index.html'}")
         return "\n".join(lines)
 
 
+@releasing
 def run_study(manifest, out=None, descriptor="hwks", presets=None, *, mesh=None,
               spectrum=None, maps=None, stats=None, run=None, weighted: bool = False,
               top: int = 5, force: bool = False) -> StudyResult:
@@ -186,9 +195,9 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, *, mesh=None,
     specs = study_descriptors(descriptor, manifest.modalities, presets)
     check_required_k([p for per in specs.values() for p in per.values()]
                      + [planner.correspondence], options.k)
+    planner.check_study(options)
     out = None if out is None else Path(out)
-    if out is not None:
-        check_out_folder(out, force)
+    earlier = check_out_folder(out, force) if out is not None else set()
     store = resolve_cache(run.cache, run.resume)
     warn_shared_files(manifest)
     manifest, skipped = _screen(manifest, specs, options, planner, store, weighted, run)
@@ -213,8 +222,7 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, *, mesh=None,
                          per_descriptor if len(specs) > 1 else {}, skipped=skipped,
                          templates=templates)
     if result.relationship is not None and templates:
-        result.covariation, result.loadings = study_covariation(
-            manifest, result.matrices, templates, next(iter(specs)), stats)
+        _covariation(result, next(iter(specs)), stats)
     if out is not None:
         t0 = time.perf_counter()
         write_marker(result)  # first, so that a study killed while writing can write again
@@ -222,8 +230,21 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, *, mesh=None,
         result.seconds["report"] = time.perf_counter() - t0
     result.seconds["total"] = time.perf_counter() - t_start
     if out is not None:
-        write_marker(result)
+        finish_outputs(result, earlier)
     return result
+
+
+def _covariation(result: StudyResult, descriptor: str, stats) -> None:
+    """``result.covariation`` and its loadings; an extra, so its failure leaves the
+    similarity matrices and the relationship written, and says what it skipped."""
+    try:
+        result.covariation, result.loadings = study_covariation(
+            result.manifest, result.matrices, result.templates, descriptor, stats)
+    except (HwksError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        reason = " ".join(str(exc).split()) or type(exc).__name__
+        result.params.setdefault("skipped_steps", {})["covariation"] = reason
+        result.covariation = None
+        warnings.warn(f"covariation skipped: {reason}", RuntimeWarning, stacklevel=3)
 
 
 def study_params(specs, map_params, options, weighted, stats, run, store, *, n_skipped,

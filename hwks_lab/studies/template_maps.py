@@ -80,12 +80,35 @@ def check_template_options(maps, modalities=("skull", "face")) -> dict:
     return per
 
 
+def check_given_templates(per_modality: dict, options) -> None:
+    """Read each template given as a mesh file before any work: an error in it (unreadable,
+    fewer vertices than eigenpairs) is the template's, not a manifest row's."""
+    for m, t in (per_modality or {}).items():
+        if isinstance(t, str) and t in TEMPLATE_CHOICES:
+            continue
+        try:
+            mesh = options.mesh.load(str(t))
+        except HwksError as exc:
+            raise HwksError(f"--template {t} ({m} template): {exc}") from None
+        if mesh.n_vertices <= options.k:
+            raise HwksError(f"--template {t} ({m} template): the mesh has {mesh.n_vertices} "
+                            f"vertices, fewer than the {options.k} eigenpairs -k asks for: give a "
+                            "finer template mesh or a smaller -k")
+
+
 def _per_modality(template, modalities) -> dict:
     if template is None:
         template = "auto"
     if isinstance(template, str) and "=" in template:
-        pairs = [part.split("=", 1) for part in template.split(",") if part.strip()]
-        template = {k.strip(): v.strip() for k, v in pairs}
+        pairs = [[x.strip() for x in part.split("=", 1)] for part in template.split(",")]
+        bad = [p for p in pairs if len(p) != 2 or not all(p)]
+        keys = [p[0] for p in pairs]
+        twice = sorted({k for k in keys if keys.count(k) > 1})
+        if bad or twice:
+            raise HwksError(f"template {template!r}: " + (
+                f"{', '.join(sorted(twice))} given twice (which one is meant?)" if twice else
+                "each part must be MODALITY=CHOICE (e.g. skull=auto,face=mean)"))
+        template = dict(pairs)
     if isinstance(template, dict):
         unknown = set(template) - set(modalities)
         if unknown:

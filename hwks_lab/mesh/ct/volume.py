@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..._checks import file_problem
 from ...errors import HwksError
 
 NRRD_TYPES = {
@@ -44,10 +45,14 @@ class VolumeError(HwksError, ValueError):
 
 @dataclass
 class Volume:
-    """A scalar volume indexed ``[x, y, z]`` with its voxel spacing (mm)."""
+    """A scalar volume indexed ``[x, y, z]`` with its voxel spacing (mm).
+
+    ``spacing`` is None while a reader has found no usable spacing in the file (``meta``'s
+    ``spacing_problem`` says why); :func:`read_volume` never returns such a volume.
+    """
 
     data: np.ndarray
-    spacing: tuple
+    spacing: tuple | None
     source: str = ""
     kind: str = ""
     meta: dict = field(default_factory=dict)
@@ -83,10 +88,17 @@ def _umask() -> int:
 # ---------------------------------------------------------------------------------------
 def read_volume(path, *, shape=None, dtype=None, spacing=None, byte_order: str = "little") -> Volume:
     """Read a CT volume: NRRD / NHDR, MetaImage, headerless raw (``shape`` and ``dtype``
-    given), or a folder with a DICOM series. ``spacing`` overrides the file's."""
+    given), or a folder with a DICOM series.
+
+    ``spacing`` (mm, 3 positive numbers) overrides the file's; ``meta["spacing_from"]`` says
+    which was used. A unit is never invented: a file without a usable voxel size (NRRD
+    ``spacings`` zero, negative, NaN or absent; a raw file; DICOM without ``PixelSpacing``)
+    is refused unless ``spacing`` is given.
+    """
     path = Path(path)
-    if not path.exists():
-        raise VolumeError(path, "no such file or folder")
+    problem = file_problem(path, folder_ok=True)
+    if problem:
+        raise VolumeError(path, "no such file or folder" if problem == "no such file" else problem)
     if path.is_dir():
         vol = _read_dicom_series(path)
     else:
@@ -104,11 +116,26 @@ def read_volume(path, *, shape=None, dtype=None, spacing=None, byte_order: str =
         else:
             raise VolumeError(path, "not a volume: expected .nrrd, .nhdr, .mhd, a DICOM series "
                                     "folder, or a raw file with its shape and type")
-    if spacing is not None:
-        vol.spacing = _check_spacing(path, spacing)
+    settle_spacing(vol, spacing, path)
     if vol.data.ndim != 3 or min(vol.data.shape) < 2:
         raise VolumeError(path, f"not a 3D volume (shape {vol.data.shape}); need at least 2 "
                                 "voxels along each of 3 axes")
+    return vol
+
+
+def settle_spacing(vol: Volume, spacing=None, source=None) -> Volume:
+    """Give ``vol`` the voxel size ``spacing`` (mm) when given, else keep the file's; refuse a
+    volume with neither: a unit is never invented. ``meta["spacing_from"]``: option or file."""
+    source = source if source is not None else vol.source
+    if spacing is not None:
+        vol.spacing = _check_spacing(source, spacing)
+        vol.meta["spacing_from"] = "option"
+    elif vol.spacing is None:
+        raise VolumeError(source, f"{vol.meta.get('spacing_problem', 'no voxel spacing')}: the "
+                                  "voxel size is unknown and is not assumed to be 1 mm; give it "
+                                  "(mm) with --voxel-size SX SY SZ (spacing= in Python)")
+    else:
+        vol.meta.setdefault("spacing_from", "file")
     return vol
 
 
@@ -133,7 +160,10 @@ def _read_nrrd(path: Path) -> Volume:
     sizes = [int(s) for s in header.get("sizes", [])]
     if len(sizes) != 3:
         raise VolumeError(path, f"expected a 3D NRRD volume, the header says sizes {sizes}")
-    spacing = _nrrd_spacing(header)
+    if int(header.get("dimension", 3)) != len(sizes):
+        raise VolumeError(path, f"the header says dimension {header.get('dimension')} but gives "
+                                f"{len(sizes)} sizes ({' '.join(map(str, sizes))}): which is right?")
+    spacing, problem = _nrrd_spacing(header)
     datafile = header.get("data file") or header.get("datafile")
     series = _nrrd_series(path, datafile) if datafile else None
     if series is None:
@@ -149,27 +179,60 @@ def _read_nrrd(path: Path) -> Volume:
             raise VolumeError(path, f"unsupported NRRD type {header.get('type')!r}")
         dt = _np_dtype(code, header.get("endian", "little"))
         chunks = []
+        per_file = int(np.prod(sizes)) // max(len(series), 1)
         for f in series:
             if not f.exists():
                 raise VolumeError(path, f"data file {f.name} of the series is missing")
-            chunks.append(np.fromfile(f, dtype=dt))
+            chunks.append(_read_skipping(path, f, dt, header, per_file))
         flat = np.concatenate(chunks)
         if flat.size != np.prod(sizes):
             raise VolumeError(path, f"the data files hold {flat.size} values, the header "
                                     f"announces {sizes} = {int(np.prod(sizes))}")
         data = flat.reshape(sizes, order="F")
-    return Volume(np.asarray(data), spacing, str(path), "nrrd",
-                  {"space": header.get("space"), "type": header.get("type")})
+    meta = {"space": header.get("space"), "type": header.get("type")}
+    if problem:
+        meta["spacing_problem"] = problem
+    return Volume(np.asarray(data), spacing, str(path), "nrrd", meta)
+
+
+def _read_skipping(path, f: Path, dt, header, count: int) -> np.ndarray:
+    """One raw data file of a series after its ``line skip`` lines and ``byte skip`` bytes
+    (``byte skip: -1``: the data are the file's last ``count`` values), as NRRD defines them."""
+    lines, skip = int(header.get("line skip", 0)), int(header.get("byte skip", 0))
+    raw = f.read_bytes()
+    offset = 0
+    for _ in range(lines):
+        nl = raw.find(b"\n", offset)
+        if nl < 0:
+            raise VolumeError(path, f"data file {f.name}: fewer than the {lines} lines to skip")
+        offset = nl + 1
+    if skip == -1:
+        offset = len(raw) - count * dt.itemsize
+    elif skip < -1:
+        raise VolumeError(path, f"byte skip {skip}: must be -1 or a count of bytes")
+    else:
+        offset += skip
+    if offset < 0 or offset > len(raw):
+        raise VolumeError(path, f"data file {f.name}: {len(raw)} bytes, too few for the skip "
+                                f"and {count} values")
+    usable = (len(raw) - offset) // dt.itemsize * dt.itemsize
+    return np.frombuffer(raw[offset:offset + usable], dtype=dt)
 
 
 def _nrrd_spacing(header) -> tuple:
+    """``(spacing, None)``, or ``(None, problem)`` where the header gives no usable one."""
     if "spacings" in header:
-        s = [float(x) for x in header["spacings"]]
-        return tuple(x if np.isfinite(x) and x > 0 else 1.0 for x in s)
-    if header.get("space directions") is not None:
+        s = [float(x) for x in np.ravel(header["spacings"])]
+        what = f"the header's spacings {' '.join(f'{x:g}' for x in s)}"
+    elif header.get("space directions") is not None:
         dirs = np.asarray(header["space directions"], dtype=float)
-        return tuple(float(np.linalg.norm(r)) if np.isfinite(r).all() else 1.0 for r in dirs)
-    return (1.0, 1.0, 1.0)
+        s = [float(np.linalg.norm(r)) if np.isfinite(r).all() else float("nan") for r in dirs]
+        what = "the header's space directions (lengths " + " ".join(f"{x:g}" for x in s) + ")"
+    else:
+        return None, "the header has neither spacings nor space directions"
+    if len(s) != 3 or not all(np.isfinite(x) and x > 0 for x in s):
+        return None, f"{what} are not 3 positive numbers"
+    return tuple(s), None
 
 
 def _nrrd_series(path: Path, datafile: str):
@@ -207,7 +270,14 @@ def _read_mhd(path: Path) -> Volume:
         raise VolumeError(path, f"not a MetaImage header (missing or unknown {exc})") from None
     if fields.get("CompressedData", "False").lower() == "true":
         raise VolumeError(path, "compressed MetaImage data is not supported")
-    spacing = [float(x) for x in fields.get("ElementSpacing", fields.get("ElementSize", "1 1 1")).split()]
+    given = fields.get("ElementSpacing", fields.get("ElementSize"))
+    try:
+        spacing = [float(x) for x in given.split()][:3] if given else []
+    except ValueError:
+        spacing = []
+    ok = len(spacing) == 3 and all(np.isfinite(x) and x > 0 for x in spacing)
+    problem = None if ok else (f"ElementSpacing {given!r} is not 3 positive numbers" if given
+                               else "the header has no ElementSpacing")
     msb = fields.get("BinaryDataByteOrderMSB", fields.get("ElementByteOrderMSB", "False")).lower() == "true"
     raw = path.parent / datafile
     if not raw.exists():
@@ -217,7 +287,8 @@ def _read_mhd(path: Path) -> Volume:
         raise VolumeError(path, f"{datafile} holds {flat.size} values, the header announces "
                                 f"{sizes}")
     data = flat.reshape(sizes, order="F")
-    return Volume(data, _check_spacing(path, spacing[:3]), str(path), "metaimage")
+    return Volume(data, tuple(spacing) if ok else None, str(path), "metaimage",
+                  {"spacing_problem": problem} if problem else {})
 
 
 def _read_headerless(path: Path, shape, dtype, byte_order) -> Volume:
@@ -230,7 +301,8 @@ def _read_headerless(path: Path, shape, dtype, byte_order) -> Volume:
                                 f"({n * dt.itemsize} bytes)")
     # skip a leading header, if any: the data are the file's last bytes
     flat = np.fromfile(path, dtype=dt, offset=size - n * dt.itemsize)
-    return Volume(flat.reshape(shape, order="F"), (1.0, 1.0, 1.0), str(path), "raw")
+    return Volume(flat.reshape(shape, order="F"), None, str(path), "raw",
+                  {"spacing_problem": "a raw file has no header"})
 
 
 def _is_dicom(path: Path) -> bool:
@@ -297,8 +369,10 @@ def read_dicom_files(files, source) -> Volume:
     if np.any(np.abs(gaps) < 1e-6):
         raise VolumeError(folder, "several slices at the same position: more than one series?")
     dz = float(np.median(gaps)) if all(hasattr(s, "ImagePositionPatient") for s in slices) \
-        else float(getattr(slices[0], "SliceThickness", 1.0) or 1.0)
-    ps = [float(x) for x in getattr(slices[0], "PixelSpacing", [1.0, 1.0])]
+        else float(getattr(slices[0], "SliceThickness", 0) or 0)
+    ps = [float(x) for x in getattr(slices[0], "PixelSpacing", [0, 0])]
+    spacing = (ps[1], ps[0], abs(dz))
+    ok = all(np.isfinite(x) and x > 0 for x in spacing)
     planes = []
     for s in slices:
         a = s.pixel_array.astype(np.float32)
@@ -307,8 +381,11 @@ def read_dicom_files(files, source) -> Volume:
         planes.append(a * slope + icpt)
     data = np.stack(planes, axis=-1).transpose(1, 0, 2)   # (rows=y, cols=x, z) -> (x, y, z)
     # PixelSpacing is (row spacing = along y, column spacing = along x)
-    return Volume(data, (ps[1], ps[0], abs(dz)), str(folder), "dicom",
-                  {"slices": len(slices), "modality": str(getattr(slices[0], "Modality", "")),
-                   "series_uid": str(getattr(slices[0], "SeriesInstanceUID", ""))}, units="HU")
+    meta = {"slices": len(slices), "modality": str(getattr(slices[0], "Modality", "")),
+            "series_uid": str(getattr(slices[0], "SeriesInstanceUID", ""))}
+    if not ok:
+        meta["spacing_problem"] = (f"the series' PixelSpacing and slice positions give the voxel "
+                                   f"size {' '.join(f'{x:g}' for x in spacing)}, not 3 positive numbers")
+    return Volume(data, spacing if ok else None, str(folder), "dicom", meta, units="HU")
 
 
