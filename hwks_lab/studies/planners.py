@@ -15,7 +15,8 @@ implementations:
 
 The hooks, in the order a study calls them: :meth:`MapPlanner.check` (the manifest's
 modalities, before any work), ``MapPlanner.correspondence`` (whose eigenpairs are
-checked), :meth:`~MapPlanner.screen` (the plugin that plans ``on_error="skip"``'s screen),
+checked), :meth:`~MapPlanner.check_study` (the planner's own inputs against the mesh and
+spectrum options, before any work: a template file too coarse for ``k``), :meth:`~MapPlanner.screen` (the plugin that plans ``on_error="skip"``'s screen),
 :meth:`~MapPlanner.prepare` (the per-modality map planners of the tasks, after any task of its
 own), :meth:`~MapPlanner.add_tasks`, :meth:`~MapPlanner.collect` (after the tasks) and
 :meth:`~MapPlanner.params` (what ``study.json`` records).
