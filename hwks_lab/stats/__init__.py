@@ -1,0 +1,1 @@
+"""Pure array statistics of cohort studies (no disk, no Dask)."""
