@@ -31,6 +31,10 @@ def register(sub) -> None:
     p.add_argument("--refine", type=int, default=None, metavar="STEPS",
                    help="template studies: ZoomOut steps on each composed pair map "
                         "(default 1)")
+    p.add_argument("--frame", choices=["skull", "face"], default=None,
+                   help="template studies: predict faces in the skull's frame (skull and face "
+                        "from one scan) or in the aligned face space (default: the manifest's "
+                        "frame column, 'shared' on every row meaning the skull's)")
     p.add_argument("--distance", choices=["maps", "template"], default="maps",
                    help="maps (default): the paper's symmetric cosine distance over each "
                         "pair's two-way map; template (template studies): the fields pulled "
@@ -83,7 +87,8 @@ def cmd_study(args) -> int:
                     top=args.top, mesh_options=mesh_options_from_args(args),
                     spectrum_options=spectrum_options_from_args(args), threads=args.threads,
                     on_error=args.on_error, template=args.template, refine=args.refine,
-                    block=args.block, distance=args.distance)
+                    block=args.block, distance=args.distance,
+                    frame=args.frame)
     if args.json:
         print_json({"out": str(res.out), "files": res.files, "cache": res.cache,
                     "seconds": res.seconds, "relationship": res.relationship})

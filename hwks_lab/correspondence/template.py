@@ -282,11 +282,18 @@ def aligned_positions(mesh, template, tmap: TemplateMap) -> np.ndarray:
     best fit all matched points onto the template's (Kabsch, least squares; no scaling, so
     size stays in the positions, as in a Procrustes form space).
     """
+    points = mesh.vertices[tmap.p2p_ts]                             # (n_t, 3)
+    tf = template_motion(mesh, template, tmap)
+    return points @ tf[:3, :3].T + tf[:3, 3]
+
+
+def template_motion(mesh, template, tmap: TemplateMap) -> np.ndarray:
+    """(4, 4) the rigid motion :func:`aligned_positions` applies to the subject's matched
+    vertices (rotation ``[:3, :3]``, translation ``[:3, 3]``). A face scanned with its skull
+    is carried into the skull's frame by the skull's motion (:mod:`hwks_lab.studies.prediction`)."""
     from .nearest import _kabsch
 
-    points = mesh.vertices[tmap.p2p_ts]                             # (n_t, 3)
-    tf = _kabsch(points, template.vertices)
-    return points @ tf[:3, :3].T + tf[:3, 3]
+    return _kabsch(mesh.vertices[tmap.p2p_ts], template.vertices)
 
 
 SUSPECT_FACTOR = 3.0   # a map fitting this many times worse than the cohort's median

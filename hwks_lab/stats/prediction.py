@@ -165,7 +165,8 @@ def choose(X, Y, method: str = "pls", folds: int = INNER_FOLDS, seed: int = 0,
     return grid[int(np.argmin(sse))]  # argmin: the first (smallest) of equal errors
 
 
-def _fit(method, X, Y, complexity):
+def fit(method: str, X, Y, complexity) -> LinearModel:
+    """The ``method`` model at ``complexity`` (components or relative ridge)."""
     return fit_pls(X, Y, complexity) if method == "pls" else fit_ridge(X, Y, complexity)
 
 
@@ -213,7 +214,7 @@ def _outer(X, Y, method, folds, seed, inner_folds, split, complexity, pred, base
     for f, (tr, te) in enumerate(split(n, folds, seed)):
         c = complexity[f] if complexity is not None else \
             choose(X[tr], Y[tr], method, inner_folds, seed + 1 + f, split)
-        pred[te] = _fit(method, X[tr], Y[tr], c).predict(X[te])
+        pred[te] = fit(method, X[tr], Y[tr], c).predict(X[te])
         base[te] = Y[tr].mean(axis=0)
         fold[te] = f
         chosen.append(c)

@@ -3,7 +3,9 @@
 A manifest is a CSV file with the columns ``subject`` (required), ``group`` and ``expression``
 (optional), and ``skull`` and/or ``face`` (mesh paths, relative to the manifest's folder unless
 absolute). A manifest with only a ``skull`` or only a ``face`` column is valid. Every row is one
-row (and column) of the similarity matrices. When a subject appears in several rows (several
+row (and column) of the similarity matrices. Two more optional columns are kept as they are
+(in ``extra``) for the skull -> face prediction (:mod:`hwks_lab.studies.prediction`): ``frame``
+(``shared`` where the row's skull and face come from one scan, in one frame) and ``units``. When a subject appears in several rows (several
 facial expressions), those rows are labelled ``subject/expression``; otherwise ``subject``.
 
 Errors name the file and the line (the header is line 1), so that a cohort of a hundred rows
@@ -202,7 +204,7 @@ def write_manifest(path, rows: list[dict]) -> Path:
 
     from .._atomic import write_text
 
-    columns = [c for c in ("subject", "group", "skull", "face", "expression")
+    columns = [c for c in ("subject", "group", "skull", "face", "expression", "frame", "units")
                if any(c in r for r in rows)]
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")

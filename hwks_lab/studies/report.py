@@ -266,6 +266,10 @@ def render_html(result, rank, figures, top: int = 5) -> str:
         from .covariation_report import html_section
 
         parts.append(html_section(result.covariation))
+    if getattr(result, "prediction", None):  # issue 25
+        from .prediction import html_section as prediction_html
+
+        parts.append(prediction_html(result.prediction))
     parts.append("<h2>Figures</h2>")
     for name, caption in figures:
         parts.append(f'<figure><a href="{e(name)}"><img src="{e(name)}" alt="{e(caption)}"></a>'

@@ -70,6 +70,7 @@ class StudyResult:
     params: dict = field(default_factory=dict)
     descriptors: dict = field(default_factory=dict)
     covariation: dict | None = None  # covariation.json, when the folder has cohort fields
+    prediction: dict | None = None  # prediction.json (issue 25), template studies
     skipped: list = field(default_factory=list)
     templates: dict = field(default_factory=dict)
 
@@ -113,7 +114,7 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
               resamples: int = 999, top: int = 5, mesh_options=None, spectrum_options=None,
               threads: int | None = None, on_error: str = "stop", template=None,
               refine: int | None = None, block: int | None = None, distance: str = "maps",
-              **fields) -> StudyResult:
+              frame: str | None = None, **fields) -> StudyResult:
     """Compare every row of a manifest with every other, per modality, and relate them.
 
     Parameters
@@ -174,6 +175,10 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
         map. ``"template"`` (template studies only): the fields pulled back onto the
         template, compared by one matrix product, no pair maps at all
         (:func:`hwks_lab.studies.template_space.template_space_distances`).
+    frame : {"skull", "face"} or None
+        The frame of the skull -> face prediction of a template study
+        (:func:`hwks_lab.studies.prediction.cohort_frame`; None: the manifest's ``frame``
+        column says whether skull and face share one).
     fields : laplacian, mass, solver, cleanup, components, normalize_area (override the
         option objects' fields)
 
@@ -201,6 +206,10 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
                      threads=threads)
     check_block(block)
     check_distance(distance, correspondence)
+    if frame is not None:  # issue 25: checked before any work
+        from .prediction import cohort_frame
+
+        cohort_frame(None, frame)
     manifest = manifest if hasattr(manifest, "meshes") else read_manifest(manifest)
     require_subjects(manifest, 2, "a study")
     template, refine = check_template_options(correspondence, template, refine,
@@ -259,11 +268,11 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, k: int | None
               "scheduler": str(scheduler), "resume": resume, "cache": str(store.root),
               "mesh_options": options.key_params(), "threads_per_solve": n_threads,
               "manifest": str(manifest.path), "on_error": on_error,
-              "skipped": len(skipped), "distance": distance,
+              "skipped": len(skipped), "distance": distance, "frame": frame,
               "block": {m: plan.block for m, plan in plans.items()}}
     if template_info is not None:
         params["template"] = {**template_info, **{m: {**template_info[m], **{
-            k: v for k, v in t.items() if k not in ("template", "fields", "positions")}}
+            k: v for k, v in t.items() if k not in ("template", "fields", "positions", "motions")}}
             for m, t in templates.items()}}
     result = StudyResult(first["matrices"], first["relationship"], first["cache"],
                          {"tasks": t_tasks, "statistics": first["seconds_statistics"]},
@@ -410,7 +419,9 @@ STUDY_NAMES = (r"([A-Za-z0-9_.-]+/)?((skull|face)_similarity\.csv|relationship\.
                r"rankings\.csv|covariation\.json|covariation_loadings\.npz|index\.html|"
                r"figures/[^/]+\.png)|descriptors\.csv|"
                r"study\.json|skipped\.csv|"
-               r"template_(skull|face)\.ply|fields/(skull|face)_[A-Za-z0-9_.-]+\.npy")
+               r"template_(skull|face)\.ply|fields/(skull|face)_[A-Za-z0-9_.-]+\.npy|"
+               r"fields/motion_(skull|face)\.npy|prediction\.json|prediction/[a-z_]+\.npy|"
+               r"prediction/model\.npz")  # the last line: issue 25
 
 
 def check_out_folder(out: Path, force: bool = False) -> None:
@@ -433,6 +444,7 @@ def write_outputs(result: StudyResult, top: int = 5) -> list[str]:
 
         template_files = write_template_outputs(result.out, result.templates)
     covariation_files = template_files + _write_covariation(result)  # before the report
+    covariation_files += _write_prediction(result)  # issue 25: prediction.json, before the report
     files = write_several(result, top) if result.descriptors else write_single(result, top)
     files += covariation_files
     if result.params.get("on_error") == "skip":
@@ -451,6 +463,18 @@ def _write_covariation(result: StudyResult) -> list[str]:
         result.out, result.manifest, result.matrices,
         descriptor=next(iter(result.descriptors), None),  # several: the first one's fields
         permutations=result.params.get("permutations", 999), seed=result.params.get("seed", 0))
+    return files
+
+
+def _write_prediction(result: StudyResult) -> list[str]:
+    """prediction.json and its arrays and figures, in template studies (issue 25)."""
+    from .prediction import write_prediction
+
+    if not result.templates or len(result.templates) < 2:
+        return []
+    files, result.prediction = write_prediction(
+        result.out, result.manifest, frame=result.params.get("frame"),
+        seed=result.params.get("seed", 0))
     return files
 
 

@@ -53,7 +53,8 @@ basis, inside the cranium behind the eyes).
 Output of :func:`write_samples` (every file written atomically; the folder is complete once
 ``cohort.json`` exists)::
 
-    manifest.csv          subject,group,skull,face,expression (paths relative to it)
+    manifest.csv          subject,group,skull,face,expression,frame (paths relative to it;
+                          frame 'shared': skull and face of a row are in one frame)
     cohort.json           generator parameters, per-subject coefficients, file list
     coupling.json         with ``coupling`` only: the planted region and its vertices
     README.md             what the data is and the command that regenerates it
@@ -498,16 +499,17 @@ def write_samples(out, *, subjects: int = 8, seed: int = 0, relationship="strong
         face = f"faces/{sid}.ply"
         write_ply(out / face, cohort.faces[i], cohort.face_faces)
         files += [skull, face]
-        rows.append((sid, cohort.groups[i], skull, face, "neutral"))
+        rows.append((sid, cohort.groups[i], skull, face, "neutral", "shared"))
         for name in EXPRESSIONS:
             if (i, name) in cohort.expressions:
                 fe = f"faces/{sid}_{name}.ply"
                 write_ply(out / fe, cohort.expressions[(i, name)], cohort.face_faces)
                 files.append(fe)
-                rows.append((sid, cohort.groups[i], skull, fe, name))
+                rows.append((sid, cohort.groups[i], skull, fe, name, "shared"))
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["subject", "group", "skull", "face", "expression"])
+    # frame: skull and face come from one head (issue 25: a prediction in the skull's frame)
+    w.writerow(["subject", "group", "skull", "face", "expression", "frame"])
     w.writerows(rows)
     write_text(out / "manifest.csv", buf.getvalue())
     files += ["manifest.csv", "README.md", "cohort.json"]
@@ -649,7 +651,8 @@ it. Regenerate it, byte for byte, from the folder above this one with:
   `neutral`).
 - Units: mm; axes x = side, y = up, z = front; the origin is the skull's centre.
 
-`manifest.csv` columns: `subject, group, skull, face, expression` (paths relative to it).
+`manifest.csv` columns: `subject, group, skull, face, expression, frame` (paths relative to
+it; `frame` is `shared`: each skull and face come from one head, in one frame).
 `cohort.json` holds every parameter, each subject's coefficients and tissue depths.
 {_coupling_readme(meta)}"""
 

@@ -299,7 +299,8 @@ def subject_fields(md: TemplateMeshData, descriptors: dict, template, units=Fals
     ``units``: also each field's unit vector of the template-space distance
     (:func:`hwks_lab.studies.template_space.unit_field`, under ``"units"``).
     """
-    from ..correspondence.template import aligned_positions, map_residual, pull_back
+    from ..correspondence.template import aligned_positions, map_residual, pull_back, \
+        template_motion
     from ..measure import descriptor_field
     from .template_space import unit_field
 
@@ -316,7 +317,7 @@ def subject_fields(md: TemplateMeshData, descriptors: dict, template, units=Fals
         positions = aligned_positions(md.mesh, template, md.tmap)
     return {"fields": out, "positions": positions, "flip_detected": md.info["flip_detected"],
             "map_residual": map_residual(positions, template),
-            "units": unit,
+            "units": unit, "motion": template_motion(md.mesh, template, md.tmap),  # issue 25
             "template_map_seconds": md.info["template_map_seconds"],
             "template_map_from_cache": md.info["template_map_from_cache"]}
 
@@ -360,6 +361,7 @@ def collect_fields(plan, results, labels=None) -> dict:
     return {"template": plan.maps.template, "fields": fields,
             "map_residual_median": median, "suspect_maps": suspects,
             "positions": np.stack([r["positions"] for r in per]),
+            "motions": np.stack([r["motion"] for r in per]),  # issue 25: fields/motion_*.npy
             "flips": int(sum(r["flip_detected"] for r in distinct)),
             "template_map_seconds": float(sum(r["template_map_seconds"] for r in distinct)),
             "template_maps_from_cache": int(sum(r["template_map_from_cache"] for r in distinct))}
@@ -418,6 +420,8 @@ def write_template_outputs(out, collected) -> list[str]:
         files.append(f"template_{m}.ply")
         arrays = {**{f"{m}_{name}": a for name, a in c["fields"].items()},
                   f"{m}_positions": c["positions"]}
+        if "motions" in c:  # issue 25: the rigid motions of the positions (prediction frame)
+            arrays[f"motion_{m}"] = c["motions"]
         for stem, a in arrays.items():
             with atomic_path(out / "fields" / f"{stem}.npy") as tmp:
                 np.save(tmp, np.ascontiguousarray(a))

@@ -3,7 +3,8 @@ resumable, a manifest for ``hwks-lab study``, a JSON report and an HTML page of 
 
 Layout of the output folder ``DIR``::
 
-    DIR/manifest.csv                    subject, skull, face (paths relative to DIR)
+    DIR/manifest.csv                    subject, skull, face, frame (shared), units
+                                        (paths relative to DIR)
     DIR/ct_report.json                  options, and per volume its source, status, report
     DIR/ct_report.html                  one row per volume with a picture of its surfaces
     DIR/subjects/NAME/{skull,face}.ply, ct_report.json, surfaces.png
@@ -221,7 +222,8 @@ def _write_outputs(out, folder, volumes, results, opts, write_text, write_manife
         else:
             rep = r["report"]
             rows.append({"subject": name, "skull": f"subjects/{name}/skull.ply",
-                         "face": f"subjects/{name}/face.ply"})
+                         "face": f"subjects/{name}/face.ply",
+                         "frame": "shared", "units": "mm"})  # one scan: one frame (voxel spacing in mm)
             entry.update({
                 "units": rep["units"], "thresholds": rep["thresholds"],
                 "threshold_check": rep["threshold_check"],
