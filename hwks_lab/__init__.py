@@ -34,6 +34,7 @@ _LAZY = {
     "SpectrumError": ("hwks_lab.errors", "SpectrumError"),
     "PluginError": ("hwks_lab.errors", "PluginError"),
     "HwksError": ("hwks_lab.errors", "HwksError"),
+    "predict_face": ("hwks_lab.studies.predict_face", "predict_face"),
 }
 
 __all__ = sorted(_LAZY) + ["__version__"]

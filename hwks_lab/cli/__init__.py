@@ -28,6 +28,7 @@ def _optional_verb_modules():
         "hwks_lab.cli.sample_verbs",       # samples, ct
         "hwks_lab.cli.study_verbs",        # study
         "hwks_lab.cli.tune_verbs",         # tune
+        "hwks_lab.cli.predict_verbs",      # predict (issue 25)
     ]
     out = []
     for name in extra:
