@@ -421,7 +421,7 @@ STUDY_NAMES = (r"([A-Za-z0-9_.-]+/)?((skull|face)_similarity\.csv|relationship\.
                r"study\.json|skipped\.csv|"
                r"template_(skull|face)\.ply|fields/(skull|face)_[A-Za-z0-9_.-]+\.npy|"
                r"fields/motion_(skull|face)\.npy|prediction\.json|prediction/[a-z_]+\.npy|"
-               r"prediction/model\.npz")  # the last line: issue 25
+               r"prediction/model\.npz|tissue_depth\.npz|tissue_depth_landmarks\.csv")  # issue 25
 
 
 def check_out_folder(out: Path, force: bool = False) -> None:
@@ -472,9 +472,13 @@ def _write_prediction(result: StudyResult) -> list[str]:
 
     if not result.templates or len(result.templates) < 2:
         return []
+    from .tissue_depth import write_tissue_depth
+
     files, result.prediction = write_prediction(
         result.out, result.manifest, frame=result.params.get("frame"),
         seed=result.params.get("seed", 0))
+    if result.prediction and result.prediction["frame"] == "skull":
+        files += write_tissue_depth(result.out, result.manifest, frame="skull")
     return files
 
 
