@@ -19,8 +19,10 @@ estimate.
 Cross-validation (:func:`cross_validate`): an **outer** k-fold split (``k = min(10, n // 2)``,
 seeded; 10 folds as in Nguyen et al. 2020, and at least two held-out faces per fold for the
 identification) gives every subject a held-out prediction; in each training set an **inner**
-``min(5, n_train)``-fold split chooses the complexity (PLS components 1 .. 10, or the ridge)
-with the least inner squared error (the smaller on a tie), on the training subjects only.
+``min(5, n_train)``-fold split chooses the complexity (PLS components 0 .. 10, or the ridge)
+with the least inner squared error (the smaller on a tie), on the training subjects only;
+0 components, the training mean face, is one of the choices, so that a skull that predicts
+nothing costs nothing.
 The baseline of a held-out subject is its training folds' mean face.
 """
 
@@ -105,9 +107,17 @@ def pls_path(X, Y, components: int) -> list[LinearModel]:
     return models
 
 
+def mean_model(X, Y) -> LinearModel:
+    """The model of no components: every prediction is the training mean of ``Y``."""
+    X, Y = np.asarray(X, np.float64), np.asarray(Y, np.float64)
+    return LinearModel(X.mean(axis=0), Y.mean(axis=0), np.zeros((X.shape[1], 1)),
+                       np.zeros((Y.shape[1], 1)))
+
+
 def fit_pls(X, Y, components: int) -> LinearModel:
-    """PLS regression of ``Y`` on ``X`` with ``components`` components (scale=False)."""
-    return pls_path(X, Y, components)[-1]
+    """PLS regression of ``Y`` on ``X`` with ``components`` components (scale=False; 0: the
+    training mean, :func:`mean_model`)."""
+    return pls_path(X, Y, components)[-1] if components > 0 else mean_model(X, Y)
 
 
 def ridge_path(X, Y, ridges) -> list[LinearModel]:
@@ -141,13 +151,15 @@ def outer_folds(n: int) -> int:
 
 
 def _grid(method, n_train_inner):
-    if method == "pls":
-        return list(range(1, max(1, min(MAX_COMPONENTS, n_train_inner - 1)) + 1))
+    if method == "pls":  # 0: the mean face, when no component predicts better
+        return list(range(0, max(1, min(MAX_COMPONENTS, n_train_inner - 1)) + 1))
     return list(RIDGE_GRID)
 
 
 def _path(method, X, Y, grid):
-    return pls_path(X, Y, max(grid)) if method == "pls" else ridge_path(X, Y, grid)
+    if method == "pls":
+        return [mean_model(X, Y)] + pls_path(X, Y, max(grid))  # index g: g components
+    return ridge_path(X, Y, grid)
 
 
 def choose(X, Y, method: str = "pls", folds: int = INNER_FOLDS, seed: int = 0,

@@ -241,6 +241,8 @@ def html_section(doc: dict | None) -> str:
              "its skull)" if doc["frame"] == "skull" else "in the aligned face space")
     what = (f"PLS regression with {m['complexity']} component(s)" if m["method"] == "pls"
             else f"ridge regression (relative ridge {m['complexity']:g})")
+    if m["method"] == "pls" and m["complexity"] == 0:
+        what = "the mean face: no PLS component predicted better inside the training folds"
     figs = "".join(f"<p><img src='{html.escape(f)}' style='max-width:100%'></p>"
                    for f in doc.get("figures", []))
     return (
