@@ -59,7 +59,8 @@ def test_committed_data_samples_is_what_the_generator_writes(default_samples):
 
 def test_manifest_contract(default_samples):
     rows = _rows(default_samples)
-    assert list(rows[0]) == ["subject", "group", "skull", "face", "expression"]
+    assert list(rows[0]) == ["subject", "group", "skull", "face", "expression", "frame"]
+    assert {r["frame"] for r in rows} == {"shared"}   # skull and face of one head: one frame
     subjects = {r["subject"] for r in rows}
     assert len(subjects) >= 8
     assert {r["group"] for r in rows} == {"F", "M"}
