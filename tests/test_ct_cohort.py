@@ -56,6 +56,7 @@ def test_cohort_to_study(scans, tmp_path, capsys):
     assert "4 extracted (0 reused), 1 failed" in cap.out
     rows = list(csv.DictReader((out / "manifest.csv").open()))
     assert [r["subject"] for r in rows] == ["anna", "ben", "carl-s3", "carl-s4"]
+    assert {r["frame"] for r in rows} == {"shared"}  # one scan: skull and face in one frame
     report = json.loads((out / "ct_report.json").read_text())
     status = {s["subject"]: s["status"] for s in report["subjects"]}
     assert status == {"anna": "done", "ben": "done", "broken": "failed", "carl-s3": "done",
