@@ -84,6 +84,9 @@ def test_planted_and_null_cohorts(tmp_path, coupled):
         assert got["cv"]["face_error"]["mean"] < got["cv"]["baseline_error"]["mean"]
     else:
         assert abs(got["cv"]["improvement"]) < 0.15
+    words = sp.html_section(got)   # the report says it with the numbers and the baseline
+    assert f"{100 * got['cv']['improvement']:.0f}% better than the mean face" in words
+    assert f"{got['cv']['baseline_error']['mean']:.3g} mesh units" in words
     err = np.load(tmp_path / "prediction" / "face_error.npy")
     assert err.shape == (25,)
     assert np.mean([r["error_mean"] for r in got["per_subject"]]) == \

@@ -239,21 +239,23 @@ def html_section(doc: dict | None) -> str:
     m = doc["model"]
     frame = ("in the skull's frame (skull and face from one scan; a predicted face sits on "
              "its skull)" if doc["frame"] == "skull" else "in the aligned face space")
-    what = (f"PLS regression with {m['complexity']} component(s)" if m["method"] == "pls"
-            else f"ridge regression (relative ridge {m['complexity']:g})")
-    if m["method"] == "pls" and m["complexity"] == 0:
-        what = "the mean face: no PLS component predicted better inside the training folds"
+    per_fold = ", ".join(f"{x:g}" for x in m["fold_complexity"])
+    what = (f"PLS regression, its components chosen inside each fold's training subjects "
+            f"({per_fold}; 0 is the mean face); the model fitted on the whole cohort has "
+            f"{m['complexity']:g}" if m["method"] == "pls" else
+            f"ridge regression, its ridge chosen inside each fold's training subjects "
+            f"({per_fold}); the whole cohort's {m['complexity']:g}")
     figs = "".join(f"<p><img src='{html.escape(f)}' style='max-width:100%'></p>"
                    for f in doc.get("figures", []))
     return (
         "<h2>From a skull, its face</h2>"
         f"<p>Each subject's face was predicted from its skull by a model that never saw it "
-        f"({c['folds']}-fold cross-validation; {what}, chosen by cross-validation inside the "
-        f"training folds), {frame}. The predicted faces miss the actual ones by "
+        f"({c['folds']}-fold cross-validation; {html.escape(what)}), {frame}. The predicted "
+        f"faces miss the actual ones by "
         f"{c['face_error']['mean']:.3g} {u} per vertex on average (median "
         f"{c['face_error']['median']:.3g}, 90th percentile {c['face_error']['p90']:.3g}), "
-        f"against {c['baseline_error']['mean']:.3g} {u} for the mean face of the other "
-        f"subjects: <b>{100 * c['improvement']:.0f}% better than the mean face</b>"
+        f"against {c['baseline_error']['mean']:.3g} {u} for the mean face of the training "
+        f"folds: <b>{100 * c['improvement']:.0f}% better than the mean face</b>"
         f"{' (no better: the skulls do not tell these faces apart)' if c['improvement'] <= 0.05 else ''}. "
         f"Among the faces of its fold, the face nearest to the prediction was the subject's "
         f"own for {100 * i['rank1']:.0f}% of them (chance {100 * i['chance']:.0f}%, "
