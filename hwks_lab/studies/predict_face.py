@@ -147,6 +147,8 @@ def write_predictions(study_dir, skulls, out, cache="default", progress=True,
     predictor = FacePredictor(study_dir, cache)
     out = prepare_out(out, "predict", "predict.json", NAMES, force=force)
     faces = load_mesh(Path(study_dir) / "template_face.ply", cleanup=False).faces
+    out.mkdir(parents=True, exist_ok=True)  # first a pending record: a killed run can rerun
+    write_text(out / "predict.json", dumps(run_record("predict", ["predict.json"], pending=True)))
     entries = []
     for skull, name in tqdm(list(zip(skulls, names)), desc="predict", disable=not progress):
         r = predictor(skull)
