@@ -39,9 +39,10 @@ def _blocks(n, p, q, seed=0):
 
 
 def _timed(rows, label, fn):
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     out = fn()
-    rows.append((label, time.perf_counter() - t))
+    rows.append((label, time.perf_counter() - t, time.process_time() - c))
+    print(f"  {label}: {rows[-1][1]:.2f} s wall, {rows[-1][2]:.2f} s CPU", flush=True)
     return out
 
 
@@ -86,7 +87,8 @@ def main(argv=None):
     c, A, B, m = _timed(rows, "whole-cohort fit and its full-size factors", whole)
     x_new = X[0] + np.random.default_rng(9).normal(size=X.shape[1])
     _timed(rows, "apply the model to one new skull", lambda: Y.mean(0) + ((x_new - X.mean(0)) @ A) @ B.T)
-    total = sum(t for label, t in rows)
+    total = sum(t for _, t, _ in rows)
+    cpu = sum(c for _, _, c in rows)
 
     from sklearn.cross_decomposition import PLSRegression
 
@@ -102,10 +104,10 @@ def main(argv=None):
     print(f"# {n} subjects, skull {args.skull} x 3, face {args.face} x 3; "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load {os.getloadavg()[0]:.1f}")
-    print(f"| stage | seconds |\n|---|---:|")
-    for label, s in rows:
-        print(f"| {label} | {s:.2f} |")
-    print(f"| **total** | **{total:.2f}** |")
+    print("| stage | wall s | CPU s |\n|---|---:|---:|")
+    for label, s, c in rows:
+        print(f"| {label} | {s:.2f} | {c:.2f} |")
+    print(f"| **total** | **{total:.2f}** | **{cpu:.2f}** |")
     print(f"\nchosen components {c}; improvement {imp:.3f}; rank-1 {ident['rank1']:.2f} "
           f"(chance {ident['chance']:.2f}, p {ident['p']:.3g})")
     print(f"baseline, {b} vertices per block, one fit of {c} components: scikit-learn "

@@ -89,6 +89,10 @@ def test_predict_verb_writes_faces_and_refuses_a_foreign_folder(study, tmp_path)
     template = load_mesh(out / "template_face.ply", cleanup=False)
     assert np.array_equal(face.faces, template.faces)
     assert np.load(dest / "S01_face_sd.npy").shape == (template.n_vertices,)
+    assert main(["predict", str(out), str(root / "skulls" / "S02.ply"), "--out", str(dest),
+                 "--no-cache", "--no-progress"]) == 0     # again: its own folder, S01 kept
+    files = json.loads((dest / "predict.json").read_text())["files"]
+    assert {"S01_face.ply", "S02_face.ply"} <= set(files)
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "notes.txt").write_text("mine")
     assert main(["predict", str(out), str(root / "skulls" / "S01.ply"), "--out",

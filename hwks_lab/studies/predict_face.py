@@ -138,7 +138,7 @@ def write_predictions(study_dir, skulls, out, cache="default", progress=True,
 
     from ..mesh import load_mesh
     from ..mesh.io import write_ply
-    from ..outdir import prepare_out, run_record
+    from ..outdir import owned_files, prepare_out, run_record
 
     names = [_name(s) for s in skulls]
     twice = sorted({n for n in names if names.count(n) > 1})
@@ -146,6 +146,7 @@ def write_predictions(study_dir, skulls, out, cache="default", progress=True,
         raise HwksError(f"skulls: two files would write {twice[0]}_face.ply; rename one")
     predictor = FacePredictor(study_dir, cache)
     out = prepare_out(out, "predict", "predict.json", NAMES, force=force)
+    earlier = (owned_files(out, "predict", "predict.json") or (set(), False))[0]
     faces = load_mesh(Path(study_dir) / "template_face.ply", cleanup=False).faces
     out.mkdir(parents=True, exist_ok=True)  # first a pending record: a killed run can rerun
     write_text(out / "predict.json", dumps(run_record("predict", ["predict.json"], pending=True)))
@@ -161,6 +162,7 @@ def write_predictions(study_dir, skulls, out, cache="default", progress=True,
                         "units": r["units"], "map_residual": r["map_residual"],
                         "ratio_to_study_median": r["ratio"], "suspect": r["suspect"]})
     files = [f for e in entries for f in (e["face"], e["face_sd"])] + ["predict.json"]
+    files += [f for f in earlier if (out / f).is_file()]  # an earlier run's faces stay ours
     doc = {**run_record("predict", files), "study": str(study_dir), "predictions": entries}
     write_text(out / "predict.json", dumps(doc, indent=1) + "\n")
     return doc
