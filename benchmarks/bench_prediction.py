@@ -111,7 +111,7 @@ def main(argv=None):
     print(f"\nchosen components {c}; improvement {imp:.3f}; rank-1 {ident['rank1']:.2f} "
           f"(chance {ident['chance']:.2f}, p {ident['p']:.3g})")
     print(f"baseline, {b} vertices per block, one fit of {c} components: scikit-learn "
-          f"PLSRegression {t_sk:.2f} s, ours (NIPALS by SVD, full blocks) {t_ours:.2f} s "
+          f"PLSRegression {t_sk:.2f} s, ours (NIPALS in the row spaces, full blocks) {t_ours:.2f} s "
           f"({t_sk / max(t_ours, 1e-9):.1f}x)")
     if args.study and args.skull_mesh:
         from hwks_lab.studies.predict_face import FacePredictor

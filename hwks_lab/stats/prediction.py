@@ -81,26 +81,42 @@ def _centre(X, Y):
     return X - mx, Y - my, mx, my
 
 
+def _coordinates(M):
+    """``(K, V)`` with ``M = K V^T``, V orthonormal: M's row space (M itself when it has no
+    more columns than rows, V None). PLS is equivariant under V, so it runs on K."""
+    if M.shape[1] <= len(M):
+        return M, None
+    U, s, Vt = np.linalg.svd(M, full_matrices=False)
+    keep = s > 1e-12 * s[0] if s[0] > 0 else s > 0
+    return U[:, keep] * s[keep], Vt[keep].T
+
+
 def pls_path(X, Y, components: int) -> list[LinearModel]:
-    """NIPALS PLS2 models with 1 .. ``components`` components (one run: each is a prefix)."""
-    Xk, Yk, mx, my = _centre(X, Y)
+    """NIPALS PLS2 models with 1 .. ``components`` components (one run: each is a prefix).
+
+    Wide blocks (more columns than rows) are first written in their row space (one thin
+    SVD each), so every SVD of the loop is at most n x n, and the factors are mapped back.
+    """
+    Xc, Yc, mx, my = _centre(X, Y)
+    Xk, Vx = _coordinates(Xc)
+    Yk, Vy = _coordinates(Yc)
+    scale = max(1.0, float(np.abs(Yc).max())) if Yc.size else 1.0
     W, P, Q, models = [], [], [], []
     for _ in range(components):
-        if not np.any(np.abs(Yk) > 1e-13 * max(1.0, float(np.abs(Y).max()))):
+        if not np.any(np.abs(Yk) > 1e-13 * scale):
             break  # Y fully explained: scikit-learn stops here too
         u, s, _ = np.linalg.svd(Xk.T @ Yk, full_matrices=False)
-        if s[0] <= 1e-12 * max(s[0], 1e-300) or s[0] == 0:
-            break
-        w = u[:, 0]
-        t = Xk @ w
+        t = Xk @ u[:, 0]
         tt = float(t @ t)
-        if tt <= 0:
+        if s[0] == 0 or tt <= 0:
             break
         p, q = Xk.T @ t / tt, Yk.T @ t / tt
         Xk, Yk = Xk - np.outer(t, p), Yk - np.outer(t, q)
-        W.append(w), P.append(p), Q.append(q)
+        W.append(u[:, 0]), P.append(p), Q.append(q)
         Wm, Pm, Qm = np.array(W).T, np.array(P).T, np.array(Q).T
-        models.append(LinearModel(mx, my, Wm @ np.linalg.inv(Pm.T @ Wm), Qm))
+        A = Wm @ np.linalg.inv(Pm.T @ Wm)
+        models.append(LinearModel(mx, my, A if Vx is None else Vx @ A,
+                                  Qm if Vy is None else Vy @ Qm))
     if not models:
         raise HwksError("prediction: the skull block explains nothing of the face block "
                         "(a block is constant)")
