@@ -63,9 +63,9 @@ def main(argv=None):
     n = args.subjects
     X, Y = _blocks(n, 3 * args.skull, 3 * args.face)
     rows = []
-    sx = _timed(rows, "subject space of both blocks (Gram matrices)",
+    sx = _timed(rows, "subject space of the skull block (Gram matrix)",
                 lambda: cv.subject_space(X, "skull"))
-    sy = _timed(rows, "  (face block)", lambda: cv.subject_space(Y, "face"))
+    sy = _timed(rows, "subject space of the face block", lambda: cv.subject_space(Y, "face"))
     res = _timed(rows, "nested cross-validation (10 outer x 5 inner folds, PLS 0-10)",
                  lambda: pr.cross_validate(sx.K, sy.K))
 
@@ -105,8 +105,8 @@ def main(argv=None):
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load {os.getloadavg()[0]:.1f}")
     print("| stage | wall s | CPU s |\n|---|---:|---:|")
-    for label, s, c in rows:
-        print(f"| {label} | {s:.2f} | {c:.2f} |")
+    for label, wall, cpu_s in rows:
+        print(f"| {label} | {wall:.2f} | {cpu_s:.2f} |")
     print(f"| **total** | **{total:.2f}** | **{cpu:.2f}** |")
     print(f"\nchosen components {c}; improvement {imp:.3f}; rank-1 {ident['rank1']:.2f} "
           f"(chance {ident['chance']:.2f}, p {ident['p']:.3g})")
