@@ -57,6 +57,7 @@ def test_cohort_to_study(scans, tmp_path, capsys):
     assert "4 extracted (0 reused), 1 failed" in cap.out
     rows = list(csv.DictReader((out / "manifest.csv").open()))
     assert [r["subject"] for r in rows] == ["anna", "ben", "carl-s3", "carl-s4"]
+    assert {r["frame"] for r in rows} == {"shared"}  # one scan: skull and face in one frame
     report = json.loads((out / "ct_report.json").read_text())
     status = {s["subject"]: s["status"] for s in report["subjects"]}
     assert status == {"anna": "done", "ben": "done", "broken": "failed", "carl-s3": "done",
@@ -121,7 +122,7 @@ def test_cohort_real_headsq(tmp_path):
     assert s["done"] == 1 and s["failed"] == 0
     rows = list(csv.DictReader(open(s["manifest"])))
     assert rows == [{"subject": "headsq", "skull": "subjects/headsq/skull.ply",
-                     "face": "subjects/headsq/face.ply"}]
+                     "face": "subjects/headsq/face.ply", "frame": "shared", "units": "mm"}]
 
 
 def test_help_names_the_real_defaults():

@@ -38,6 +38,7 @@ def _optional_verb_modules():
         "hwks_lab.cli.sample_verbs",       # samples, ct
         "hwks_lab.cli.study_verbs",        # study
         "hwks_lab.cli.tune_verbs",         # tune
+        "hwks_lab.cli.predict_verbs",      # predict (issue 25)
     ]
     out = []
     for name in extra:
@@ -138,7 +139,7 @@ def map_options_from_args(args):
 
 def add_stats_options(p: argparse.ArgumentParser) -> None:
     """The statistics option group (:class:`hwks_lab.stats.options.StatsOptions`)."""
-    from ..stats.options import PERMUTATIONS, RESAMPLES, SEED
+    from ..stats.options import FRAMES, PERMUTATIONS, RESAMPLES, SEED
 
     g = p.add_argument_group("statistics options")
     g.add_argument("--permutations", type=int, default=PERMUTATIONS,
@@ -147,13 +148,17 @@ def add_stats_options(p: argparse.ArgumentParser) -> None:
                    help=f"bootstrap resamples ({RESAMPLES})")
     g.add_argument("--seed", type=int, default=SEED,
                    help=f"seed of the permutations and the bootstrap ({SEED})")
+    g.add_argument("--frame", choices=FRAMES, default=None,
+                   help="template studies: predict faces in the skull's frame (skull and face "
+                        "from one scan) or in the aligned face space (default: the manifest's "
+                        "frame column, 'shared' on every row meaning the skull's)")
 
 
 def stats_options_from_args(args):
     """The :class:`~hwks_lab.stats.options.StatsOptions` of parsed arguments."""
     from ..stats.options import StatsOptions
 
-    return StatsOptions(args.permutations, args.resamples, args.seed)
+    return StatsOptions(args.permutations, args.resamples, args.seed, args.frame)
 
 
 def add_run_options(p: argparse.ArgumentParser) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 from .._checks import check_int
+from ..errors import HwksError
 
 #: Mantel (and PLS, RV, partial Mantel) permutations of every study and test: with 999 the
 #: smallest reachable p-value is 0.001, enough for the report's p-value to mean something
@@ -13,11 +14,23 @@ PERMUTATIONS = 999
 RESAMPLES = 999
 #: seed of the permutations and of the bootstrap
 SEED = 0
+#: frames of the skull -> face prediction: the skull's (skull and face from one scan, each
+#: subject aligned by its skull, its face carried along) or the aligned face space
+FRAMES = ("skull", "face")
+
+
+def check_frame(frame):
+    """``frame`` if it is one of :data:`FRAMES` or None (the manifest's ``frame`` column)."""
+    if frame is not None and frame not in FRAMES:
+        raise HwksError(f"frame must be one of {', '.join(FRAMES)} (or None: the "
+                        f"manifest's frame column), got {frame!r}")
+    return frame
 
 
 @dataclass(frozen=True)
 class StatsOptions:
-    """The statistics of a study (``relationship.json``, ``covariation.json``).
+    """The statistics of a study (``relationship.json``, ``covariation.json``,
+    ``prediction.json``).
 
     Parameters
     ----------
@@ -27,11 +40,16 @@ class StatsOptions:
         Bootstrap resamples (default :data:`RESAMPLES`).
     seed : int
         Seed of the permutations and of the bootstrap (default :data:`SEED`).
+    frame : {"skull", "face"} or None
+        The frame of a template study's skull -> face prediction (one of :data:`FRAMES`;
+        default None: the manifest's ``frame`` column says whether skull and face share one,
+        :func:`hwks_lab.studies.prediction.cohort_frame`).
     """
 
     permutations: int = PERMUTATIONS
     resamples: int = RESAMPLES
     seed: int = SEED
+    frame: str | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "permutations", check_int(self.permutations, "--permutations",
@@ -39,6 +57,7 @@ class StatsOptions:
         object.__setattr__(self, "resamples", check_int(self.resamples, "--resamples",
                                                         hint="bootstrap resamples"))
         object.__setattr__(self, "seed", check_int(self.seed, "--seed", minimum=0))
+        check_frame(self.frame)
 
     def as_dict(self) -> dict:
         return asdict(self)

@@ -2,8 +2,10 @@
 
 :func:`write_outputs` writes a finished :class:`~hwks_lab.studies.runner.StudyResult`:
 the template meshes and cohort fields of a template study (:func:`write_template_outputs`),
-``covariation.json`` and its figures (:mod:`.covariation_report`), one descriptor's files or
-every descriptor's and their comparison, and ``skipped.csv`` (``on_error="skip"``);
+``covariation.json`` and its figures (:mod:`.covariation_report`), ``prediction.json``, its
+arrays and figures and the tissue depths (:mod:`.prediction`, :mod:`.tissue_depth`), one
+descriptor's files or every descriptor's and their comparison, and ``skipped.csv``
+(``on_error="skip"``);
 :func:`write_marker` writes ``study.json`` (first pending, then complete).
 
 With one descriptor the folder holds ``skull_similarity.csv``, ``face_similarity.csv``,
@@ -30,7 +32,9 @@ from .._atomic import atomic_path, write_text
 from ..mesh.io import write_ply
 from ..outdir import prepare_out, run_record
 from .covariation_report import write_covariation, write_covariation_files
+from .prediction import write_prediction_files
 from .report import SKIPPED, skipped_html, write_report
+from .tissue_depth import write_tissue_depth
 
 DESCRIPTOR_TABLE = "descriptors.csv"
 #: the study's own record (parameters, cache use, timings, files); it marks the folder as a study's
@@ -42,7 +46,9 @@ STUDY_NAMES = (r"([A-Za-z0-9_.-]+/)?((skull|face)_similarity\.csv|relationship\.
                r"rankings\.csv|covariation\.json|covariation_loadings\.npz|index\.html|"
                r"figures/[^/]+\.png)|descriptors\.csv|"
                r"study\.json|skipped\.csv|"
-               r"template_(skull|face)\.ply|fields/(skull|face)_[A-Za-z0-9_.-]+\.npy")
+               r"template_(skull|face)\.ply|fields/(skull|face)_[A-Za-z0-9_.-]+\.npy|"
+               r"fields/motion_(skull|face)\.npy|prediction\.json|prediction/[a-z_]+\.npy|"
+               r"prediction/model\.npz|tissue_depth\.npz|tissue_depth_landmarks\.csv")  # issue 25
 
 
 def check_out_folder(out: Path, force: bool = False) -> None:
@@ -56,6 +62,7 @@ def write_outputs(result, top: int = 5) -> list[str]:
     template_files = (write_template_outputs(result.out, result.templates)
                       if result.templates else [])
     covariation_files = template_files + _write_covariation(result)  # before the report
+    covariation_files += _write_prediction(result)  # issue 25: prediction.json, before the report
     files = write_several(result, top) if result.descriptors else write_single(result, top)
     files += covariation_files
     if result.params.get("on_error") == "skip":
@@ -81,6 +88,19 @@ def _write_covariation(result) -> list[str]:
     return files
 
 
+def _write_prediction(result) -> list[str]:
+    """prediction.json, its arrays and figures, from the study's own model (computed in
+    :func:`~hwks_lab.studies.runner.run_study`), and the tissue depths where skull and face
+    share a frame (issue 25)."""
+    if not result.predicted:
+        return []
+    face = result.templates["face"]["template"]
+    files = write_prediction_files(result.out, result.predicted, face)
+    if result.prediction["frame"] == "skull":
+        files += write_tissue_depth(result.out, result.manifest, frame="skull")
+    return files
+
+
 def write_template_outputs(out, collected) -> list[str]:
     """``template_<modality>.ply`` and ``fields/*.npy`` into ``out`` from
     ``{modality: collect_fields(...)}``; returns the files written, relative to ``out``."""
@@ -91,6 +111,8 @@ def write_template_outputs(out, collected) -> list[str]:
         files.append(f"template_{m}.ply")
         arrays = {**{f"{m}_{name}": a for name, a in c["fields"].items()},
                   f"{m}_positions": c["positions"]}
+        if "motions" in c:  # issue 25: the rigid motions of the positions (prediction frame)
+            arrays[f"motion_{m}"] = c["motions"]
         for stem, a in arrays.items():
             with atomic_path(out / "fields" / f"{stem}.npy") as tmp:
                 np.save(tmp, np.ascontiguousarray(a))

@@ -108,7 +108,7 @@ class Template(MapPlanner):
         info = self.info
         return {"correspondence": self.options.correspondence, "template": {**info, **{
             m: {**info[m], **{k: v for k, v in t.items()
-                              if k not in ("template", "fields", "positions")}}
+                              if k not in ("template", "fields", "positions", "motions")}}
             for m, t in collected.items()}}}
 
 

@@ -43,6 +43,7 @@ from .matrices import descriptor_result
 from .options import RunOptions
 from .outputs import check_out_folder, write_marker, write_outputs
 from .planners import planner_for
+from .prediction import study_prediction
 from .report import suspect_lines
 from .scheduling import open_scheduler, progress_bar, worker_count
 from .tasks import StudyOptions, resolve_cache
@@ -75,6 +76,9 @@ class StudyResult:
     covariation : dict or None
         ``covariation.json`` (template studies of both modalities), computed from
         ``templates`` whether or not ``out`` is given.
+    prediction : dict or None
+        ``prediction.json`` (template studies of both modalities and enough subjects; issue
+        25), computed from ``templates`` in the frame of ``stats.frame`` or the manifest's.
     """
 
     matrices: dict
@@ -87,9 +91,11 @@ class StudyResult:
     params: dict = field(default_factory=dict)
     descriptors: dict = field(default_factory=dict)
     covariation: dict | None = None  # covariation.json (template studies)
+    prediction: dict | None = None  # prediction.json (issue 25), template studies
     skipped: list = field(default_factory=list)
     templates: dict = field(default_factory=dict)
     loadings: dict = field(default_factory=dict, repr=False)  # covariation_loadings.npz
+    predicted: dict = field(default_factory=dict, repr=False)  # the model behind prediction
 
     def summary(self) -> str:
         lines = [f"study of {len(self.manifest)} rows ({', '.join(self.matrices)}) "
@@ -215,6 +221,8 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, *, mesh=None,
     if result.relationship is not None and templates:
         result.covariation, result.loadings = study_covariation(
             manifest, result.matrices, templates, next(iter(specs)), stats)
+        result.predicted = study_prediction(manifest, templates, stats) or {}  # issue 25
+        result.prediction = result.predicted.get("doc")
     if out is not None:
         t0 = time.perf_counter()
         write_marker(result)  # first, so that a study killed while writing can write again
@@ -238,7 +246,7 @@ def study_params(specs, map_params, options, weighted, stats, run, store, *, n_s
             "scheduler": str(run.scheduler), "resume": run.resume, "cache": str(store.root),
             "mesh_options": options.key_params(), "threads_per_solve": options.threads,
             "manifest": str(manifest.path), "on_error": run.on_error,
-            "skipped": n_skipped, "distance": distance,
+            "skipped": n_skipped, "distance": distance, "frame": stats.frame,
             "block": {m: plan.block for m, plan in plans.items()},
             **{k: v for k, v in map_params.items() if k != "correspondence"}}
 
