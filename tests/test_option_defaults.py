@@ -110,6 +110,7 @@ def test_no_module_compares_a_name_with_template():
 @pytest.mark.parametrize("make, message", [
     (lambda: StatsOptions(permutations=0), "--permutations must be a positive integer"),
     (lambda: StatsOptions(seed=-1), "--seed must be an integer >= 0"),
+    (lambda: StatsOptions(frame="head"), "frame must be one of skull, face"),
     (lambda: MapOptions(distance="euclid"), "distance must be one of maps, template"),
     (lambda: MapOptions(refine=1), "correspondence='template'"),
     (lambda: MapOptions("template", refine=-1), "refine must be"),
@@ -133,3 +134,17 @@ def test_threads_accept_auto_and_keywords_sort_into_groups():
     assert groups["stats"] == StatsOptions(seed=3)
     assert groups["run"].scheduler == "serial" and groups["weighted"] is True
     assert "mesh" not in groups
+
+
+def test_the_prediction_frame_is_a_statistics_option_from_keywords_and_the_cli():
+    """``frame`` (issue 25) sorts into StatsOptions, and ``--frame`` of the study verb reaches it."""
+    import argparse
+
+    from hwks_lab.cli import study_verbs, stats_options_from_args
+
+    assert options_from_keywords(frame="skull")["stats"] == StatsOptions(frame="skull")
+    sub = argparse.ArgumentParser().add_subparsers(dest="verb")
+    study_verbs.register(sub)
+    args = sub.choices["study"].parse_args(["manifest.csv", "--out", "o", "--frame", "face"])
+    assert stats_options_from_args(args) == StatsOptions(frame="face")
+    assert stats_options_from_args(sub.choices["study"].parse_args(["m.csv", "--out", "o"])).frame is None
