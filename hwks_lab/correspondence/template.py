@@ -220,7 +220,8 @@ def template_motion(mesh, template, tmap: TemplateMap) -> np.ndarray:
     return kabsch(mesh.vertices[tmap.p2p_ts], template.vertices)
 
 
-SUSPECT_FACTOR = 3.0   # a map fitting this many times worse than the cohort's median
+#: a map fitting this many times worse than the cohort's median is suspect
+SUSPECT_FACTOR = 3.0
 
 
 def map_residual(positions, template) -> float:

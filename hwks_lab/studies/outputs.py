@@ -3,10 +3,10 @@
 :func:`write_outputs` writes a finished :class:`~hwks_lab.studies.runner.StudyResult`:
 the template meshes and cohort fields of a template study (:func:`write_template_outputs`),
 ``covariation.json`` and its figures (:mod:`.covariation_report`), ``prediction.json``, its
-arrays and figures and the tissue depths (:mod:`.prediction`, :mod:`.tissue_depth`), one
-descriptor's files or every descriptor's and their comparison, and ``skipped.csv``
-(``on_error="skip"``);
-:func:`write_marker` writes ``study.json`` (first pending, then complete).
+arrays and figures and the tissue depths (:mod:`hwks_lab.studies.prediction`,
+:mod:`hwks_lab.studies.tissue_depth`), one descriptor's files or every descriptor's and
+their comparison, and ``skipped.csv`` (``on_error="skip"``); :func:`write_marker` writes
+``study.json`` (first pending, then complete).
 
 With one descriptor the folder holds ``skull_similarity.csv``, ``face_similarity.csv``,
 ``relationship.json`` (both modalities), ``rankings.csv``, ``figures/`` and ``index.html``.
