@@ -107,7 +107,8 @@ def test_the_cross_machine_comparison_tells_noise_from_change(tmp_path):
 
 def test_manifest_contract(default_samples):
     rows = _rows(default_samples)
-    assert list(rows[0]) == ["subject", "group", "skull", "face", "expression"]
+    assert list(rows[0]) == ["subject", "group", "skull", "face", "expression", "frame"]
+    assert {r["frame"] for r in rows} == {"shared"}   # skull and face of one head: one frame
     subjects = {r["subject"] for r in rows}
     assert len(subjects) >= 8
     assert {r["group"] for r in rows} == {"F", "M"}

@@ -219,10 +219,18 @@ def aligned_positions(mesh, template, tmap: TemplateMap) -> np.ndarray:
     size stays in the positions, as in a Procrustes form space).
     """
     points = mesh.vertices[tmap.p2p_ts]                             # (n_t, 3)
-    return apply(kabsch(points, template.vertices), points)
+    return apply(template_motion(mesh, template, tmap), points)
 
 
-SUSPECT_FACTOR = 3.0   # a map fitting this many times worse than the cohort's median
+def template_motion(mesh, template, tmap: TemplateMap) -> np.ndarray:
+    """(4, 4) the rigid motion :func:`aligned_positions` applies to the subject's matched
+    vertices (rotation ``[:3, :3]``, translation ``[:3, 3]``). A face scanned with its skull
+    is carried into the skull's frame by the skull's motion (:mod:`hwks_lab.studies.prediction`)."""
+    return kabsch(mesh.vertices[tmap.p2p_ts], template.vertices)
+
+
+#: a map fitting this many times worse than the cohort's median is suspect
+SUSPECT_FACTOR = 3.0
 
 
 def map_residual(positions, template) -> float:

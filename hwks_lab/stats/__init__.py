@@ -6,6 +6,8 @@
 - :mod:`.covariation`: GPA, two-block PLS, RV and ridge CCA on blocks reduced to subject space;
 - :mod:`.identification`: which face belongs to this skull (leave-one-out PLS prediction,
   CMC curve, permutation test);
+- :mod:`.prediction`: skull -> face prediction (PLS or ridge, nested cross-validation,
+  per-vertex errors, identification of held-out faces);
 - :mod:`.retrieval`: identity retrieval and separation scores of one similarity matrix;
 - :mod:`.options`: :class:`~hwks_lab.stats.options.StatsOptions` (permutations, resamples,
   seed), the one home of their defaults.

@@ -47,6 +47,7 @@ from .matrices import descriptor_result
 from .options import RunOptions
 from .outputs import check_out_folder, finish_outputs, write_marker, write_outputs
 from .planners import planner_for
+from .prediction import study_prediction
 from .report import interval_text, show_stat, suspect_lines, undefined_lines
 from .scheduling import open_scheduler, progress_bar, worker_count
 from .tasks import StudyOptions, resolve_cache
@@ -79,6 +80,9 @@ class StudyResult:
     covariation : dict or None
         ``covariation.json`` (template studies of both modalities), computed from
         ``templates`` whether or not ``out`` is given.
+    prediction : dict or None
+        ``prediction.json`` (template studies of both modalities and enough subjects; issue
+        25), computed from ``templates`` in the frame of ``stats.frame`` or the manifest's.
     """
 
     matrices: dict
@@ -91,9 +95,11 @@ class StudyResult:
     params: dict = field(default_factory=dict)
     descriptors: dict = field(default_factory=dict)
     covariation: dict | None = None  # covariation.json (template studies)
+    prediction: dict | None = None  # prediction.json (issue 25), template studies
     skipped: list = field(default_factory=list)
     templates: dict = field(default_factory=dict)
     loadings: dict = field(default_factory=dict, repr=False)  # covariation_loadings.npz
+    predicted: dict = field(default_factory=dict, repr=False)  # the model behind prediction
 
     def summary(self) -> str:
         lines = [f"study of {len(self.manifest)} rows ({', '.join(self.matrices)}) "
@@ -222,7 +228,7 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, *, mesh=None,
                          per_descriptor if len(specs) > 1 else {}, skipped=skipped,
                          templates=templates)
     if result.relationship is not None and templates:
-        _covariation(result, next(iter(specs)), stats)
+        _extras(result, next(iter(specs)), stats)
     if out is not None:
         t0 = time.perf_counter()
         write_marker(result)  # first, so that a study killed while writing can write again
@@ -234,17 +240,26 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, *, mesh=None,
     return result
 
 
-def _covariation(result: StudyResult, descriptor: str, stats) -> None:
-    """``result.covariation`` and its loadings; an extra, so its failure leaves the
-    similarity matrices and the relationship written, and says what it skipped."""
-    try:
+def _extras(result: StudyResult, descriptor: str, stats) -> None:
+    """The template study's extras: covariation (``result.covariation`` and its loadings) and
+    the skull -> face prediction (``result.prediction``, the model ``result.predicted``).
+    Each is optional: its failure leaves the similarity matrices and the relationship
+    written, and ``params["skipped_steps"]``, the summary and the report say what it skipped."""
+    def covariation():
         result.covariation, result.loadings = study_covariation(
             result.manifest, result.matrices, result.templates, descriptor, stats)
-    except (HwksError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
-        reason = " ".join(str(exc).split()) or type(exc).__name__
-        result.params.setdefault("skipped_steps", {})["covariation"] = reason
-        result.covariation = None
-        warnings.warn(f"covariation skipped: {reason}", RuntimeWarning, stacklevel=3)
+
+    def prediction():
+        result.predicted = study_prediction(result.manifest, result.templates, stats) or {}
+        result.prediction = result.predicted.get("doc")
+
+    for step, run in (("covariation", covariation), ("prediction", prediction)):
+        try:
+            run()
+        except (HwksError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            reason = " ".join(str(exc).split()) or type(exc).__name__
+            result.params.setdefault("skipped_steps", {})[step] = reason
+            warnings.warn(f"{step} skipped: {reason}", RuntimeWarning, stacklevel=3)
 
 
 def study_params(specs, map_params, options, weighted, stats, run, store, *, n_skipped,
@@ -259,7 +274,7 @@ def study_params(specs, map_params, options, weighted, stats, run, store, *, n_s
             "scheduler": str(run.scheduler), "resume": run.resume, "cache": str(store.root),
             "mesh_options": options.key_params(), "threads_per_solve": options.threads,
             "manifest": str(manifest.path), "on_error": run.on_error,
-            "skipped": n_skipped, "distance": distance,
+            "skipped": n_skipped, "distance": distance, "frame": stats.frame,
             "block": {m: plan.block for m, plan in plans.items()},
             **{k: v for k, v in map_params.items() if k != "correspondence"}}
 

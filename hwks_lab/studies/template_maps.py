@@ -307,7 +307,7 @@ def subject_fields(md: TemplateMeshData, descriptors: dict, template, units=Fals
         positions = tp.aligned_positions(md.mesh, template, md.tmap)
     return {"fields": out, "positions": positions, "flip_detected": md.info["flip_detected"],
             "map_residual": tp.map_residual(positions, template),
-            "units": unit,
+            "units": unit, "motion": tp.template_motion(md.mesh, template, md.tmap),  # issue 25
             "template_map_seconds": md.info["template_map_seconds"],
             "template_map_from_cache": md.info["template_map_from_cache"]}
 
@@ -347,6 +347,7 @@ def collect_fields(plan, results, labels=None) -> dict:
     return {"template": plan.maps.template, "fields": fields,
             "map_residual_median": median, "suspect_maps": suspects,
             "positions": np.stack([r["positions"] for r in per]),
+            "motions": np.stack([r["motion"] for r in per]),  # issue 25: fields/motion_*.npy
             "flips": int(sum(r["flip_detected"] for r in distinct)),
             "template_map_seconds": float(sum(r["template_map_seconds"] for r in distinct)),
             "template_maps_from_cache": int(sum(r["template_map_from_cache"] for r in distinct))}
