@@ -1,6 +1,6 @@
 """JupyterLab widgets: mesh viewer, descriptor explorer, correspondence view, morph studio,
-cohort dashboard and its covariation panel. These are the only modules that import
-ipywidgets and pythreejs; ``import hwks_lab`` does not load them.
+cohort dashboard with its covariation and skull to face panels. These are the only modules
+that import ipywidgets and pythreejs; ``import hwks_lab`` does not load them.
 
 Why pythreejs and not an anywidget viewer with a bundled three.js: pythreejs 2.4.2 (three.js
 r97) does every part here well enough. An indexed ``BufferGeometry`` of 100k vertices shows in
@@ -35,6 +35,7 @@ _LAZY = {
     "morph_viewer": "morph_studio",
     "CohortDashboard": "dashboard",
     "CovariationPanel": "covariation_panel",
+    "PredictionPanel": "prediction_panel",
     "load_study": "dashboard",
     "ranking_table": "dashboard",
     "spectral_filters": "filters",

@@ -9,7 +9,9 @@ and rank beside it, paper Fig. 16-17), and the relationship statistics. Below th
 template study, where and how strongly skull and face covary
 (:class:`~hwks_lab.widgets.covariation_panel.CovariationPanel`: the report's numbers in words,
 the PLS loadings on the 3D templates, the CMC curve); other studies get a line saying why
-there is none.
+there is none. Last, for a study with a face model, the skull to face panel
+(:class:`~hwks_lab.widgets.prediction_panel.PredictionPanel`: each subject's face predicted
+from its skull beside the actual one, coloured by the error; a new skull's face).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import ipywidgets as W
 
 from .covariation_panel import CovariationPanel
 from .filters import figure_png
+from .prediction_panel import PredictionPanel
 
 MATRIX_FILES = {"skull": "skull_similarity.csv", "face": "face_similarity.csv"}
 RELATIONSHIP_FILE = "relationship.json"
@@ -124,6 +127,8 @@ class CohortDashboard(W.VBox):
     ----------
     covariation : CovariationPanel
         Skull-face covariation of the study (``covariation.json``), or why it has none.
+    prediction : PredictionPanel
+        The study's skull -> face prediction (``prediction.json``), or why it has none.
     """
 
     def __init__(self, study=None, manifest=None, *, reference=None, run: bool = False,
@@ -146,13 +151,14 @@ class CohortDashboard(W.VBox):
         self.data = None
         self._initial_reference = reference
         self.covariation = CovariationPanel()
+        self.prediction = PredictionPanel()
         super().__init__([
             W.HBox([self.study_path, self.load_button]),
             W.HBox([self.manifest_path, self.run_button]),
             self.status, self.heatmaps,
             W.HBox([W.VBox([self.reference, self.ranking], layout=W.Layout(min_width="560px")),
                     self.relationship]),
-            self.covariation,
+            self.covariation, self.prediction,
         ])
         self.add_class("hwks-cohort-dashboard")
         if run and manifest is not None:
@@ -188,6 +194,7 @@ class CohortDashboard(W.VBox):
         self._show_ranking()
         self.relationship.value = relationship_html(self.data["relationship"])
         self.covariation.load(self.study_path.value)
+        self.prediction.load(self.study_path.value)
         self.status.value = f"{len(labels)} subjects from {self.study_path.value}"
 
     def ranking_frame(self):
