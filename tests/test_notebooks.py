@@ -62,6 +62,10 @@ def test_notebook_runs(path, samples, tmp_path, monkeypatch):
         cov = json.loads((tmp_path / "study" / "covariation.json").read_text())
         assert f"{cov['subjects']} subjects, 199 permutations" in text
         assert (tmp_path / "study" / "covariation_loadings.npz").is_file()
+    if path.stem.startswith("05"):  # the panel showed the study's own per-subject errors
+        doc = json.loads((tmp_path / "study" / "prediction.json").read_text())
+        worst = max(doc["per_subject"], key=lambda r: r["error_mean"])
+        assert f"{worst['subject']}: mean of the colours {worst['error_mean']:.4f}" in text
 
 
 #: what each notebook must show once run: texts in its outputs, and at least so many
@@ -75,6 +79,10 @@ SHOWS = {
                                        "covariance_fraction"], "images": 1, "widgets": 2},
     "04_descriptor_variants": {"text": ["hwks", "band_energy", "kendall_tau"], "images": 1,
                                "widgets": 1},
+    "05_skull_to_face": {"text": ["prediction.json", "improvement", "error_mean",
+                                  "equals the panel's mean error map: True",
+                                  "tissue_depth_landmarks.csv", "suspect: False"],
+                         "images": 1, "widgets": 2},
 }
 
 

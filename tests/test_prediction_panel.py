@@ -26,7 +26,8 @@ def _folder(tmp_path, n=N, seed=3):
     labels = manifest.subjects
     for m in ("skull", "face"):
         rows = "\n".join(f"{s}," + ",".join("1" for _ in labels) for s in labels)
-        (tmp_path / f"{m}_similarity.csv").write_text("subject," + ",".join(labels) + "\n" + rows + "\n")
+        header = "subject," + ",".join(labels)
+        (tmp_path / f"{m}_similarity.csv").write_text(f"{header}\n{rows}\n")
     return manifest, raw_s, raw_f
 
 
@@ -68,7 +69,8 @@ def test_the_error_colours_are_the_distance_between_the_faces_shown(tmp_path):
     # the fit of the whole cohort (which saw every subject) misses its subjects by less
     with np.load(tmp_path / sp.MODEL) as m:
         x = S.reshape(N, -1)
-        fitted = (m["y_mean"] + ((x - m["x_mean"]) @ m["A"]) @ m["B"].T).reshape(panel.faces["actual"].shape)
+        fitted = m["y_mean"] + ((x - m["x_mean"]) @ m["A"]) @ m["B"].T
+    fitted = fitted.reshape(panel.faces["actual"].shape)
     seen = np.linalg.norm(fitted - panel.faces["actual"], axis=2).mean(axis=1)
     assert seen.mean() < panel.faces["error"].mean()
     assert "better than the mean face" in panel.summary.value

@@ -8,7 +8,7 @@ at the start of every build, so the site follows the code without hand edits:
   summary, parameters with defaults, presets), read from the registries;
 - ``api/``: one page per pipeline stage, an ``automodule`` for every public module found
   by walking the package, and the stage's public names;
-- ``notebooks/``: the four notebooks (saved without outputs), executed by myst-nb.
+- ``notebooks/``: the notebooks (saved without outputs), executed by myst-nb.
 
 A file is rewritten only when its text changes, so that Sphinx rebuilds only what changed.
 """

@@ -1,19 +1,19 @@
-"""PredictionPanel: from a skull, its face: a template study's prediction, subject by subject, in 3D.
+"""PredictionPanel: from a skull, its face; a template study's prediction, subject by subject.
 
 The "skull to face" panel of the cohort dashboard (issue 25). For a study folder with a face
 model (``prediction.json``, :mod:`hwks_lab.studies.prediction`) it shows the report's words
 (:func:`~hwks_lab.studies.prediction.html_section`) and, for the subject chosen above the
 views, the face predicted from its skull beside its actual face, cameras linked, both
-coloured by the per-vertex distance between them (in the cohort's units, the report's colour
-map :data:`~hwks_lab.studies.prediction.ERROR_CMAP`). The predicted face is the *held-out*
-one: the study's cross-validation is run again with its method and seed
+coloured by the per-vertex distance between them (in the cohort's units, with the report's
+colour map ``ERROR_CMAP`` of :mod:`hwks_lab.studies.prediction`). The predicted face is the
+*held-out* one: the study's cross-validation is run again with its frame, method and seed
 (:func:`~hwks_lab.studies.prediction.fit_cohort`, no permutations), so the model that
 predicted a subject never saw it, and each subject's mean error is the one of
 ``prediction.json``'s ``per_subject``. Where the study wrote ``tissue_depth.npz``, **colour**
 also offers the cohort's mean soft-tissue depth on the faces. A new skull (a mesh file) goes
-through :func:`hwks_lab.predict_face`: the skull beside its predicted face, coloured by the
-study's per-vertex uncertainty. A folder without ``prediction.json`` shows one line saying
-why, never an error.
+through :func:`~hwks_lab.studies.predict_face.predict_face`: the skull beside its predicted
+face, coloured by the study's per-vertex uncertainty. A folder without ``prediction.json``
+shows one line saying why, never an error.
 """
 
 from __future__ import annotations
@@ -87,7 +87,8 @@ class PredictionPanel(W.VBox):
     skull_path : Text; predict_button : Button
         A new skull's mesh file and the button that predicts its face.
     new : dict or None
-        :func:`hwks_lab.predict_face`'s result for the new skull shown last.
+        What :func:`~hwks_lab.studies.predict_face.predict_face` returned for the new skull
+        shown last.
     summary, info, message : HTML
         The report's words; the shown subject in numbers; why something is missing.
     views : LinkedViews or None
