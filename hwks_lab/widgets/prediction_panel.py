@@ -146,7 +146,10 @@ class PredictionPanel(W.VBox):
             self.template = _template(study / "fields", "face")
             if self.template is None:
                 raise FileNotFoundError(f"{study / 'template_face.ply'}: not found")
+            self.message.value = ("<i>running the study's cross-validation again for its "
+                                  "held-out faces ...</i>")
             self.faces = held_out_faces(study, self.doc)
+            self.message.value = ""
             self.depth = self._load_depth(study)
         except Exception as exc:  # a damaged folder is shown, the dashboard goes on
             self._error(exc)
