@@ -82,7 +82,7 @@ SHOWS = {
     "05_skull_to_face": {"text": ["prediction.json", "improvement", "error_mean",
                                   "equals the panel's mean error map: True",
                                   "tissue_depth_landmarks.csv", "suspect: False"],
-                         "images": 1, "widgets": 2},
+                         "images": 2, "widgets": 2},
 }
 
 
