@@ -4,8 +4,10 @@ Usage (the real data folder in ``HWKS_LAB_REAL_DATA``)::
 
     nice python benchmarks/bench_ct_clinical.py OUT_FOLDER [--shape 512 512 300]
 
-Prints the resampled shape and voxel size, the extraction's seconds and the process's peak
-resident memory (``ru_maxrss``), and the machine load before and after.
+Prints the resampled shape and voxel size, the extraction's seconds per stage (the report's
+``stage_seconds``) and in all, the process's peak resident memory (``ru_maxrss``: the
+benchmark's own 512 x 512 x 300 float32 resampling included), the areas and vertex counts,
+and the machine load; then the same for headsq on its own grid (the baseline).
 """
 
 from __future__ import annotations
@@ -37,11 +39,25 @@ def main() -> None:
     print(f"resampled {data.shape}, voxel {tuple(round(s, 3) for s in spacing)} mm, "
           f"{time.perf_counter() - t0:.1f} s", flush=True)
     t0 = time.perf_counter()
-    rep = ct_to_meshes(Volume(data, spacing, "headsq-resampled"), args.out, vertices=10000)
+    del src
+    rep = ct_to_meshes(Volume(data, spacing, "headsq-resampled"), Path(args.out) / "clinical",
+                       vertices=10000)
+    _row(rep, time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    rep = ct_to_meshes(Path(os.environ["HWKS_LAB_REAL_DATA"]) / "ct" / "headsq" / "quarter.nhdr",
+                       Path(args.out) / "headsq", vertices=10000)
+    _row(rep, time.perf_counter() - t0)
+
+
+def _row(rep: dict, seconds: float) -> None:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"| {'x'.join(map(str, shape))} | {time.perf_counter() - t0:.1f} s | {peak:.0f} MB | "
-          f"skull {rep['skull']['area']:.0f} mm^2, face {rep['face']['area']:.0f} mm^2 | "
-          f"load {os.getloadavg()[0]:.2f} |", flush=True)
+    st = rep["stage_seconds"]
+    print(f"| {'x'.join(map(str, rep['shape']))} | {' x '.join(f'{s:.3g}' for s in rep['spacing_mm'])}"
+          f" | {'x'.join(map(str, rep['working_grid']['shape']))} | "
+          + " | ".join(f"{st[k]:.1f}" for k in st) + f" | {seconds:.1f} | {peak:.0f} MB | "
+          f"{rep['skull']['area']:.0f} ({rep['skull']['vertices']}) | "
+          f"{rep['face']['area']:.0f} ({rep['face']['vertices']}) | {os.getloadavg()[0]:.2f} |")
+    print("stages: " + ", ".join(st), flush=True)
 
 
 if __name__ == "__main__":

@@ -16,19 +16,21 @@ AIR, SOFT, BONE = -1000.0, 40.0, 1200.0
 SKIN_ISO, BONE_ISO = 0.5 * (AIR + SOFT), 0.5 * (SOFT + BONE)   # halfway: no blur bias
 
 
-def grid(scale: float = 1.0, margin: float = 12.0):
+def grid(scale: float = 1.0, margin: float = 12.0, voxel: float = VOXEL):
     """Voxel centres (mm, centred on the head) of a grid holding the head scaled by ``scale``."""
     half = [scale * h + margin for h in HEAD]
-    axes = [np.arange(-h, h + 1e-9, VOXEL) for h in half]
+    axes = [np.arange(-h, h + 1e-9, voxel) for h in half]
     return np.meshgrid(*axes, indexing="ij")
 
 
-def phantom(scale: float = 1.0, noise: float = 20.0, blur: float = 0.7, seed: int = 0) -> np.ndarray:
+def phantom(scale: float = 1.0, noise: float = 20.0, blur: float = 0.7, seed: int = 0,
+            voxel: float = VOXEL) -> np.ndarray:
     """The head phantom in HU, indexed [x, y, z] (face toward -y, top toward +z), with
-    partial-volume blur (Gaussian, ``blur`` voxels) and noise (``noise`` HU)."""
+    partial-volume blur (Gaussian, ``blur`` voxels) and noise (``noise`` HU), sampled at
+    ``voxel`` mm."""
     from scipy.ndimage import gaussian_filter
 
-    x, y, z = (c / scale for c in grid(scale))
+    x, y, z = (c / scale for c in grid(scale, voxel=voxel))
     vol = np.full(x.shape, AIR)
     vol[(x / HEAD[0]) ** 2 + (y / HEAD[1]) ** 2 + (z / HEAD[2]) ** 2 < 1] = SOFT
     outer = (x / SHELL[0]) ** 2 + (y / SHELL[1]) ** 2 + ((z - SHELL_Z) / SHELL[2]) ** 2 < 1

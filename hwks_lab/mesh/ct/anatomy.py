@@ -25,8 +25,12 @@ MIN_PART = 0.01
 FACE_DEPTH = 0.6
 #: at most this thick (mm) a slab below the skull base is set aside to part the spine
 JUNCTION_MM = 30.0
-#: bone gaps (mm) bridged when looking for the cranial cavity in a slice
-GAP_MM = 2.0
+#: bone gaps (mm) bridged when looking for the cranial cavity in a slice (grown by
+#: ``round(GAP_MM / voxel)`` voxels, at least one): 4.5, so that at a 1-1.5 mm working voxel
+#: the temporal squama, broken by partial volume, closes in every slice of the upsampled
+#: headsq (at 2-3.5 mm a slice fell open and the skull base came out 20 mm below the vertex);
+#: at headsq's own 3.2 mm it is one voxel, as it was with 2.0
+GAP_MM = 4.5
 
 
 def fill_slices(mask: np.ndarray, axis: int = 2) -> np.ndarray:

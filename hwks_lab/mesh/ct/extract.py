@@ -2,7 +2,9 @@
 
 Steps of :func:`extract`:
 
-1. smooth the volume lightly (Gaussian, ``smooth`` voxels) against noise;
+1. smooth the volume lightly (Gaussian, ``smooth`` working voxels) against noise, and
+   resample it to the working grid (:mod:`.grid`: axes finer than ``work_voxel`` mm, 1 mm
+   by default, are resampled to it; every later step works on that grid);
 2. the head: the outer envelope of the skin (:func:`anatomy.outside_air`: air connected to
    the volume's border through openings wider than ``2 * seal_mm`` is outside, everything
    else inside, with the airway, mouth and sinuses that slices enclose filled first);
@@ -28,12 +30,14 @@ handles that have nothing to do with the face, and they dominate the low spectru
 
 from __future__ import annotations
 
+import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from ... import _json as strict_json
 from . import anatomy, surface
+from .grid import WORK_VOXEL_MM, to_working_grid
 from ...outdir import releasing
 from .volume import FRONTS, Volume, VolumeError, read_volume, settle_spacing
 
@@ -62,6 +66,8 @@ class CtOptions:
     smooth: float = 0.5
     #: voxel size (mm) to use instead of the file's (required where the file has none)
     voxel_size: tuple | None = None
+    #: working voxel size (mm, :mod:`.grid`): finer axes are resampled to it; 0: the scan's grid
+    work_voxel: float = WORK_VOXEL_MM
 
     def __post_init__(self):
         if self.face_crop not in (None, "none", "front"):
@@ -82,6 +88,9 @@ class CtOptions:
             raise ValueError(f"seal_mm must be a number >= 0, got {self.seal_mm}")
         if not (np.isfinite(self.smooth) and 0 <= self.smooth <= 3):
             raise ValueError(f"smooth must be in [0, 3] voxels, got {self.smooth}")
+        if self.work_voxel is None or not (np.isfinite(self.work_voxel) and self.work_voxel >= 0):
+            raise ValueError(f"work_voxel must be a voxel size in mm >= 0 (0: the scan's own "
+                             f"grid), got {self.work_voxel}")
         if self.voxel_size is not None:
             size = tuple(float(x) for x in np.ravel(self.voxel_size))
             if len(size) != 3 or not all(np.isfinite(x) and x > 0 for x in size):
@@ -138,8 +147,6 @@ def check_thresholds(data: np.ndarray, bone: float, skin: float) -> dict:
 
 def extract(vol: Volume, opts: CtOptions) -> tuple[dict, dict]:
     """Skull and face of one volume: ``({"skull": Mesh, "face": Mesh}, report)``."""
-    from scipy.ndimage import gaussian_filter
-
     bone_iso, skin_iso = opts.thresholds(vol.units)
     if vol.spacing is None:  # a Volume made by hand or by a reader: never a 1 mm guess
         settle_spacing(vol, opts.voxel_size)
@@ -154,18 +161,20 @@ def extract(vol: Volume, opts: CtOptions) -> tuple[dict, dict]:
         if not report["value_range"][0] < iso < report["value_range"][1]:
             raise VolumeError(vol.source, f"{name} threshold {iso:g} lies outside the volume's "
                                           f"values {report['value_range']}: nothing to extract")
-    data = np.asarray(vol.data, dtype=np.float32)
-    if opts.smooth > 0:
-        data = gaussian_filter(data, opts.smooth)
+    clock = _Clock()
+    data, sp, report["working_grid"] = to_working_grid(vol.data, sp, opts.smooth, opts.work_voxel)
+    clock("working_grid")
     tissue, bone = data > skin_iso, data > bone_iso
     outside, seal = anatomy.outside_air(anatomy.fill_slices(tissue), sp, opts.seal_mm)
     inside = ~outside
+    clock("envelope")
     report["envelope"] = {"seal_mm": seal, "filled_voxels": int((inside & ~tissue).sum())}
     try:
         frame = anatomy.head_frame(inside, inside & ~tissue, bone, sp, opts.front)
     except ValueError as exc:
         raise VolumeError(vol.source, str(exc)) from None
     rot = anatomy.rotation(frame)
+    clock("frame")
     report["frame"] = {"centre_mm": frame["centre"].round(2).tolist(),
                        "up": frame["up"].round(4).tolist(), "front": frame["front"].round(4).tolist(),
                        "nose_tip_mm": ((frame["nose"] - frame["centre"]) @ rot.T).round(2).tolist(),
@@ -173,14 +182,18 @@ def extract(vol: Volume, opts: CtOptions) -> tuple[dict, dict]:
                        "convention": "mm, origin at the head's centre, +z up, +y back (face "
                                      "toward -y), +x = y x z"}
     keep, report["skull_parts"] = anatomy.skull_parts(bone, sp, frame)
+    clock("skull_parts")
     filled = _outer_skull(keep, sp, frame, report["skull_parts"]) if opts.skull == "outer" else None
+    clock("outer_skull")
     size = {"vertices": None if opts.faces else opts.vertices, "faces": opts.faces}
     common = {"frame": frame, "rotation": rot, "source": vol.source, **size}
     meshes = {}
     v, f = surface.iso_surface(surface.sealed_field(data, bone_iso, filled, bone & ~keep),
                                bone_iso, sp, vol.source, "skull")
+    clock("skull_marching_cubes")
     meshes["skull"], report["skull"] = surface.finish(v, f, name="skull", components="all",
                                                       **common)
+    clock("skull_finish")
     crop = None
     if opts.face_crop == "front":
         y_cut = report["frame"]["nose_tip_mm"][1] + anatomy.FACE_DEPTH * frame["depth"]
@@ -190,9 +203,24 @@ def extract(vol: Volume, opts: CtOptions) -> tuple[dict, dict]:
             return vo[:, 1] <= y_cut
     v, f = surface.iso_surface(surface.sealed_field(data, skin_iso, inside), skin_iso, sp,
                                vol.source, "face")
+    clock("face_marching_cubes")
     meshes["face"], report["face"] = surface.finish(v, f, name="face", keep=crop, **common)
+    clock("face_finish")
     report["skull"]["iso"], report["face"]["iso"] = bone_iso, skin_iso
+    report["stage_seconds"] = clock.seconds
     return meshes, report
+
+
+class _Clock:
+    """Seconds per stage: each call names the stage that ends there."""
+
+    def __init__(self):
+        self.seconds, self._t = {}, time.perf_counter()
+
+    def __call__(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.seconds[stage] = round(now - self._t, 3)
+        self._t = now
 
 
 def _outer_skull(keep: np.ndarray, sp, frame: dict, parts: dict) -> np.ndarray:
