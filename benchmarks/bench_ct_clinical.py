@@ -2,7 +2,7 @@
 
 Usage (the real data folder in ``HWKS_LAB_REAL_DATA``)::
 
-    nice python benchmarks/bench_ct_clinical.py OUT_FOLDER [--shape 512 512 300]
+    nice python benchmarks/bench_ct_clinical.py OUT_FOLDER [--shape 512 512 300] [--work-voxel MM]
 
 Prints the resampled shape and voxel size, the extraction's seconds per stage (the report's
 ``stage_seconds``) and in all, the process's peak resident memory (``ru_maxrss``: the
@@ -22,12 +22,15 @@ import numpy as np
 from scipy.ndimage import zoom
 
 from hwks_lab.mesh.ct import Volume, ct_to_meshes, read_volume
+from hwks_lab.mesh.ct.grid import WORK_VOXEL_MM
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("out")
     ap.add_argument("--shape", type=int, nargs=3, default=(512, 512, 300))
+    ap.add_argument("--work-voxel", type=float, default=WORK_VOXEL_MM,
+                    help="working voxel size (mm; 0: the resampled scan's own grid)")
     args = ap.parse_args()
     src = read_volume(Path(os.environ["HWKS_LAB_REAL_DATA"]) / "ct" / "headsq" / "quarter.nhdr")
     shape = tuple(args.shape)
@@ -41,7 +44,7 @@ def main() -> None:
     t0 = time.perf_counter()
     del src
     rep = ct_to_meshes(Volume(data, spacing, "headsq-resampled"), Path(args.out) / "clinical",
-                       vertices=10000)
+                       vertices=10000, work_voxel=args.work_voxel)
     _row(rep, time.perf_counter() - t0)
     t0 = time.perf_counter()
     rep = ct_to_meshes(Path(os.environ["HWKS_LAB_REAL_DATA"]) / "ct" / "headsq" / "quarter.nhdr",

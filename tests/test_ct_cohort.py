@@ -124,7 +124,23 @@ def test_cohort_real_headsq(tmp_path):
 
 
 def test_help_names_the_real_defaults():
-    from hwks_lab.cli.sample_verbs import _ISO_HELP
+    from hwks_lab.cli.sample_verbs import _ISO_HELP, _WORK_VOXEL_HELP
     from hwks_lab.mesh.ct import DEFAULT_ISO
+    from hwks_lab.mesh.ct.grid import WORK_VOXEL_MM
 
     assert _ISO_HELP == DEFAULT_ISO
+    assert _WORK_VOXEL_HELP == WORK_VOXEL_MM
+
+
+def test_jobs_are_bounded_by_cores_memory_and_volumes():
+    from hwks_lab.mesh.ct.cohort import VOLUME_PEAK_BYTES, available_memory, choose_jobs
+
+    gb = VOLUME_PEAK_BYTES
+    assert choose_jobs(10, cores=8, available_bytes=100 * gb) == 8        # cores bound
+    assert choose_jobs(10, cores=8, available_bytes=3 * gb + gb // 2) == 3   # memory bound
+    assert choose_jobs(2, cores=8, available_bytes=100 * gb) == 2         # volumes bound
+    assert choose_jobs(10, cores=8, available_bytes=gb // 2) == 1         # never 0
+    assert choose_jobs(10, cores=4, available_bytes=None) == 4            # no meminfo: cores
+    mem = available_memory()   # this machine's, as /proc/meminfo says (Linux)
+    assert mem is None or 0 < mem <= 2 ** 50
+    assert 1 <= choose_jobs(5) <= 5

@@ -65,13 +65,18 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="output folder: manifest.csv, ct_report.json, "
                                                 "ct_report.html, subjects/NAME/{skull,face}.ply")
     _ct_options(p)
-    p.add_argument("--jobs", type=int, default=2, help="volumes processed at once (default 2)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="volumes processed at once (default: one per core, at most one per "
+                        "1.5 GB of available memory, the peak budgeted for a 512 x 512 x 300 "
+                        "scan)")
     p.set_defaults(func=cmd_ct_cohort)
 
 
 #: the defaults of hwks_lab.mesh.ct.extract.DEFAULT_ISO, written out so that building the
 #: parser imports nothing heavy (a test checks that they agree)
 _ISO_HELP = {"HU": (300.0, -300.0), "": (1150.0, 500.0)}
+#: hwks_lab.mesh.ct.grid.WORK_VOXEL_MM, likewise
+_WORK_VOXEL_HELP = 1.5
 
 
 def _ct_options(p) -> None:
@@ -94,6 +99,11 @@ def _ct_options(p) -> None:
                    metavar=("SX", "SY", "SZ"),
                    help="voxel size in mm, instead of the file's; required where the file has "
                         "none (a raw file, an NRRD without usable spacings): never assumed")
+    p.add_argument("--work-voxel", type=float, default=_WORK_VOXEL_HELP, metavar="MM",
+                   help=f"working voxel size: axes of the scan finer than this are smoothed "
+                        f"and resampled to it before the anatomy and the surfaces (default "
+                        f"{_WORK_VOXEL_HELP:g} mm: a 512 x 512 x 300 scan in under 20 s and "
+                        f"1 GB); 0: the scan's own grid")
     p.add_argument("--seal-mm", type=float, default=4.0,
                    help="openings of the skin narrower than twice this (nostrils, parted "
                         "lips) are closed (default 4 mm)")
@@ -107,7 +117,7 @@ def ct_options(args):
                      vertices=None if args.faces else args.vertices, faces=args.faces,
                      face_crop=None if args.face_crop == "none" else args.face_crop,
                      front=args.front, skull=args.skull, seal_mm=args.seal_mm,
-                     voxel_size=args.voxel_size)
+                     voxel_size=args.voxel_size, work_voxel=args.work_voxel)
 
 
 def cmd_samples(args) -> int:

@@ -34,6 +34,36 @@ VOLUME_SUFFIXES = (".nrrd", ".nhdr", ".mhd")
 MARKER = "ct_report.json"
 #: what ct-cohort writes in ``subjects/NAME`` (the report last)
 SUBJECT_FILES = ("skull.ply", "face.ply", "surfaces.png", MARKER)
+#: peak resident memory (bytes) one worker is budgeted for one volume: 0.83 GB was measured
+#: for a 512 x 512 x 300 scan (benchmarks/bench_ct_clinical.py, the benchmark's own
+#: resampling included), with room for a 400-slice scan
+VOLUME_PEAK_BYTES = int(1.5 * 2 ** 30)
+
+
+def choose_jobs(n_volumes: int, cores: int | None = None,
+                available_bytes: int | None = None) -> int:
+    """Volumes to extract at once: at most one per core, one per :data:`VOLUME_PEAK_BYTES`
+    of available memory (``MemAvailable`` of ``/proc/meminfo``; cores alone where it cannot
+    be read) and one per volume; at least 1. ``None``: this machine's."""
+    import os
+
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if available_bytes is None:
+        available_bytes = available_memory()
+    by_memory = available_bytes // VOLUME_PEAK_BYTES if available_bytes is not None else cores
+    return int(max(1, min(cores or 1, by_memory, n_volumes)))
+
+
+def available_memory() -> int | None:
+    """``MemAvailable`` of ``/proc/meminfo`` in bytes, or None where it cannot be read."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
 
 
 def find_volumes(folder) -> list[dict]:
@@ -148,10 +178,11 @@ def surfaces_picture(folder, png, title: str = "") -> Path:
 
 
 @releasing
-def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int = 2,
+def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int | None = None,
               progress: bool = True) -> dict:
     """Extract every volume of ``folder`` into ``out`` (see the module's docstring for the
-    layout); a volume that fails is reported on one line and the others go on.
+    layout); a volume that fails is reported on one line and the others go on. ``jobs``:
+    volumes at once; None: by cores and available memory (:func:`choose_jobs`).
 
     Returns a summary: ``volumes``, ``done``, ``reused``, ``failed``, and the paths of
     ``manifest``, ``report`` and ``html``.
@@ -164,8 +195,9 @@ def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int = 2,
     from ...studies.manifest import write_manifest
 
     opts = options or CtOptions()
-    if not isinstance(jobs, int) or jobs < 1:
-        raise ValueError(f"jobs must be a whole number >= 1, got {jobs!r}")
+    if jobs is not None and (not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1):
+        raise ValueError(f"jobs must be a whole number >= 1 (or None: by cores and memory), "
+                         f"got {jobs!r}")
     out = Path(out)
     if out.exists() and (not out.is_dir() or (any(p.name != LOCK for p in out.iterdir())
                                               and not (out / MARKER).exists())):
@@ -185,6 +217,7 @@ def ct_cohort(folder, out, *, options: CtOptions | None = None, jobs: int = 2,
             results[vol["subject"]] = {"status": "reused", "report": rep}
         else:
             todo.append((vol, key))
+    jobs = choose_jobs(len(todo)) if jobs is None else jobs
     bar = tqdm(total=len(todo), desc="CT volumes", unit="volume", disable=not progress)
     # spawned, not forked: a forked child of a process that has run open3d or BLAS threads
     # may crash
