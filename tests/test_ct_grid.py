@@ -85,3 +85,11 @@ def test_a_fine_phantom_gives_the_coarse_skull():
         assert abs(a / area - 1) < 0.015 and abs(v / volume - 1) < 0.015
         assert abs(face / P.ellipsoid_area(*P.HEAD) - 1) < 0.015
     assert abs(fine[0] / coarse[0] - 1) < 0.01 and abs(fine[1] / coarse[1] - 1) < 0.01
+
+
+def test_cli_refuses_a_negative_work_voxel_before_any_work(tmp_path, capsys):
+    from hwks_lab.cli import main
+
+    out = tmp_path / "out"
+    assert main(["ct", str(tmp_path / "missing.nrrd"), "--out", str(out), "--work-voxel", "-1"]) == 2
+    assert "work_voxel" in capsys.readouterr().err and not out.exists()

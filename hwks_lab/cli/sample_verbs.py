@@ -102,8 +102,8 @@ def _ct_options(p) -> None:
     p.add_argument("--work-voxel", type=float, default=_WORK_VOXEL_HELP, metavar="MM",
                    help=f"working voxel size: axes of the scan finer than this are smoothed "
                         f"and resampled to it before the anatomy and the surfaces (default "
-                        f"{_WORK_VOXEL_HELP:g} mm: a 512 x 512 x 300 scan in under 20 s and "
-                        f"1 GB); 0: the scan's own grid")
+                        f"{_WORK_VOXEL_HELP:g} mm: a 512 x 512 x 300 scan in about 20 s and "
+                        f"under 1 GB); 0: the scan's own grid")
     p.add_argument("--seal-mm", type=float, default=4.0,
                    help="openings of the skin narrower than twice this (nostrils, parted "
                         "lips) are closed (default 4 mm)")

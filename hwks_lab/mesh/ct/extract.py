@@ -150,19 +150,11 @@ def extract(vol: Volume, opts: CtOptions) -> tuple[dict, dict]:
     bone_iso, skin_iso = opts.thresholds(vol.units)
     if vol.spacing is None:  # a Volume made by hand or by a reader: never a 1 mm guess
         settle_spacing(vol, opts.voxel_size)
-    sp = tuple(float(s) for s in vol.spacing)
-    report = {"volume": vol.source, "kind": vol.kind, "units": vol.units or "stored values",
-              "shape": list(vol.shape), "spacing_mm": list(sp),
-              "spacing_from": vol.meta.get("spacing_from", "file"),
-              "value_range": [float(np.min(vol.data)), float(np.max(vol.data))],
-              "options": asdict(opts), "thresholds": {"bone": bone_iso, "skin": skin_iso},
-              "threshold_check": check_thresholds(vol.data, bone_iso, skin_iso)}
-    for iso, name in ((bone_iso, "bone"), (skin_iso, "skin")):
-        if not report["value_range"][0] < iso < report["value_range"][1]:
-            raise VolumeError(vol.source, f"{name} threshold {iso:g} lies outside the volume's "
-                                          f"values {report['value_range']}: nothing to extract")
     clock = _Clock()
-    data, sp, report["working_grid"] = to_working_grid(vol.data, sp, opts.smooth, opts.work_voxel)
+    report = _volume_report(vol, opts, bone_iso, skin_iso)
+    clock("checks")
+    data, sp, report["working_grid"] = to_working_grid(vol.data, report["spacing_mm"],
+                                                       opts.smooth, opts.work_voxel)
     clock("working_grid")
     tissue, bone = data > skin_iso, data > bone_iso
     outside, seal = anatomy.outside_air(anatomy.fill_slices(tissue), sp, opts.seal_mm)
@@ -209,6 +201,22 @@ def extract(vol: Volume, opts: CtOptions) -> tuple[dict, dict]:
     report["skull"]["iso"], report["face"]["iso"] = bone_iso, skin_iso
     report["stage_seconds"] = clock.seconds
     return meshes, report
+
+
+def _volume_report(vol: Volume, opts: CtOptions, bone_iso: float, skin_iso: float) -> dict:
+    """The report's head: the volume, its units and spacing, the options, the thresholds and
+    their check; a threshold outside the volume's values is refused."""
+    report = {"volume": vol.source, "kind": vol.kind, "units": vol.units or "stored values",
+              "shape": list(vol.shape), "spacing_mm": [float(s) for s in vol.spacing],
+              "spacing_from": vol.meta.get("spacing_from", "file"),
+              "value_range": [float(np.min(vol.data)), float(np.max(vol.data))],
+              "options": asdict(opts), "thresholds": {"bone": bone_iso, "skin": skin_iso},
+              "threshold_check": check_thresholds(vol.data, bone_iso, skin_iso)}
+    for iso, name in ((bone_iso, "bone"), (skin_iso, "skin")):
+        if not report["value_range"][0] < iso < report["value_range"][1]:
+            raise VolumeError(vol.source, f"{name} threshold {iso:g} lies outside the volume's "
+                                          f"values {report['value_range']}: nothing to extract")
+    return report
 
 
 class _Clock:
