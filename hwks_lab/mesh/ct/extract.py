@@ -2,7 +2,9 @@
 
 Steps of :func:`extract`:
 
-1. smooth the volume lightly (Gaussian, ``smooth`` voxels) against noise;
+1. smooth the volume lightly (Gaussian, ``smooth`` working voxels) against noise, and
+   resample it to the working grid (:mod:`.grid`: axes finer than ``work_voxel`` mm, 1 mm
+   by default, are resampled to it; every later step works on that grid);
 2. the head: the outer envelope of the skin (:func:`anatomy.outside_air`: air connected to
    the volume's border through openings wider than ``2 * seal_mm`` is outside, everything
    else inside, with the airway, mouth and sinuses that slices enclose filled first);
@@ -28,6 +30,7 @@ handles that have nothing to do with the face, and they dominate the low spectru
 
 from __future__ import annotations
 
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -39,6 +42,7 @@ from ..._atomic import write_text
 from ...outdir import prepare_out, run_record
 from ..io import write_ply
 from . import anatomy, surface
+from .grid import WORK_VOXEL_MM, to_working_grid
 from ...outdir import releasing
 from .volume import FRONTS, Volume, VolumeError, read_volume, settle_spacing
 
@@ -67,6 +71,8 @@ class CtOptions:
     smooth: float = 0.5
     #: voxel size (mm) to use instead of the file's (required where the file has none)
     voxel_size: tuple | None = None
+    #: working voxel size (mm, :mod:`.grid`): finer axes are resampled to it; 0: the scan's grid
+    work_voxel: float = WORK_VOXEL_MM
 
     def __post_init__(self):
         if self.face_crop not in (None, "none", "front"):
@@ -87,6 +93,9 @@ class CtOptions:
             raise ValueError(f"seal_mm must be a number >= 0, got {self.seal_mm}")
         if not (np.isfinite(self.smooth) and 0 <= self.smooth <= 3):
             raise ValueError(f"smooth must be in [0, 3] voxels, got {self.smooth}")
+        if self.work_voxel is None or not (np.isfinite(self.work_voxel) and self.work_voxel >= 0):
+            raise ValueError(f"work_voxel must be a voxel size in mm >= 0 (0: the scan's own "
+                             f"grid), got {self.work_voxel}")
         if self.voxel_size is not None:
             size = tuple(float(x) for x in np.ravel(self.voxel_size))
             if len(size) != 3 or not all(np.isfinite(x) and x > 0 for x in size):
@@ -146,29 +155,23 @@ def extract(vol: Volume, opts: CtOptions) -> tuple[dict, dict]:
     bone_iso, skin_iso = opts.thresholds(vol.units)
     if vol.spacing is None:  # a Volume made by hand or by a reader: never a 1 mm guess
         settle_spacing(vol, opts.voxel_size)
-    sp = tuple(float(s) for s in vol.spacing)
-    report = {"volume": vol.source, "kind": vol.kind, "units": vol.units or "stored values",
-              "shape": list(vol.shape), "spacing_mm": list(sp),
-              "spacing_from": vol.meta.get("spacing_from", "file"),
-              "value_range": [float(np.min(vol.data)), float(np.max(vol.data))],
-              "options": asdict(opts), "thresholds": {"bone": bone_iso, "skin": skin_iso},
-              "threshold_check": check_thresholds(vol.data, bone_iso, skin_iso)}
-    for iso, name in ((bone_iso, "bone"), (skin_iso, "skin")):
-        if not report["value_range"][0] < iso < report["value_range"][1]:
-            raise VolumeError(vol.source, f"{name} threshold {iso:g} lies outside the volume's "
-                                          f"values {report['value_range']}: nothing to extract")
-    data = np.asarray(vol.data, dtype=np.float32)
-    if opts.smooth > 0:
-        data = gaussian_filter(data, opts.smooth)
+    clock = _Clock()
+    report = _volume_report(vol, opts, bone_iso, skin_iso)
+    clock("checks")
+    data, sp, report["working_grid"] = to_working_grid(vol.data, report["spacing_mm"],
+                                                       opts.smooth, opts.work_voxel)
+    clock("working_grid")
     tissue, bone = data > skin_iso, data > bone_iso
     outside, seal = anatomy.outside_air(anatomy.fill_slices(tissue), sp, opts.seal_mm)
     inside = ~outside
+    clock("envelope")
     report["envelope"] = {"seal_mm": seal, "filled_voxels": int((inside & ~tissue).sum())}
     try:
         frame = anatomy.head_frame(inside, inside & ~tissue, bone, sp, opts.front)
     except ValueError as exc:
         raise VolumeError(vol.source, str(exc)) from None
     rot = anatomy.rotation(frame)
+    clock("frame")
     report["frame"] = {"centre_mm": frame["centre"].round(2).tolist(),
                        "up": frame["up"].round(4).tolist(), "front": frame["front"].round(4).tolist(),
                        "nose_tip_mm": ((frame["nose"] - frame["centre"]) @ rot.T).round(2).tolist(),
@@ -176,14 +179,18 @@ def extract(vol: Volume, opts: CtOptions) -> tuple[dict, dict]:
                        "convention": "mm, origin at the head's centre, +z up, +y back (face "
                                      "toward -y), +x = y x z"}
     keep, report["skull_parts"] = anatomy.skull_parts(bone, sp, frame)
+    clock("skull_parts")
     filled = _outer_skull(keep, sp, frame, report["skull_parts"]) if opts.skull == "outer" else None
+    clock("outer_skull")
     size = {"vertices": None if opts.faces else opts.vertices, "faces": opts.faces}
     common = {"frame": frame, "rotation": rot, "source": vol.source, **size}
     meshes = {}
     v, f = surface.iso_surface(surface.sealed_field(data, bone_iso, filled, bone & ~keep),
                                bone_iso, sp, vol.source, "skull")
+    clock("skull_marching_cubes")
     meshes["skull"], report["skull"] = surface.finish(v, f, name="skull", components="all",
                                                       **common)
+    clock("skull_finish")
     crop = None
     if opts.face_crop == "front":
         y_cut = report["frame"]["nose_tip_mm"][1] + anatomy.FACE_DEPTH * frame["depth"]
@@ -193,9 +200,40 @@ def extract(vol: Volume, opts: CtOptions) -> tuple[dict, dict]:
             return vo[:, 1] <= y_cut
     v, f = surface.iso_surface(surface.sealed_field(data, skin_iso, inside), skin_iso, sp,
                                vol.source, "face")
+    clock("face_marching_cubes")
     meshes["face"], report["face"] = surface.finish(v, f, name="face", keep=crop, **common)
+    clock("face_finish")
     report["skull"]["iso"], report["face"]["iso"] = bone_iso, skin_iso
+    report["stage_seconds"] = clock.seconds
     return meshes, report
+
+
+def _volume_report(vol: Volume, opts: CtOptions, bone_iso: float, skin_iso: float) -> dict:
+    """The report's head: the volume, its units and spacing, the options, the thresholds and
+    their check; a threshold outside the volume's values is refused."""
+    report = {"volume": vol.source, "kind": vol.kind, "units": vol.units or "stored values",
+              "shape": list(vol.shape), "spacing_mm": [float(s) for s in vol.spacing],
+              "spacing_from": vol.meta.get("spacing_from", "file"),
+              "value_range": [float(np.min(vol.data)), float(np.max(vol.data))],
+              "options": asdict(opts), "thresholds": {"bone": bone_iso, "skin": skin_iso},
+              "threshold_check": check_thresholds(vol.data, bone_iso, skin_iso)}
+    for iso, name in ((bone_iso, "bone"), (skin_iso, "skin")):
+        if not report["value_range"][0] < iso < report["value_range"][1]:
+            raise VolumeError(vol.source, f"{name} threshold {iso:g} lies outside the volume's "
+                                          f"values {report['value_range']}: nothing to extract")
+    return report
+
+
+class _Clock:
+    """Seconds per stage: each call names the stage that ends there."""
+
+    def __init__(self):
+        self.seconds, self._t = {}, time.perf_counter()
+
+    def __call__(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.seconds[stage] = round(now - self._t, 3)
+        self._t = now
 
 
 def _outer_skull(keep: np.ndarray, sp, frame: dict, parts: dict) -> np.ndarray:
