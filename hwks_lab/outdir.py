@@ -210,7 +210,7 @@ def check_out_file(path, option: str = "--out", suffixes=None, *, force: bool = 
     ``force``: the same file under another name or through a link counts too).
 
     ``suffixes``: the endings allowed (e.g. ``(".npy", ".npz")``). None passes through.
-    The inputs are also protected (:func:`hwks_lab._atomic.protect`): a second guard.
+    The inputs are also protected (``hwks_lab._atomic.protect``): a second guard.
     """
     if path is None:
         return None

@@ -40,6 +40,7 @@ import numpy as np
 from .._atomic import write_bytes, write_text
 from .._json import dumps
 from ..manifest import MODALITIES
+from ..render import CMAP
 from ..stats import covariation as cv
 from ..stats import prediction as pr
 from ..stats.options import check_frame
@@ -49,7 +50,8 @@ MIN_SUBJECTS = 6
 FOLDER = "prediction"
 MODEL = "prediction/model.npz"
 FIGURES = ("figures/prediction_error.png", "figures/prediction_examples.png")
-ERROR_CMAP = "magma"
+#: the colour map of the error figures and the panel: the one of every picture
+ERROR_CMAP = CMAP
 
 
 def cohort_frame(manifest, frame: str | None = None) -> str:
