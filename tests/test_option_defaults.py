@@ -108,7 +108,7 @@ def test_no_module_compares_a_name_with_template():
 
 
 @pytest.mark.parametrize("make, message", [
-    (lambda: StatsOptions(permutations=0), "--permutations must be a positive integer"),
+    (lambda: StatsOptions(permutations=0), "--permutations must be an integer from 1 to 100000"),
     (lambda: StatsOptions(seed=-1), "--seed must be an integer >= 0"),
     (lambda: StatsOptions(frame="head"), "frame must be one of skull, face"),
     (lambda: MapOptions(distance="euclid"), "distance must be one of maps, template"),
