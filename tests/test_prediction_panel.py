@@ -9,7 +9,7 @@ pytest.importorskip("pythreejs")
 
 from test_prediction_study import _apply, stand_in  # noqa: E402
 
-from hwks_lab.correspondence.nearest import _kabsch  # noqa: E402
+from hwks_lab.geometry import kabsch  # noqa: E402
 from hwks_lab.mesh.io import write_ply  # noqa: E402
 from hwks_lab.studies import prediction as sp  # noqa: E402
 
@@ -48,7 +48,7 @@ def test_the_error_colours_are_the_distance_between_the_faces_shown(tmp_path):
         pred, actual = panel.views.viewers
         assert len(panel.views.links) == 3  # the cameras are linked
         # the actual face, as the raw head moved so that its skull lies on the template
-        T = _kabsch(raw_s[i], S[i])
+        T = kabsch(raw_s[i], S[i])
         np.testing.assert_allclose(actual._vertices, _apply(T, raw_f[i]), atol=1e-3)
         # the colours: the per-vertex distance between the two faces the views draw
         d = np.linalg.norm(pred._vertices.astype(float) - actual._vertices, axis=1)
