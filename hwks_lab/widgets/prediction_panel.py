@@ -22,8 +22,15 @@ import html
 import json
 from pathlib import Path
 
-import numpy as np
 import ipywidgets as W
+import numpy as np
+
+from .. import predict_face
+from ..mesh import load_mesh
+from ..studies.covariation_study import neutral_rows, template_mesh
+from ..studies.prediction import ERROR_CMAP, cohort_blocks, fit_cohort, html_section
+from .linked import LinkedViews
+from .viewer import MeshViewer
 
 #: the tissue-depth colour map (the one of the study's ``figures/tissue_depth.png``)
 DEPTH_CMAP = "viridis"
@@ -34,8 +41,6 @@ def study_rows(study) -> tuple[list, list]:
     """``(subjects, rows)``: one row of the study's ``fields/`` arrays per subject (its neutral
     row, as the prediction takes it), read from the row labels of ``face_similarity.csv``
     (``subject`` or ``subject/expression``, in the order of the study's rows)."""
-    from ..studies.covariation_study import neutral_rows
-
     path = Path(study) / "face_similarity.csv"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: not found (the study's row labels)")
@@ -51,8 +56,6 @@ def study_rows(study) -> tuple[list, list]:
 def held_out_faces(study, doc: dict) -> dict:
     """The study's cross-validation run again (its frame, method and seed; no permutations):
     ``subjects``, ``predicted`` and ``actual`` (n, v, 3) faces, ``error`` (n, v) distances."""
-    from ..studies.prediction import cohort_blocks, fit_cohort
-
     subjects, rows = study_rows(study)
     said = [r["subject"] for r in doc["per_subject"]]
     if subjects != said:
@@ -129,8 +132,6 @@ class PredictionPanel(W.VBox):
     # -- loading -------------------------------------------------------------------------
     def load(self, study) -> None:
         """Show the prediction of the study folder ``study`` (or say why there is none)."""
-        from ..studies.covariation_study import _template
-        from ..studies.prediction import html_section
 
         self._clear()
         study = Path(study)
@@ -143,7 +144,7 @@ class PredictionPanel(W.VBox):
                 return
             self.doc = json.loads(path.read_text())
             self.summary.value = html_section({**self.doc, "figures": []})
-            self.template = _template(study / "fields", "face")
+            self.template = template_mesh(study / "fields", "face")
             if self.template is None:
                 raise FileNotFoundError(f"{study / 'template_face.ply'}: not found")
             self.message.value = ("<i>running the study's cross-validation again for its "
@@ -179,7 +180,6 @@ class PredictionPanel(W.VBox):
     # -- showing -------------------------------------------------------------------------
     def _show(self) -> None:
         """Predicted beside actual face of the chosen subject, coloured as chosen."""
-        from ..studies.prediction import ERROR_CMAP
 
         if self._updating or self.faces is None or self.subject.value is None:
             return
@@ -202,8 +202,6 @@ class PredictionPanel(W.VBox):
         self.views.set_values([values, values], vmin=0.0, label=label)
 
     def _views(self, meshes, titles, cmap, shared_scale=True) -> None:
-        from .linked import LinkedViews
-        from .viewer import MeshViewer
 
         viewers = [MeshViewer(m, width=self.width, height=self.height) for m in meshes]
         self.views = LinkedViews(viewers, cmap=cmap, titles=titles, shared_scale=shared_scale)
@@ -211,9 +209,6 @@ class PredictionPanel(W.VBox):
 
     def predict(self, skull) -> None:
         """Predict the face of a new skull (a mesh file) and show it beside the skull."""
-        from .. import predict_face
-        from ..mesh import load_mesh
-        from ..studies.prediction import ERROR_CMAP
 
         if self.study is None:
             self._note("load a study with a face model first.")
