@@ -24,7 +24,7 @@ EXPRESSIONS = ("smile", "jaw_open")
 ROUND_MM = 4  # decimals kept in the written coordinates
 
 #: (name, standard deviation of the log-radius change) of the shape modes, on skull and face.
-#: Width is small: one mode at a time (k = 300, ground-truth maps, 8 subjects, seed 0, at
+#: Width is small: one mode at a time (300 eigenpairs, ground-truth maps, 8 subjects, seed 0, at
 #: 0.075) it moved the faces' mean HWKS distance 4 times as much as the skulls' (0.030
 #: against 0.007), while midface and jaw move the skulls' twice as much as the faces'
 #: (0.045 / 0.023, 0.048 / 0.023). With width 0.075 and cheek bones 0.09, 8-subject strong

@@ -158,7 +158,7 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, *, mesh=None,
     mesh : MeshOptions, optional
         How each mesh file is read and cleaned.
     spectrum : SpectrumOptions, optional
-        The eigenpairs of each mesh (k = 300 by default).
+        The eigenpairs of each mesh (:data:`hwks_lab.spectral.options.DEFAULT_K` by default).
     maps : MapOptions, optional
         How the pairs are mapped: the correspondence (``"zoomout"`` by default; ``"template"``:
         one map per subject to a template per modality, the outputs then add
