@@ -470,7 +470,8 @@ plain
 BOWL_CELL = '''from hwks_lab.mesh import Mesh
 lower = sphere.faces[(sphere.vertices[sphere.faces][:, :, 2] < 0).all(axis=1)]
 bowl = MeshViewer(Mesh(sphere.vertices, lower), None, width=300, height=300)
-bowl.add_class("hwks-test-bowl")    # the lower half seen from above: its inside
+bowl.fit_view([0, 0, 1])            # the lower half seen from above: its inside (its own
+bowl.add_class("hwks-test-bowl")    # front, the rule of a first view, is its outside)
 bowl
 '''
 
