@@ -105,7 +105,7 @@ def test_compose_checks_its_input(trio, base):
         tp.compose(ma, small)
     with pytest.raises(HwksError, match="needs both meshes"):
         tp.composed_map(ma, ma, refine=1)
-    with pytest.raises(HwksError, match=">= 0"):
+    with pytest.raises(HwksError, match="from 0 to 50"):
         tp.refine_composed(tp.compose(ma, ma), base, None, base, None, steps=-1)
     with pytest.raises(HwksError, match="rows"):
         tp.pull_back(np.zeros(3), ma)
