@@ -39,6 +39,7 @@ import numpy as np
 
 from .._atomic import write_bytes, write_text
 from .._json import dumps
+from ..geometry import view_frame
 from ..manifest import MODALITIES
 from ..render import CMAP
 from ..stats import covariation as cv
@@ -269,7 +270,10 @@ def _figures(out: Path, fit: dict, F, subjects, units, template) -> list[str]:
     if template is None:
         return []
     err = fit["E"].mean(axis=0)
-    fig = render_grid([(template, err, "front", "front"), (template, err, "side", "left")],
+    # the rule of every picture: the face template's front, its up on top
+    toward, up = view_frame(template.vertices, template.faces)
+    front, side = {"toward": toward, "up": up}, {"toward": np.cross(up, toward), "up": up}
+    fig = render_grid([(template, err, "front", front), (template, err, "side", side)],
                       cmap=ERROR_CMAP, clip=None, vmin=0.0,
                       suptitle="face: cross-validated prediction error from the skull")
     _label_colorbars(fig, f"mean error ({units})")
@@ -282,7 +286,7 @@ def _figures(out: Path, fit: dict, F, subjects, units, template) -> list[str]:
         for title, pos in ((f"{subjects[i]}: predicted", fit["predicted"][i]),
                            (f"{subjects[i]}: actual", F[i])):
             panels.append((SimpleNamespace(vertices=pos, faces=template.faces), fit["E"][i],
-                           title, "front"))
+                           title, front))
     fig = render_grid(panels, ncols=2, cmap=ERROR_CMAP, clip=None, vmin=0.0, vmax=hi,
                       suptitle="predicted beside actual (best, median, worst), coloured by error")
     _label_colorbars(fig, f"error ({units})")
