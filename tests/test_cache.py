@@ -20,7 +20,9 @@ def store(tmp_path):
 
 
 def entries(store):
-    return sorted(p for p in store.root.rglob("*") if p.is_file())
+    """The cache's files, less the index of each mesh's cached k (``spectra-k``)."""
+    return sorted(p for p in store.root.rglob("*")
+                  if p.is_file() and "spectra-k" not in p.relative_to(store.root).parts)
 
 
 def test_second_call_reads_the_file(store, monkeypatch):
@@ -45,6 +47,42 @@ def test_second_call_reads_the_file(store, monkeypatch):
         assert not getattr(second, name).flags.writeable
     assert second.zero_tol == first.zero_tol
     assert store.hits == 1
+
+
+def test_a_smaller_k_reads_the_larger_spectrum_and_solves_nothing(store, monkeypatch):
+    """One spectrum per mesh serves every smaller k: the first eigenpairs of the cached one,
+    equal to a solve at that k (the truth here) to the solver's accuracy."""
+    mesh = torus(60, 30, bumps=0.4)  # 1800 vertices: the block Lanczos solver
+    big = compute_spectrum(mesh, 60, cache=store)
+    truth = compute_spectrum(mesh, 25, cache=False)
+    import hwks_lab.spectral as spectral
+
+    def boom(*a, **k):
+        raise AssertionError("solved again instead of reading the larger spectrum")
+
+    with monkeypatch.context() as m:
+        m.setattr(spectral, "eigenpairs", boom)
+        small = compute_spectrum(mesh, 25, cache=store)
+    assert small.k == 25 and small.info["from_cache"] is True
+    assert small.info["truncated_from"] == 60 and small.info["k"] == 25
+    assert np.array_equal(small.eigenvalues, big.eigenvalues[:25])
+    scale = truth.eigenvalues[1]
+    assert np.abs(small.eigenvalues - truth.eigenvalues).max() < 1e-10 * scale * 100
+    # eigenvectors agree with the direct solve's where the eigenvalue is simple
+    ev = truth.eigenvalues
+    gaps = np.minimum(np.diff(ev, prepend=-np.inf), np.diff(ev, append=np.inf))
+    simple = np.flatnonzero(gaps > 1e-3 * ev[-1])
+    assert len(simple) > 5
+    dots = np.abs(np.einsum("i,ik,ik->k", truth.mass, truth.eigenvectors[:, simple],
+                            small.eigenvectors[:, simple]))
+    assert np.abs(dots - 1).max() < 1e-6
+    assert small.n_zero == truth.n_zero == 1
+    # a larger k than any cached one is solved (and then serves its own smaller ones)
+    assert compute_spectrum(mesh, 61, cache=store).info["from_cache"] is False
+    assert compute_spectrum(mesh, 61, cache=store).info["from_cache"] is True
+    assert compute_spectrum(mesh, 59, cache=store).info["truncated_from"] == 60
+    # another operator is not a larger spectrum of this one
+    assert compute_spectrum(mesh, 25, mass="voronoi", cache=store).info["from_cache"] is False
 
 
 def test_same_content_other_object_hits(store):
