@@ -298,8 +298,8 @@ def test_a_wrong_template_map_is_named_in_a_warning_and_in_study_json(
 
     spoiled = read_manifest(cohort).meshes["face"][2].resolve()   # the third row's face
 
-    def spoil(self, md, cache_):
-        out = prepare(self, md, cache_)
+    def spoil(self, md, cache_, **kw):
+        out = prepare(self, md, cache_, **kw)
         if md.key != self.template_key and Path(out.mesh.source).resolve() == spoiled:
             rolled = np.roll(out.tmap.p2p_ts, len(out.tmap.p2p_ts) // 3)
             out.tmap = TemplateMap(out.tmap.p2p_st, rolled, dict(out.tmap.info))
@@ -319,3 +319,129 @@ def test_a_wrong_template_map_is_named_in_a_warning_and_in_study_json(
     assert "Template maps that look wrong" in html and label in html
     assert label in res.summary() and "looks wrong" in res.summary()
     assert "look wrong" not in (template_run.out / "index.html").read_text()
+
+
+# ---------------------------------------------------------------------------------------
+# the cohort step (issue 28): a wrong map redone, or left out, never silently used
+# ---------------------------------------------------------------------------------------
+def _spoil_own_face_map(monkeypatch, cohort_manifest, row=2):
+    """Scramble the ``row``-th face's own template map (what ZoomOut gave it), so that only
+    the cohort step can find and redo it; returns that row's label."""
+    from hwks_lab.correspondence.template import TemplateMap
+
+    prepare = tm.TemplateMaps.prepare_mesh
+    spoiled = read_manifest(cohort_manifest).meshes["face"][row].resolve()
+
+    def spoil(self, md, cache_, cohort=True):
+        out = prepare(self, md, cache_, cohort=cohort)
+        own = not cohort or self.cohort is None   # the subject's own map, not the cohort's
+        if own and md.key != self.template_key and \
+                Path(out.mesh.source).resolve() == spoiled:
+            rolled = np.roll(out.tmap.p2p_ts, len(out.tmap.p2p_ts) // 3)
+            out.tmap = TemplateMap(out.tmap.p2p_st, rolled, dict(out.tmap.info))
+        return out
+
+    monkeypatch.setattr(tm.TemplateMaps, "prepare_mesh", spoil)
+    return read_manifest(cohort_manifest).labels[row]
+
+
+def _row_error(res, label, modality="face"):
+    """Mean distance of a row's matched template points from the truth (shared topology),
+    over sqrt(template area)."""
+    manifest = res.manifest
+    template = res.templates[modality]["template"]
+    i = manifest.labels.index(label)
+    v = opts_load(manifest.meshes[modality][i])
+    err = np.linalg.norm(res.templates[modality]["positions"][i]
+                         - _kabsch_onto(v, template.vertices), axis=1)
+    return err.mean() / np.sqrt(template.area)
+
+
+def opts_load(path):
+    from hwks_lab.studies.tasks import study_options
+
+    return study_options(K).mesh.load(path).vertices
+
+
+def test_the_cohort_finds_and_redoes_a_wrong_map_that_its_pair_checks_would_use(
+        cohort, cache, template_run, tmp_path, monkeypatch):
+    import json
+
+    # the unspoiled study: every map is within the cohort's range, none redone
+    for m in ("skull", "face"):
+        c = template_run.params["template"][m]["cohort_maps"]
+        assert c["mode"] == "repair" and c["repaired"] == [] and c["still_suspect"] == []
+        assert {s["status"] for s in c["subjects"]} == {"ok"}
+    label = _spoil_own_face_map(monkeypatch, cohort)
+    plain = study(cohort, cache=cache, distance="template", cohort="none")
+    assert _row_error(plain, label) > 0.1          # the spoiled map, used as it is
+    res = study(cohort, tmp_path / "out", cache=cache, distance="template")
+    c = json.loads((tmp_path / "out" / "study.json").read_text())["params"]["template"][
+        "face"]["cohort_maps"]
+    assert c["repaired"] == [label] and c["still_suspect"] == [] and c["suspect_before"] == [label]
+    entry = next(s for s in c["subjects"] if s["row"] == label)
+    assert entry["status"] == "repaired"
+    assert entry["misfit_before"] > c["factor"] * c["median_misfit_before"]
+    assert entry["misfit_after"] <= c["factor"] * c["median_misfit_after"]
+    # the truth: the redone map is as near the true map as the others' (the bound of the
+    # maps' own tests), and the other rows are untouched by the repair
+    assert _row_error(res, label) < 0.02
+    for other in res.manifest.labels:
+        if other != label:
+            i = res.manifest.labels.index(other)
+            np.testing.assert_array_equal(res.templates["face"]["positions"][i],
+                                          plain.templates["face"]["positions"][i])
+    html = (tmp_path / "out" / "index.html").read_text()
+    assert "Template map quality" in html and "repaired" in html
+    assert "redone by the cohort step" in res.summary() and label in res.summary()
+
+
+def test_a_map_the_repair_cannot_mend_stays_suspect_or_leaves_the_study(
+        cohort, cache, tmp_path, monkeypatch):
+    from hwks_lab.correspondence import consistent
+
+    label = _spoil_own_face_map(monkeypatch, cohort)
+    monkeypatch.setattr(consistent, "redo_map", lambda v, area, mean, mean_area, tmap, *a, **k:
+                        tmap)   # a redo that gives the wrong map back
+    kept = study(cohort, cache=cache, distance="template")
+    c = kept.params["template"]["face"]["cohort_maps"]
+    assert c["still_suspect"] == [label] and c["repaired"] == []
+    assert label in kept.matrices["face"].index
+    assert "still suspect" in kept.summary()
+    left = study(cohort, tmp_path / "out", cache=cache, distance="template",
+                 leave_out_suspect=True)
+    assert label not in left.matrices["face"].index and label not in left.matrices["skull"].index
+    (s,) = left.skipped
+    assert s["subject"] == read_manifest(cohort).subjects[2] and "still suspect" in s["reason"]
+    # the rows that stay compare as they did: the same distances, without the bad row
+    for m in ("skull", "face"):
+        rows = list(left.matrices[m].index)
+        np.testing.assert_allclose(left.matrices[m].to_numpy(),
+                                   kept.matrices[m].loc[rows, rows].to_numpy(), rtol=0,
+                                   atol=1e-12)
+    assert "Rows left out (1)" in (tmp_path / "out" / "index.html").read_text()
+    assert "left out" in left.summary()
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"cohort": "always"}, "cohort must be one of repair, consistent, none"),
+    ({"cohort": "none", "leave_out_suspect": True}, "needs cohort 'repair' or 'consistent'"),
+    ({"correspondence": "zoomout", "cohort": "repair"}, "act on a template study"),
+    ({"correspondence": "zoomout", "leave_out_suspect": True}, "act on a template study"),
+    ({"leave_out_suspect": "yes"}, "must be True or False"),
+])
+def test_bad_cohort_options_are_refused_before_any_work(cohort, tmp_path, kw, message):
+    with pytest.raises(HwksError, match=message):
+        study(cohort, tmp_path / "out", cache=tmp_path / "c", **kw)
+    assert not (tmp_path / "out").exists() and not (tmp_path / "c").exists()
+
+
+def test_consistent_maps_of_too_few_files_are_refused_before_any_task(cohort, tmp_path, capsys):
+    from hwks_lab.cli import main
+
+    rc = main(["study", str(cohort), "--correspondence", "template", "--cohort-maps",
+               "consistent", "--out", str(tmp_path / "out"), "--cache", str(tmp_path / "c"),
+               "--scheduler", "serial", "-k", str(K), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc != 0 and "needs at least 8 distinct skull files" in err
+    assert not (tmp_path / "c" / "spectra").exists()

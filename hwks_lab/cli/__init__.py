@@ -109,7 +109,7 @@ def spectrum_options_from_args(args, k=None):
 
 def add_map_options(p: argparse.ArgumentParser) -> None:
     """The map option group (:class:`hwks_lab.correspondence.options.MapOptions`) of a study."""
-    from ..correspondence.options import CORRESPONDENCE, DISTANCES, TEMPLATE
+    from ..correspondence.options import COHORT_MAPS, CORRESPONDENCE, DISTANCES, TEMPLATE
     from ..correspondence.template import DEFAULT_REFINE
 
     g = p.add_argument_group("map options")
@@ -124,6 +124,14 @@ def add_map_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--refine", type=int, default=None, metavar="STEPS",
                    help="template studies: ZoomOut steps on each composed pair map "
                         f"(default {DEFAULT_REFINE})")
+    g.add_argument("--cohort-maps", dest="cohort", choices=list(COHORT_MAPS), default=None,
+                   help="template studies: repair (default: each subject map checked against "
+                        "the cohort mean, a wrong one redone and kept only inside the cohort's "
+                        "range), consistent (first refine every map with the cohort's shape "
+                        "model: better skull maps, no better face maps), or none")
+    g.add_argument("--leave-out-suspect", action="store_true",
+                   help="template studies: leave the rows whose map is still suspect after "
+                        "the repair out of the whole study (listed as rows left out)")
     g.add_argument("--distance", choices=list(DISTANCES), default=DISTANCES[0],
                    help="maps (default): the paper's symmetric cosine distance over each "
                         "pair's two-way map; template (template studies): the fields pulled "
@@ -134,7 +142,8 @@ def map_options_from_args(args):
     """The :class:`~hwks_lab.correspondence.options.MapOptions` of parsed arguments."""
     from ..correspondence.options import MapOptions
 
-    return MapOptions(args.correspondence, args.template, args.refine, args.distance)
+    return MapOptions(args.correspondence, args.template, args.refine, args.distance,
+                      args.cohort, args.leave_out_suspect)
 
 
 def add_stats_options(p: argparse.ArgumentParser) -> None:

@@ -22,6 +22,12 @@ CORRESPONDENCE = "zoomout"
 TEMPLATE = "template"
 #: ``distance`` choices; the first is the default (the paper's measure over each pair's maps)
 DISTANCES = ("maps", "template")
+#: ``cohort`` choices of a template study; the first is the default. ``repair``: every
+#: subject's map checked against the cohort's mean, a wrong one redone and kept only when it
+#: falls into the cohort's range; ``consistent``: first the groupwise refinement of every map
+#: (:func:`hwks_lab.correspondence.consistent.refine_maps`: better skull maps, no better
+#: face maps, so not the default), then the repair; ``none``: the subject maps as they are.
+COHORT_MAPS = ("repair", "consistent", "none")
 
 
 @dataclass(frozen=True)
@@ -44,12 +50,22 @@ class MapOptions:
         ``"maps"`` (default): the paper's symmetric cosine distance over each pair's two-way
         map; ``"template"`` (template studies only): the fields pulled back onto the
         template, compared by one matrix product (:mod:`hwks_lab.studies.template_space`).
+    cohort : {"repair", "consistent", "none"}, optional
+        Template studies only: what the cohort does to its subject maps before any pair or
+        field uses them (:data:`COHORT_MAPS`, default ``"repair"``;
+        :mod:`hwks_lab.studies.cohort_maps`).
+    leave_out_suspect : bool
+        Template studies only: leave the rows whose map is still suspect after the repair
+        out of the whole study (matrices, statistics, fields), listed with the reason as
+        rows left out; default False (they stay, and the report names them).
     """
 
     correspondence: object = CORRESPONDENCE
     template: object = None
     refine: int | None = None
     distance: str = DISTANCES[0]
+    cohort: str | None = None
+    leave_out_suspect: bool = False
 
     def __post_init__(self):
         if self.distance not in DISTANCES:
@@ -63,7 +79,20 @@ class MapOptions:
                 raise HwksError("template and refine choose how a template study maps its "
                                 f"pairs: give correspondence='{TEMPLATE}' (got "
                                 f"{self.correspondence!r})")
+            if self.cohort is not None or self.leave_out_suspect:
+                raise HwksError("cohort and leave_out_suspect act on a template study's "
+                                f"subject maps: give correspondence='{TEMPLATE}' (got "
+                                f"{self.correspondence!r})")
             return
+        if self.cohort is not None and self.cohort not in COHORT_MAPS:
+            raise HwksError(f"cohort must be one of {', '.join(COHORT_MAPS)}, got "
+                            f"{self.cohort!r}")
+        if self.leave_out_suspect is not True and self.leave_out_suspect is not False:
+            raise HwksError(f"leave_out_suspect must be True or False, got "
+                            f"{self.leave_out_suspect!r}")
+        if self.leave_out_suspect and self.cohort == "none":
+            raise HwksError("leave_out_suspect leaves out the maps the repair could not mend: "
+                            "it needs cohort 'repair' or 'consistent', not 'none'")
         if self.distance == DISTANCES[1] and self.refine is not None:
             raise HwksError(f"refine {self.refine!r} refines the maps of pairs; distance "
                             "'template' maps no pair (each subject is compared on the "
@@ -84,6 +113,13 @@ class MapOptions:
         return "template-space" if self.distance == DISTANCES[1] else "template"
 
     @property
+    def cohort_mode(self) -> str | None:
+        """``cohort``, or its default for a template study (None for other studies)."""
+        if not self.through_template:
+            return None
+        return COHORT_MAPS[0] if self.cohort is None else self.cohort
+
+    @property
     def refine_steps(self):
         """``refine``, or its default when not given."""
         return DEFAULT_REFINE if self.refine is None else self.refine
@@ -95,4 +131,5 @@ class MapOptions:
     def as_dict(self) -> dict:
         c = self.correspondence
         return {"correspondence": c if isinstance(c, str) else repr(c),
-                "template": self.template, "refine": self.refine, "distance": self.distance}
+                "template": self.template, "refine": self.refine, "distance": self.distance,
+                "cohort": self.cohort, "leave_out_suspect": self.leave_out_suspect}

@@ -333,11 +333,31 @@ class ZoomOut(Correspondence):
         p2p_ba = nearest(va, mesh_b.vertices, self.n_jobs)[1]
         return p2p_to_fmap(p2p_ba, phi_a, phi_b, spectrum_b.mass)
 
-    def _run(self, init, mesh_a, spectrum_a, mesh_b, spectrum_b) -> tuple[PointMap, dict]:
+    def refine_from(self, p2p_ba, mesh_a, spectrum_a, mesh_b, spectrum_b) -> PointMap:
+        """ZoomOut from a given point map ``p2p_ba`` (for every vertex of B, one of A), as
+        from any start: its ``k_init`` functional map, upsampled to ``k_final``. A rough map
+        from the right pose (nearest points after an alignment) becomes a ZoomOut map."""
+        self._check(spectrum_a, spectrum_b)
+        with blas_threads(None if self.n_jobs == -1 else max(1, self.n_jobs)):
+            t0 = time.perf_counter()
+            result, info = self._run("given", mesh_a, spectrum_a, mesh_b, spectrum_b,
+                                     start=np.asarray(p2p_ba, dtype=np.int64))
+            info.update({"method": self.name, "params": self.get_params(),
+                         "k_final": int(self.k_final), "seconds": time.perf_counter() - t0})
+            result.info = info
+            return result
+
+    def _run(self, init, mesh_a, spectrum_a, mesh_b, spectrum_b,
+             start=None) -> tuple[PointMap, dict]:
         info: dict = {"init": init if init != "auto" else "auto: aligned nearest point",
                       "k_init": self._k_init(init)}
         t0 = time.perf_counter()
-        fmap0 = self._initial_fmap(init, mesh_a, spectrum_a, mesh_b, spectrum_b, info)
+        if start is None:
+            fmap0 = self._initial_fmap(init, mesh_a, spectrum_a, mesh_b, spectrum_b, info)
+        else:
+            k0 = self._k_init(init)
+            fmap0 = p2p_to_fmap(start, spectrum_a.eigenvectors[:, :k0],
+                                spectrum_b.eigenvectors[:, :k0], spectrum_b.mass)
         info["init_seconds"] = time.perf_counter() - t0
         phi_a = spectrum_a.eigenvectors[:, :self.k_final]
         phi_b = spectrum_b.eigenvectors[:, :self.k_final]

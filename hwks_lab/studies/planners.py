@@ -27,6 +27,7 @@ from __future__ import annotations
 import functools
 
 from ..correspondence.options import CORRESPONDENCE, MapOptions
+from ..manifest import require_subjects
 from . import template_maps as tm
 from .tasks import PairwiseMaps, resolve_correspondence
 
@@ -61,6 +62,11 @@ class MapPlanner:
         """``{modality: map planner of the tasks}`` (:class:`~.tasks.PairwiseMaps` here)."""
         corr = self.correspondence
         return {m: PairwiseMaps(corr) for m in manifest.modalities}
+
+    def leave_out(self, manifest, skipped: list):
+        """``(manifest, skipped)`` less the rows the planner's own tasks found unusable
+        (none here), those rows added to ``skipped`` with the reason."""
+        return manifest, skipped
 
     def add_tasks(self, plan, manifest, store) -> None:
         """Add the planner's own tasks to a modality's plan (none here)."""
@@ -100,8 +106,32 @@ class Template(MapPlanner):
     def prepare(self, manifest, options, store, run) -> dict:
         planners, self.info = tm.plan_templates(
             manifest, options, store, run.scheduler, run.workers, run.progress,
-            self.per_modality, self.options.refine_steps)
+            self.per_modality, self.options.refine_steps, self.options.cohort_mode)
+        self.planners = planners
         return planners
+
+    def leave_out(self, manifest, skipped: list):
+        """``leave_out_suspect``: the rows whose map the cohort step could not mend
+        (:mod:`.cohort_maps`) leave the study, each listed with the reason."""
+        if not self.options.leave_out_suspect:
+            return manifest, skipped
+        out = []
+        for m, p in self.planners.items():
+            bad = set(p.still_suspect)
+            for i, h in enumerate(manifest.file_hashes(m)):
+                if h in bad and i not in {o["row"] for o in out}:
+                    out.append({"line": manifest.lines[i] if manifest.lines else i + 1,
+                                "subject": manifest.subjects[i], "modality": m,
+                                "file": str(manifest.meshes[m][i]), "row": i,
+                                "reason": f"its {m} template map is still suspect after the "
+                                          "cohort's repair (leave_out_suspect)"})
+        if not out:
+            return manifest, skipped
+        rows = {o["row"] for o in out}
+        manifest = manifest.subset(i for i in range(len(manifest)) if i not in rows)
+        require_subjects(manifest, 2, f"a study (after leaving out {len(out)} row(s) whose "
+                                      "template map is still suspect)")
+        return manifest, skipped + sorted(out, key=lambda o: o["row"])
 
     def add_tasks(self, plan, manifest, store) -> None:
         tm.add_field_tasks(plan, manifest, store)

@@ -257,6 +257,7 @@ def render_html(result, rank, figures, top: int = 5) -> str:
     parts += [f"<p><b>{e(step)} skipped</b>: {e(why)}</p>"
               for step, why in result.params.get("skipped_steps", {}).items()]
     parts.append(suspect_html(result.params))
+    parts.append(map_quality_html(result.params))
     rel = result.relationship
     if rel:
         rows = [("Pearson r (between-subject pairs)", show_stat(rel['pearson'], ".4f")),
@@ -322,18 +323,64 @@ def skipped_html(skipped: list[dict]) -> str:
     rows = "".join(f"<tr><td>{s['line']}</td><td>{e(s['subject'])}</td><td>{e(s['modality'])}"
                    f"</td><td><code>{e(s['file'])}</code></td><td>{e(s['reason'])}</td></tr>"
                    for s in skipped)
-    return (f"<h2>Rows left out ({len(skipped)}, --on-error skip)</h2>"
+    return (f"<h2>Rows left out ({len(skipped)})</h2>"
             f'<p>These rows could not be used and are not in any matrix or statistic '
             f'(<a href="{SKIPPED}">{SKIPPED}</a>).</p><table class="t"><tr><th>line</th>'
             "<th>subject</th><th>modality</th><th>file</th><th>reason</th></tr>"
             f"{rows}</table>")
 
 
+def _cohort_entries(params: dict):
+    """``(modality, cohort_maps entry)`` of a template study's ``params``."""
+    for m, t in (params.get("template") or {}).items():
+        if isinstance(t, dict) and isinstance(t.get("cohort_maps"), dict):
+            yield m, t["cohort_maps"]
+
+
 def suspect_lines(params: dict) -> list[str]:
-    """One line per suspect template map of a study's ``params`` (none for other studies)."""
-    return [f"  {m}: template map of {s['row']} looks wrong ({s['ratio']:.1f}x the median "
-            f"misfit): check it" for m, t in (params.get("template") or {}).items()
-            if isinstance(t, dict) for s in t.get("suspect_maps", ())]
+    """One line per suspect template map of a study's ``params`` (none for other studies):
+    the fields' check, then what the cohort step repaired and could not mend."""
+    lines = [f"  {m}: template map of {s['row']} looks wrong ({s['ratio']:.1f}x the median "
+             f"misfit): check it" for m, t in (params.get("template") or {}).items()
+             if isinstance(t, dict) for s in t.get("suspect_maps", ())]
+    for m, c in _cohort_entries(params):
+        if c.get("repaired"):
+            lines.append(f"  {m}: template map(s) redone by the cohort step, in the cohort's "
+                         f"range now: {', '.join(c['repaired'])}")
+        if c.get("still_suspect"):
+            lines.append(f"  {m}: template map(s) still suspect after the cohort's repair "
+                         f"(over {c['factor']:g}x the median misfit to the cohort mean, or "
+                         f"mirrored): {', '.join(c['still_suspect'])}")
+    return lines
+
+
+def map_quality_html(params: dict) -> str:
+    """The report's table of every subject map's misfit to the cohort mean, before and after
+    the cohort step, and its status ('' for studies without the step)."""
+    parts = []
+    e = html.escape
+    for m, c in _cohort_entries(params):
+        if "subjects" not in c:
+            parts.append(f"<p>{e(m)}: cohort step skipped ({e(c.get('skipped', ''))}).</p>")
+            continue
+        rows = "".join(
+            f"<tr><td>{e(s['row'])}</td><td>{s['misfit_before']:.4f}</td>"
+            f"<td>{s['misfit_after']:.4f}</td><td>{e(s['status'])}</td></tr>"
+            for s in sorted(c["subjects"], key=lambda s: -s["misfit_after"]))
+        parts.append(
+            f"<h3>{e(m)} ({e(c['mode'])}): median misfit {c['median_misfit_before']:.4f} "
+            f"before, {c['median_misfit_after']:.4f} after</h3><table class=\"t\"><tr>"
+            "<th>first row</th><th>misfit before</th><th>misfit after</th><th>status</th></tr>"
+            f"{rows}</table>")
+    if not parts:
+        return ""
+    return ("<h2>Template map quality</h2><p>Each subject's matched points against the cohort's "
+            "mean shape after a similarity fit (RMS distance over the mean's RMS radius), worst "
+            "first. <i>repaired</i>: redone from a fresh rigid start and kept because it fell "
+            "into the cohort's range; <i>suspect</i>: still over the bound, distrust this "
+            "subject's similarities and fields; <i>refined</i>: moved by the cohort's "
+            "refinement (<code>study.json</code>, <code>params.template.*.cohort_maps</code>)."
+            "</p>" + "".join(parts))
 
 
 def suspect_html(params: dict) -> str:

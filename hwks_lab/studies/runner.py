@@ -208,6 +208,7 @@ def run_study(manifest, out=None, descriptor="hwks", presets=None, *, mesh=None,
     warn_shared_files(manifest)
     manifest, skipped = _screen(manifest, specs, options, planner, store, weighted, run)
     task_maps = planner.prepare(manifest, options, store, run)
+    manifest, skipped = planner.leave_out(manifest, skipped)
     plans = {m: plan_modality(manifest, m, {n: per[m] for n, per in specs.items()}, options,
                               None, store, weighted, maps=task_maps[m], block=run.block,
                               workers=run.workers, pairs=planner.pairs)

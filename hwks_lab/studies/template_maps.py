@@ -55,7 +55,8 @@ TEMPLATE_CORRESPONDENCE = CORRESPONDENCE
 #: 3D neighbours of the refinement's local search (as ZoomOut's).
 N_NEIGHBOURS = 16
 
-_SPECTRA: dict = {}     # per process: (template hash, options) -> the template's Spectrum
+_SPECTRA: dict = {}     # per process: (template hash, options) -> the template's Spectrum,
+                        # ("neighbours", template hash) -> its neighbour graph
 
 
 @dataclass
@@ -151,10 +152,15 @@ class TemplateMaps:
         self.refine = int(refine)
         self.kind = kind
         self.correspondence = resolve_correspondence(correspondence or TEMPLATE_CORRESPONDENCE)
+        #: the key of the cohort's maps (:mod:`.cohort_maps`), None: each subject's own map
+        self.cohort = None
+        #: file hashes whose map the cohort step could not mend
+        self.still_suspect: list = []
 
     def __repr__(self) -> str:  # enters the pair cache keys
+        cohort = "" if self.cohort is None else f", cohort={self.cohort[:16]}"
         return (f"TemplateMaps(template={self.template.content_hash()[:16]}, "
-                f"correspondence={self.correspondence!r}, refine={self.refine})")
+                f"correspondence={self.correspondence!r}, refine={self.refine}{cohort})")
 
     def template_spectrum(self, cache):
         """The template's spectrum, solved (or read) once per process."""
@@ -164,12 +170,24 @@ class TemplateMaps:
                 self.template, cache if cache is not None else False, threads=self.options.threads)
         return _SPECTRA[key]
 
-    def prepare_mesh(self, md: MeshData, cache) -> TemplateMeshData:
-        """Map the subject to the template (cached) and build its neighbour graph."""
+    def prepare_mesh(self, md: MeshData, cache, cohort: bool = True) -> TemplateMeshData:
+        """Map the subject to the template (cached) and build its neighbour graph.
+
+        Once the cohort step has run (``self.cohort``), the subject's map is the cohort's
+        (:func:`.cohort_maps.read_map`, with the ZoomOut steps a redone map still needs);
+        ``cohort=False``: its own map (the cohort step's first tasks).
+        """
         t0 = time.perf_counter()
         with one_blas_thread():
             if md.key == self.template_key:
                 tmap = tp.identity_template_map(md.mesh)
+            elif cohort and self.cohort is not None:
+                from .cohort_maps import finish_map, read_map
+
+                tmap, status = read_map(cache, self.cohort, md.key)
+                from_cache = tmap.info["from_cache"]
+                tmap = finish_map(tmap, status, md, self, cache)
+                tmap.info["from_cache"] = from_cache
             else:
                 tmap = tp.map_to_template(md.mesh, md.spectrum, self.template,
                                           self.template_spectrum(cache), self.correspondence,
@@ -179,6 +197,13 @@ class TemplateMaps:
                 "template_map_from_cache": bool(tmap.info.get("from_cache", False)),
                 "flip_detected": bool(tmap.info.get("flip_detected", False))}
         return TemplateMeshData(md.key, md.mesh, md.spectrum, md.fields, info, tmap, nb)
+
+    def template_neighbours(self):
+        """The template's 3D neighbour graph, built once per process."""
+        key = ("neighbours", self.template.content_hash())
+        if key not in _SPECTRA:
+            _SPECTRA[key] = neighbour_graph(self.template.vertices, N_NEIGHBOURS)
+        return _SPECTRA[key]
 
     def pair_map(self, md_i, md_j, cache):
         """The composed, refined map from row i's mesh to row j's (canonical order inside)."""
@@ -223,7 +248,7 @@ def _run(runner, tasks, desc, progress):
 
 
 def plan_templates(manifest, options, cache, scheduler, workers, progress, template,
-                   refine=DEFAULT_REFINE) -> tuple[dict, dict]:
+                   refine=DEFAULT_REFINE, cohort="none") -> tuple[dict, dict]:
     """``({modality: TemplateMaps}, {modality: choice info, "seconds": ...})``.
 
     ``template``: ``{modality: "auto" | "mean" | path}`` (:func:`check_template_options`).
@@ -233,6 +258,11 @@ def plan_templates(manifest, options, cache, scheduler, workers, progress, templ
     """
     import dask  # heavy (and its scheduler): loaded only when a study plans its tasks
 
+    if cohort == "consistent":
+        from .cohort_maps import check_consistent
+
+        for m in manifest.modalities:
+            check_consistent(m, len(_distinct_paths(manifest, m)))
     chosen = [m for m in manifest.modalities if template[m] in ("auto", "mean")]
     paths = {m: _distinct_paths(manifest, m) for m in chosen}
     planners, info = {}, {}
@@ -260,6 +290,17 @@ def plan_templates(manifest, options, cache, scheduler, workers, progress, templ
             _mean_round(runner, mean, planners, options, cache, progress)
             for m in mean:
                 info[m]["kind"] = "mean"
+        if cohort != "none":
+            from .cohort_maps import run_cohort
+
+            for m in manifest.modalities:
+                hashes = _distinct_paths(manifest, m)
+                labels = {}
+                for h, label in zip(manifest.file_hashes(m), manifest.labels):
+                    labels.setdefault(h, label)
+                info[m]["cohort_maps"] = run_cohort(
+                    runner, lambda r, t, d: _run(r, t, d, progress), hashes, planners[m],
+                    options, cache, cohort, labels)
     for m, p in planners.items():
         info[m].update(vertices=int(p.template.n_vertices), refine=p.refine,
                        correspondence=repr(p.correspondence))
