@@ -50,7 +50,15 @@ GROUPS = {
     "spectral": {
         "files": ["hwks_lab/spectral/laplacian.py", "hwks_lab/spectral/eigensolvers.py",
                   "hwks_lab/spectral/spectrum.py", "hwks_lab/spectral/__init__.py"],
-        "tests": ["tests/test_spectral.py", "tests/test_spectral_truths.py", "-m", "not slow"],
+        "tests": ["tests/test_spectral.py", "tests/test_spectral_truths.py", "tests/test_cache.py",
+                  "-m", "not slow"],
+    },
+    # issue 28: the cohort step of template studies (repair, consistent refinement, leave-out)
+    "cohort": {
+        "files": ["hwks_lab/studies/cohort_maps.py", "hwks_lab/correspondence/consistent.py",
+                  "hwks_lab/studies/planners.py"],
+        "tests": ["tests/test_consistent_maps.py", "tests/test_template_study.py", "-k",
+                  "cohort or repair or refine or spoil or turned or mirrored"],
     },
     # options that must reach the similarity through every path (study, morph, tune, CLI)
     "pipeline": {
@@ -74,6 +82,8 @@ _CS = "hwks_lab/studies/covariation_study.py"
 _HW = "hwks_lab/descriptors/hwks.py"
 _LA = "hwks_lab/spectral/laplacian.py"
 _EI = "hwks_lab/spectral/eigensolvers.py"
+_CM = "hwks_lab/studies/cohort_maps.py"
+_CO = "hwks_lab/correspondence/consistent.py"
 
 MUTANTS = [
     # --- similarity (SPEC section 5) ---------------------------------------------------
@@ -277,6 +287,30 @@ MUTANTS = [
       "eigenvalue), which no computed spectrum hits"),
     M("spectral", "hwks_lab/spectral/spectrum.py", "return self.eigenvalues[first:], self.eigenvectors[:, first:]",
       "return self.eigenvalues[first:], self.eigenvectors[:, :self.k - first]", "nonzero(): wrong eigenvectors"),
+    # --- one cached spectrum per mesh for every smaller k (issue 26) -----------------------
+    M("spectral", "hwks_lab/spectral/__init__.py", 'evals = arrays["eigenvalues"][:k]',
+      'evals = arrays["eigenvalues"][-k:]', "truncation keeps the largest eigenvalues"),
+    M("spectral", "hwks_lab/spectral/__init__.py",
+      "yield from (c for c in _cached_ks(store, h, laplacian_type, mass) if c > k)",
+      "yield from (c for c in _cached_ks(store, h, laplacian_type, mass) if c < k)",
+      "a smaller cached spectrum serves a larger k"),
+    M("spectral", "hwks_lab/spectral/__init__.py", "| {int(k)})", "| set())",
+      "the index never records a k"),
+    # --- the cohort step of template studies (issue 28) ---------------------------------
+    M("cohort", _CM, 'if i in rep.repaired:\n            status.append("repaired")',
+      'if i in rep.still_suspect:\n            status.append("repaired")',
+      "status: still-suspect maps called repaired"),
+    M("cohort", _CM, 'if status == "repaired" or', 'if status == "ok" or',
+      "a redone map is used without ZoomOut from it"),
+    M("cohort", _CO, "if m_new <= factor * median and not", "if m_new >= factor * median and not",
+      "a redone map kept only when it is still out of range"),
+    M("cohort", _CO, "mis[i] > factor * median or", "mis[i] > 10 * factor * median or",
+      "suspect bound ten times too loose"),
+    M("cohort", "hwks_lab/studies/planners.py", "if h in bad and i not in",
+      "if h not in bad and i not in", "leave-out removes the good rows"),
+    M("cohort", _CO, "trusted = [int(i) for i in np.argsort(scores)[:n_trust]]",
+      "trusted = [int(i) for i in np.argsort(-scores)[:n_trust]]",
+      "the worst-scored subjects form the shape model"),
     # --- options that must reach every path (tests/test_weighted_paths.py) ---------------
     M("pipeline", "hwks_lab/morph.py", "weighted=weighted,", "weighted=False,",
       "morph curves ignore weighted=True"),

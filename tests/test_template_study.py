@@ -420,6 +420,8 @@ def test_a_map_the_repair_cannot_mend_stays_suspect_or_leaves_the_study(
                                    kept.matrices[m].loc[rows, rows].to_numpy(), rtol=0,
                                    atol=1e-12)
     assert "Rows left out (1)" in (tmp_path / "out" / "index.html").read_text()
+    csv_rows = (tmp_path / "out" / "skipped.csv").read_text().splitlines()
+    assert len(csv_rows) == 2 and "still suspect" in csv_rows[1]
     assert "left out" in left.summary()
 
 

@@ -54,6 +54,9 @@ NAMESPACE = "cohort-maps"
 POLISH_STEPS = cm.POLISH_STEPS
 #: the spectrum size of those steps (:func:`hwks_lab.correspondence.consistent.polish`)
 POLISH_K = 100
+#: how a refined map is finished: "polish" (:data:`POLISH_STEPS` ZoomOut steps) or "zoomout"
+#: (ZoomOut from it, as a redone map)
+REFINED_FINISH = "polish"
 #: fewer distinct files than this: no cohort to judge a map by (the step is skipped, saying so)
 MIN_FILES = 4
 
@@ -63,6 +66,7 @@ def cohort_key(planner, hashes, mode: str) -> str:
     the mode, and every file of the cohort (another cohort is another mean)."""
     return make_key("cohort-maps", repr(planner), mode, sorted(hashes), COHORT_VERSION,
                     {"factor": SUSPECT_FACTOR, "polish": POLISH_STEPS, "polish_k": POLISH_K,
+                     "refined_finish": REFINED_FINISH,
                      "rounds": cm.ROUNDS, "modes": cm.MODES, "trust": cm.TRUST})
 
 
@@ -119,7 +123,7 @@ def finish_map(tmap, status: str, md, planner, cache):
     from ..correspondence.fmaps import neighbour_graph
 
     t_spec = planner.template_spectrum(cache)
-    if status == "repaired":
+    if status == "repaired" or (status == "refined" and REFINED_FINISH == "zoomout"):
         return cm.zoomout_from(tmap, md.mesh, md.spectrum, planner.template, t_spec,
                                planner.correspondence)
     if status == "refined":

@@ -39,7 +39,8 @@ from .tissue_depth import write_tissue_depth
 DESCRIPTOR_TABLE = "descriptors.csv"
 #: the study's own record (parameters, cache use, timings, files); it marks the folder as a study's
 MARKER = "study.json"
-#: the columns of ``skipped.csv``, one row per manifest row an ``on_error="skip"`` study left out
+#: the columns of ``skipped.csv``, one row per manifest row a study left out (``on_error="skip"``
+#: or ``leave_out_suspect``)
 SKIPPED_COLUMNS = ("line", "subject", "modality", "file", "reason")
 # with several descriptors, each one's files are in a folder named after it
 STUDY_NAMES = (r"([A-Za-z0-9_.-]+/)?((skull|face)_similarity\.csv|relationship\.json|"
@@ -75,7 +76,8 @@ def write_outputs(result, top: int = 5) -> list[str]:
     covariation_files += _write_prediction(result)  # issue 25: prediction.json, before the report
     files = write_several(result, top) if result.descriptors else write_single(result, top)
     files += covariation_files
-    if result.params.get("on_error") == "skip":
+    if result.params.get("on_error") == "skip" or result.skipped:
+        # rows left out by --on-error skip or by the cohort step (--leave-out-suspect)
         files.append(write_skipped(result.out, result.skipped))
     result.files = files
     return files
