@@ -15,9 +15,7 @@ paper's distance over each pair's maps:
 - ``truth``: ``--correspondence identity`` on the meshes as generated (the true maps);
 - ``pairwise``: pairwise ZoomOut on the renumbered meshes (the paper's method);
 - ``none``, ``repair``, ``consistent``: template studies (auto template) with
-  ``--cohort-maps`` none (each subject's own map), repair (the default) and consistent;
-  ``consistent-zoomout``: consistent, each refined map finished by ZoomOut from it instead
-  of the default few ZoomOut steps (``cohort_maps.REFINED_FINISH``).
+  ``--cohort-maps`` none (each subject's own map), repair (the default) and consistent.
 
 Per method and modality: Spearman rho and mean abs(dD) of its matrix against the truth's
 over the off-diagonal pairs of distinct files (``D = 1 / S - 1``); for template studies the
@@ -44,7 +42,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
-METHODS = ("pairwise", "none", "repair", "consistent", "consistent-zoomout")
+METHODS = ("pairwise", "none", "repair", "consistent")
 
 
 def _cpu() -> float:
@@ -109,11 +107,7 @@ def run_one(root: Path, method: str, k: int) -> dict:
 
     folder = "original" if method == "truth" else "renumbered"
     kw = {"truth": {"correspondence": "identity"}, "pairwise": {"correspondence": "zoomout"}}
-    kw = kw.get(method, {"correspondence": "template", "cohort": method.split("-")[0]})
-    if method == "consistent-zoomout":   # refined maps finished by ZoomOut from them
-        from hwks_lab.studies import cohort_maps
-
-        cohort_maps.REFINED_FINISH = "zoomout"
+    kw = kw.get(method, {"correspondence": "template", "cohort": method})
     with tempfile.TemporaryDirectory() as tmp:
         t0, cpu0 = time.perf_counter(), _cpu()
         res = run_study(root / folder / "manifest.csv", None, **options_from_keywords(

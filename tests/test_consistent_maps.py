@@ -173,3 +173,25 @@ def test_refine_checks_its_input(cohort):
         cs.refine_maps(cohort["meshes"][:3], few, cohort["t"])
     with pytest.raises(HwksError, match="spectra"):
         cs.refine_maps(cohort["meshes"], _noisy(cohort), cohort["t"])   # polish needs them
+
+
+def test_smoothness_leak_tells_a_rough_map_from_a_smooth_one():
+    """The guard of refined maps (:func:`consistent.smoothness_leak`) against maps whose
+    smoothness we made: the identity, a rigid turn of a sphere (smooth, though wrong), and
+    the identity with every vertex sent to a random neighbour (rough, though near)."""
+    from hwks_lab.mesh.shapes import icosphere
+    from hwks_lab.spectral import compute_spectrum
+
+    sphere = icosphere(4)
+    spec = compute_spectrum(sphere, 100, cache=False)
+    n = sphere.n_vertices
+    identity = cs.smoothness_leak(np.arange(n), spec, spec)
+    turned_points = sphere.vertices @ Rotation.from_euler("y", 20, degrees=True).as_matrix().T
+    turned = cs.smoothness_leak(nearest(sphere.vertices, turned_points)[1], spec, spec)
+    rng = np.random.default_rng(0)
+    nb = neighbour_graph(sphere.vertices, 6)
+    jittered = nb[np.arange(n), rng.integers(1, 6, n)]
+    rough = cs.smoothness_leak(jittered, spec, spec)
+    assert identity < 1e-10
+    assert turned < 0.02            # a rotation keeps each eigenspace: only the sampling leaks
+    assert rough > 5 * max(turned, 1e-3)

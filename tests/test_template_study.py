@@ -431,6 +431,12 @@ def test_a_map_the_repair_cannot_mend_stays_suspect_or_leaves_the_study(
     ({"correspondence": "zoomout", "cohort": "repair"}, "act on a template study"),
     ({"correspondence": "zoomout", "leave_out_suspect": True}, "act on a template study"),
     ({"leave_out_suspect": "yes"}, "must be True or False"),
+    ({"cohort": "skull=consistent,face"}, "each part must be MODALITY=MODE"),
+    ({"cohort": "skull=repair,skull=none"}, "skull given twice"),
+    ({"cohort": "skull=sometimes"}, "cohort must be one of"),
+    ({"cohort": "brain=repair"}, "brain not among the manifest's modalities"),
+    ({"cohort": {"skull": "none", "face": "none"}, "leave_out_suspect": True},
+     "needs cohort 'repair' or 'consistent'"),
 ])
 def test_bad_cohort_options_are_refused_before_any_work(cohort, tmp_path, kw, message):
     with pytest.raises(HwksError, match=message):
@@ -447,3 +453,45 @@ def test_consistent_maps_of_too_few_files_are_refused_before_any_task(cohort, tm
     err = capsys.readouterr().err
     assert rc != 0 and "needs at least 8 distinct skull files" in err
     assert not (tmp_path / "c" / "spectra").exists()
+
+
+def test_the_cohort_step_per_modality(cohort, cache):
+    """``skull=none``: the skull maps are each subject's own, the faces still repaired."""
+    res = study(cohort, cache=cache, distance="template", cohort="skull=none")
+    assert "cohort_maps" not in res.params["template"]["skull"]
+    assert res.params["template"]["face"]["cohort_maps"]["mode"] == "repair"
+
+
+@pytest.fixture(scope="module")
+def skulls8(tmp_path_factory):
+    from hwks_lab.cohorts.samples import write_samples
+    from hwks_lab.manifest import write_manifest
+
+    root = tmp_path_factory.mktemp("skulls8")
+    write_samples(root / "s", subjects=8, expression_subjects=0)
+    rows = [{"subject": f"S0{i}", "skull": f"s/skulls/S0{i}.ply"} for i in range(1, 9)]
+    return write_manifest(root / "manifest.csv", rows)
+
+
+def test_consistent_maps_use_a_refined_map_only_where_it_is_smoother(skulls8, tmp_path):
+    """The guard of the consistent mode: a refined map is used where its smoothness leak is
+    not above the own map's, otherwise the own map, exactly as the study without the step
+    has it; the positions of a used refined map differ from the own map's."""
+    cache = ArrayCache(tmp_path / "cache")
+    own = study(skulls8, cache=cache, distance="template", cohort="none")
+    res = study(skulls8, tmp_path / "out", cache=cache, distance="template",
+                cohort="consistent")
+    c = res.params["template"]["skull"]["cohort_maps"]
+    labels = res.manifest.labels
+    statuses = {s["row"]: s for s in c["subjects"]}
+    assert c["mode"] == "consistent" and c["refined"] + len(c["kept"]) == 7   # all but T
+    for label, s in statuses.items():
+        i = labels.index(label)
+        a, b = res.templates["skull"]["positions"][i], own.templates["skull"]["positions"][i]
+        if s["status"] == "kept":
+            assert s["leak_refined"] > s["leak_own"]
+            np.testing.assert_array_equal(a, b)
+        elif s["status"] == "refined":
+            assert s["leak_refined"] <= s["leak_own"]
+            assert not np.array_equal(a, b)
+    assert "Template map quality" in (tmp_path / "out" / "index.html").read_text()

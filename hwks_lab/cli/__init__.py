@@ -124,11 +124,12 @@ def add_map_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--refine", type=int, default=None, metavar="STEPS",
                    help="template studies: ZoomOut steps on each composed pair map "
                         f"(default {DEFAULT_REFINE})")
-    g.add_argument("--cohort-maps", dest="cohort", choices=list(COHORT_MAPS), default=None,
+    g.add_argument("--cohort-maps", dest="cohort", default=None, metavar="|".join(COHORT_MAPS),
                    help="template studies: repair (default: each subject map checked against "
                         "the cohort mean, a wrong one redone and kept only inside the cohort's "
                         "range), consistent (first refine every map with the cohort's shape "
-                        "model: better skull maps, no better face maps), or none")
+                        "model: better skull maps, worse face maps on the sample cohorts), or "
+                        "none; per modality: skull=consistent,face=repair")
     g.add_argument("--leave-out-suspect", action="store_true",
                    help="template studies: leave the rows whose map is still suspect after "
                         "the repair out of the whole study (listed as rows left out)")

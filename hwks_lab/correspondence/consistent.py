@@ -83,6 +83,9 @@ SHIFT_PER_DEGREE = 1.25
 POLISH_STEPS = 2
 #: 3D neighbours of the local spectral search (as ZoomOut's).
 N_NEIGHBOURS = 16
+#: Eigenfunctions pulled back, and the template eigenfunctions they are projected on, of
+#: :func:`smoothness_leak`.
+LEAK_K = (30, 100)
 
 
 def pose(points: np.ndarray, target: np.ndarray):
@@ -165,6 +168,27 @@ def zoomout_from(tmap: TemplateMap, mesh, spectrum, template, template_spectrum,
     pm = plugin.refine_from(tmap.p2p_ts, mesh, spectrum, template, template_spectrum)
     return TemplateMap(np.asarray(pm.p2p_ab, dtype=np.int64),
                        np.asarray(pm.p2p_ba, dtype=np.int64), {**tmap.info, **pm.info})
+
+
+def smoothness_leak(p2p_ts, spectrum, template_spectrum, k1: int = LEAK_K[0],
+                    k2: int = LEAK_K[1]) -> float:
+    """How roughly a map carries smooth functions: the subject's eigenfunctions 1 to ``k1``
+    pulled back onto the template through ``p2p_ts``, and the mean share of their energy
+    (M-norm on the template) outside the template's first ``k2`` eigenfunctions.
+
+    0 for an isometry between shapes with the same spectrum. A map that jumps between
+    neighbouring vertices makes the pulled-back functions rough and raises it. A map that
+    is smooth but slid does not. Measured on the renumbered sample jaw cohort (24 subjects,
+    k 30 in 100): true maps 0.0001-0.0029, ZoomOut maps 0.0002-0.0086, nearest-point maps
+    of the refinement after 2 ZoomOut steps 0.0003-0.0098.
+    """
+    k2 = min(int(k2), template_spectrum.k)
+    k1 = min(int(k1), spectrum.k, k2)
+    F = spectrum.eigenvectors[np.asarray(p2p_ts), 1:k1]
+    MF = template_spectrum.mass[:, None] * F
+    C = template_spectrum.eigenvectors[:, :k2].T @ MF
+    total = np.maximum((F * MF).sum(axis=0), 1e-300)
+    return float(np.mean(1.0 - (C * C).sum(axis=0) / total))
 
 
 def angle_between(rot_a: np.ndarray, rot_b: np.ndarray) -> float:

@@ -30,6 +30,27 @@ DISTANCES = ("maps", "template")
 COHORT_MAPS = ("repair", "consistent", "none")
 
 
+def _check_cohort(cohort):
+    """``cohort`` as None, a mode, or ``{modality: mode}``; an error naming a bad mode."""
+    if cohort is None:
+        return None
+    if isinstance(cohort, str) and "=" in cohort:
+        parts = [[x.strip() for x in part.split("=", 1)] for part in cohort.split(",")]
+        if any(len(p) != 2 or not all(p) for p in parts):
+            raise HwksError(f"cohort maps {cohort!r}: each part must be MODALITY=MODE "
+                            "(e.g. skull=consistent,face=repair)")
+        keys = [p[0] for p in parts]
+        twice = sorted({k for k in keys if keys.count(k) > 1})
+        if twice:
+            raise HwksError(f"cohort maps {cohort!r}: {', '.join(twice)} given twice")
+        cohort = dict(parts)
+    values = cohort.values() if isinstance(cohort, dict) else [cohort]
+    for v in values:
+        if v not in COHORT_MAPS:
+            raise HwksError(f"cohort must be one of {', '.join(COHORT_MAPS)}, got {v!r}")
+    return dict(cohort) if isinstance(cohort, dict) else cohort
+
+
 @dataclass(frozen=True)
 class MapOptions:
     """How a study maps its pairs.
@@ -50,10 +71,11 @@ class MapOptions:
         ``"maps"`` (default): the paper's symmetric cosine distance over each pair's two-way
         map; ``"template"`` (template studies only): the fields pulled back onto the
         template, compared by one matrix product (:mod:`hwks_lab.studies.template_space`).
-    cohort : {"repair", "consistent", "none"}, optional
+    cohort : {"repair", "consistent", "none"}, or per modality, optional
         Template studies only: what the cohort does to its subject maps before any pair or
         field uses them (:data:`COHORT_MAPS`, default ``"repair"``;
-        :mod:`hwks_lab.studies.cohort_maps`).
+        :mod:`hwks_lab.studies.cohort_maps`); per modality ``{"skull": "consistent"}`` or
+        the text ``"skull=consistent,face=repair"`` (a modality not named gets the default).
     leave_out_suspect : bool
         Template studies only: leave the rows whose map is still suspect after the repair
         out of the whole study (matrices, statistics, fields), listed with the reason as
@@ -64,7 +86,7 @@ class MapOptions:
     template: object = None
     refine: int | None = None
     distance: str = DISTANCES[0]
-    cohort: str | None = None
+    cohort: object = None
     leave_out_suspect: bool = False
 
     def __post_init__(self):
@@ -84,13 +106,12 @@ class MapOptions:
                                 f"subject maps: give correspondence='{TEMPLATE}' (got "
                                 f"{self.correspondence!r})")
             return
-        if self.cohort is not None and self.cohort not in COHORT_MAPS:
-            raise HwksError(f"cohort must be one of {', '.join(COHORT_MAPS)}, got "
-                            f"{self.cohort!r}")
+        object.__setattr__(self, "cohort", _check_cohort(self.cohort))
         if self.leave_out_suspect is not True and self.leave_out_suspect is not False:
             raise HwksError(f"leave_out_suspect must be True or False, got "
                             f"{self.leave_out_suspect!r}")
-        if self.leave_out_suspect and self.cohort == "none":
+        modes = self.cohort.values() if isinstance(self.cohort, dict) else [self.cohort]
+        if self.leave_out_suspect and all(m == "none" for m in modes):
             raise HwksError("leave_out_suspect leaves out the maps the repair could not mend: "
                             "it needs cohort 'repair' or 'consistent', not 'none'")
         if self.distance == DISTANCES[1] and self.refine is not None:
@@ -112,12 +133,19 @@ class MapOptions:
             return "pairwise"
         return "template-space" if self.distance == DISTANCES[1] else "template"
 
-    @property
-    def cohort_mode(self) -> str | None:
-        """``cohort``, or its default for a template study (None for other studies)."""
+    def cohort_modes(self, modalities) -> dict | None:
+        """``{modality: cohort mode}`` of a template study (the default where ``cohort``
+        names none; None for other studies), checked against the manifest's modalities."""
         if not self.through_template:
             return None
-        return COHORT_MAPS[0] if self.cohort is None else self.cohort
+        c = self.cohort
+        if isinstance(c, dict):
+            unknown = sorted(set(c) - set(modalities))
+            if unknown:
+                raise HwksError(f"cohort maps: {', '.join(unknown)} not among the manifest's "
+                                f"modalities ({', '.join(modalities)})")
+            return {m: c.get(m, COHORT_MAPS[0]) for m in modalities}
+        return {m: COHORT_MAPS[0] if c is None else c for m in modalities}
 
     @property
     def refine_steps(self):

@@ -54,9 +54,6 @@ NAMESPACE = "cohort-maps"
 POLISH_STEPS = cm.POLISH_STEPS
 #: the spectrum size of those steps (:func:`hwks_lab.correspondence.consistent.polish`)
 POLISH_K = 100
-#: how a refined map is finished: "polish" (:data:`POLISH_STEPS` ZoomOut steps) or "zoomout"
-#: (ZoomOut from it, as a redone map)
-REFINED_FINISH = "polish"
 #: fewer distinct files than this: no cohort to judge a map by (the step is skipped, saying so)
 MIN_FILES = 4
 
@@ -66,7 +63,7 @@ def cohort_key(planner, hashes, mode: str) -> str:
     the mode, and every file of the cohort (another cohort is another mean)."""
     return make_key("cohort-maps", repr(planner), mode, sorted(hashes), COHORT_VERSION,
                     {"factor": SUSPECT_FACTOR, "polish": POLISH_STEPS, "polish_k": POLISH_K,
-                     "refined_finish": REFINED_FINISH,
+                     "guard": "smoothness_leak",
                      "rounds": cm.ROUNDS, "modes": cm.MODES, "trust": cm.TRUST})
 
 
@@ -116,21 +113,44 @@ def read_map(cache, key: str, file_hash: str):
 
 def finish_map(tmap, status: str, md, planner, cache):
     """The map a study uses of a cohort map (``read_map``), in the mesh task that holds the
-    spectra: a redone map is the start of a ZoomOut (:func:`.consistent.zoomout_from`, with
-    the study's subject-map plugin when it is a ZoomOut), a refined one gets
-    :data:`POLISH_STEPS` ZoomOut steps (:func:`.consistent.polish`, the refinement's own
-    measured finish), the others are used as they are."""
+    spectra.
+
+    - A redone map is the start of a ZoomOut (:func:`.consistent.zoomout_from`, with the
+      study's subject-map plugin when it is a ZoomOut).
+    - A refined one gets :data:`POLISH_STEPS` ZoomOut steps (:func:`.consistent.polish`).
+      It is then kept only if it carries the subject's low eigenfunctions onto the template
+      at least as smoothly as the subject's own map (:func:`.consistent.smoothness_leak`);
+      otherwise the own map stays (``info["cohort_status"]`` ``"kept"``).
+
+      Why that guard: on faces the refinement fits the shape model rather than the face,
+      and its nearest-point maps are rougher than ZoomOut's. A map finished by a full
+      ZoomOut instead slides back on skulls. Measured on the sample jaw cohort (24
+      subjects, renumbered), with the refined map chosen where its leak is not larger:
+      faces 1.15 mm mean error with the own maps, 1.20 refined, 1.09 chosen; skulls 3.47,
+      0.93 and 1.35.
+    - Every other map is used as it is.
+    """
+    from ..correspondence import template as tp
     from ..correspondence.fmaps import neighbour_graph
 
     t_spec = planner.template_spectrum(cache)
-    if status == "repaired" or (status == "refined" and REFINED_FINISH == "zoomout"):
+    if status == "repaired":
         return cm.zoomout_from(tmap, md.mesh, md.spectrum, planner.template, t_spec,
                                planner.correspondence)
-    if status == "refined":
-        return cm.polish(tmap, md.spectrum, t_spec, neighbour_graph(md.mesh.vertices,
-                                                                    cm.N_NEIGHBOURS),
-                         planner.template_neighbours(), POLISH_STEPS, POLISH_K)
-    return tmap
+    if status != "refined":
+        return tmap
+    refined = cm.polish(tmap, md.spectrum, t_spec, neighbour_graph(md.mesh.vertices,
+                                                                   cm.N_NEIGHBOURS),
+                        planner.template_neighbours(), POLISH_STEPS, POLISH_K)
+    own = tp.map_to_template(md.mesh, md.spectrum, planner.template, t_spec,
+                             planner.correspondence, cache if cache is not None else False)
+    leak_r = cm.smoothness_leak(refined.p2p_ts, md.spectrum, t_spec)
+    leak_o = cm.smoothness_leak(own.p2p_ts, md.spectrum, t_spec)
+    chosen = refined if leak_r <= leak_o else TemplateMap(own.p2p_st, own.p2p_ts,
+                                                          dict(tmap.info))
+    chosen.info.update(cohort_status="refined" if chosen is refined else "kept",
+                       leak_refined=leak_r, leak_own=leak_o)
+    return chosen
 
 
 def run_cohort(runner, run_tasks, paths: dict, planner, options, cache, mode: str,
@@ -182,7 +202,8 @@ def run_cohort(runner, run_tasks, paths: dict, planner, options, cache, mode: st
                    "own_from_cache": bool(got[h]["info"].get("from_cache", False))})
     planner.cohort = key
     planner.still_suspect = [hashes[i] for i in rep.still_suspect]
-    subjects = [{"row": labels[h], "file": paths[h], "misfit_before": float(before[i]),
+    subjects = [{"row": labels[h], "file": paths[h], "file_hash": h,
+                 "misfit_before": float(before[i]),
                  "misfit_after": float(rep.misfits[i]), "status": status[i]}
                 for i, h in enumerate(hashes)]
     by = lambda s: [x["row"] for x in subjects if x["status"] == s]  # noqa: E731
@@ -194,3 +215,19 @@ def run_cohort(runner, run_tasks, paths: dict, planner, options, cache, mode: st
             "repaired": by("repaired"), "still_suspect": by("suspect"),
             "refined": len(refined), "subjects": subjects,
             "seconds": time.perf_counter() - t0}
+
+
+def record_choices(info: dict | None, choices: dict) -> None:
+    """Write into the cohort step's ``study.json`` entry what the mesh tasks chose
+    (:func:`finish_map`): a refined map the task kept its own map instead of becomes
+    ``"kept"``, and each refined subject gets its two :func:`.consistent.smoothness_leak`
+    values (``leak_own``, ``leak_refined``). ``choices``: ``{file hash: choice}``."""
+    if not info or "subjects" not in info:
+        return
+    for s in info["subjects"]:
+        c = choices.get(s["file_hash"]) or {}
+        if "leak_own" in c:   # a refined map, chosen or not by the mesh task
+            s["status"] = c["cohort_status"]
+            s["leak_own"], s["leak_refined"] = float(c["leak_own"]), float(c["leak_refined"])
+    info["kept"] = [s["row"] for s in info["subjects"] if s["status"] == "kept"]
+    info["refined"] = sum(s["status"] == "refined" for s in info["subjects"])

@@ -29,6 +29,7 @@ import functools
 from ..correspondence.options import CORRESPONDENCE, MapOptions
 from ..manifest import require_subjects
 from . import template_maps as tm
+from .cohort_maps import record_choices
 from .tasks import PairwiseMaps, resolve_correspondence
 
 
@@ -92,6 +93,7 @@ class Template(MapPlanner):
 
     def check(self, modalities) -> None:
         self.per_modality = tm.check_template_options(self.options, modalities)
+        self.cohort = self.options.cohort_modes(list(modalities))
 
     def check_study(self, options) -> None:
         tm.check_given_templates(self.per_modality, options)
@@ -106,7 +108,7 @@ class Template(MapPlanner):
     def prepare(self, manifest, options, store, run) -> dict:
         planners, self.info = tm.plan_templates(
             manifest, options, store, run.scheduler, run.workers, run.progress,
-            self.per_modality, self.options.refine_steps, self.options.cohort_mode)
+            self.per_modality, self.options.refine_steps, self.cohort)
         self.planners = planners
         return planners
 
@@ -140,6 +142,7 @@ class Template(MapPlanner):
         out = {m: tm.collect_fields(plan, results, manifest.labels) for m, plan in plans.items()}
         for m, t in out.items():
             tm.warn_suspect_maps(m, t["suspect_maps"])
+            record_choices(self.info.get(m, {}).get("cohort_maps"), t.pop("cohort_choice"))
         return out
 
     def params(self, collected: dict) -> dict:

@@ -379,7 +379,9 @@ def map_quality_html(params: dict) -> str:
             "first. <i>repaired</i>: redone from a fresh rigid start and kept because it fell "
             "into the cohort's range; <i>suspect</i>: still over the bound, distrust this "
             "subject's similarities and fields; <i>refined</i>: moved by the cohort's "
-            "refinement (<code>study.json</code>, <code>params.template.*.cohort_maps</code>)."
+            "refinement; <i>kept</i>: refined, but the subject's own map carried smooth "
+            "functions more smoothly and was kept (<code>study.json</code>, "
+            "<code>params.template.*.cohort_maps</code>)."
             "</p>" + "".join(parts))
 
 

@@ -194,6 +194,8 @@ class TemplateMaps:
                                           cache if cache is not None else False)
             nb = neighbour_graph(md.mesh.vertices, N_NEIGHBOURS) if self.refine else None
         info = {**md.info, "template_map_seconds": time.perf_counter() - t0,
+                "cohort_choice": {k: tmap.info[k] for k in ("cohort_status", "leak_own",
+                                                            "leak_refined") if k in tmap.info},
                 "template_map_from_cache": bool(tmap.info.get("from_cache", False)),
                 "flip_detected": bool(tmap.info.get("flip_detected", False))}
         return TemplateMeshData(md.key, md.mesh, md.spectrum, md.fields, info, tmap, nb)
@@ -248,7 +250,7 @@ def _run(runner, tasks, desc, progress):
 
 
 def plan_templates(manifest, options, cache, scheduler, workers, progress, template,
-                   refine=DEFAULT_REFINE, cohort="none") -> tuple[dict, dict]:
+                   refine=DEFAULT_REFINE, cohort=None) -> tuple[dict, dict]:
     """``({modality: TemplateMaps}, {modality: choice info, "seconds": ...})``.
 
     ``template``: ``{modality: "auto" | "mean" | path}`` (:func:`check_template_options`).
@@ -258,10 +260,11 @@ def plan_templates(manifest, options, cache, scheduler, workers, progress, templ
     """
     import dask  # heavy (and its scheduler): loaded only when a study plans its tasks
 
-    if cohort == "consistent":
-        from .cohort_maps import check_consistent
+    cohort = cohort or {}
+    for m, mode in cohort.items():
+        if mode == "consistent":
+            from .cohort_maps import check_consistent
 
-        for m in manifest.modalities:
             check_consistent(m, len(_distinct_paths(manifest, m)))
     chosen = [m for m in manifest.modalities if template[m] in ("auto", "mean")]
     paths = {m: _distinct_paths(manifest, m) for m in chosen}
@@ -290,17 +293,17 @@ def plan_templates(manifest, options, cache, scheduler, workers, progress, templ
             _mean_round(runner, mean, planners, options, cache, progress)
             for m in mean:
                 info[m]["kind"] = "mean"
-        if cohort != "none":
-            from .cohort_maps import run_cohort
+        for m in manifest.modalities:
+            if cohort.get(m, "none") != "none":
+                from .cohort_maps import run_cohort
 
-            for m in manifest.modalities:
                 hashes = _distinct_paths(manifest, m)
                 labels = {}
                 for h, label in zip(manifest.file_hashes(m), manifest.labels):
                     labels.setdefault(h, label)
                 info[m]["cohort_maps"] = run_cohort(
                     runner, lambda r, t, d: _run(r, t, d, progress), hashes, planners[m],
-                    options, cache, cohort, labels)
+                    options, cache, cohort[m], labels)
     for m, p in planners.items():
         info[m].update(vertices=int(p.template.n_vertices), refine=p.refine,
                        correspondence=repr(p.correspondence))
@@ -350,7 +353,8 @@ def subject_fields(md: TemplateMeshData, descriptors: dict, template, units=Fals
             "map_residual": tp.map_residual(positions, template),
             "units": unit, "motion": tp.template_motion(md.mesh, template, md.tmap),  # issue 25
             "template_map_seconds": md.info["template_map_seconds"],
-            "template_map_from_cache": md.info["template_map_from_cache"]}
+            "template_map_from_cache": md.info["template_map_from_cache"],
+            "cohort_choice": md.info.get("cohort_choice", {})}
 
 
 def add_field_tasks(plan, manifest, cache) -> None:
@@ -391,7 +395,9 @@ def collect_fields(plan, results, labels=None) -> dict:
             "motions": np.stack([r["motion"] for r in per]),  # issue 25: fields/motion_*.npy
             "flips": int(sum(r["flip_detected"] for r in distinct)),
             "template_map_seconds": float(sum(r["template_map_seconds"] for r in distinct)),
-            "template_maps_from_cache": int(sum(r["template_map_from_cache"] for r in distinct))}
+            "template_maps_from_cache": int(sum(r["template_map_from_cache"] for r in distinct)),
+            # the mesh tasks' choice between a refined and the own map (:mod:`.cohort_maps`)
+            "cohort_choice": {h: r.get("cohort_choice", {}) for h, r in zip(plan.uniq, distinct)}}
 
 
 def warn_suspect_maps(modality: str, suspects: list) -> None:
