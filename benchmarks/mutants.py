@@ -58,7 +58,7 @@ GROUPS = {
         "files": ["hwks_lab/studies/cohort_maps.py", "hwks_lab/correspondence/consistent.py",
                   "hwks_lab/studies/planners.py"],
         "tests": ["tests/test_consistent_maps.py", "tests/test_template_study.py", "-k",
-                  "cohort or repair or refine or spoil or turned or mirrored"],
+                  "cohort or repair or refine or spoil or turned or mirrored or smooth or leak"],
     },
     # options that must reach the similarity through every path (study, morph, tune, CLI)
     "pipeline": {
@@ -300,8 +300,12 @@ MUTANTS = [
     M("cohort", _CM, 'if i in rep.repaired:\n            status.append("repaired")',
       'if i in rep.still_suspect:\n            status.append("repaired")',
       "status: still-suspect maps called repaired"),
-    M("cohort", _CM, 'if status == "repaired" or', 'if status == "ok" or',
+    M("cohort", _CM, 'if status == "repaired":', 'if status == "ok":',
       "a redone map is used without ZoomOut from it"),
+    M("cohort", _CM, "chosen = refined if leak_r <= leak_o else", "chosen = refined if leak_r >= leak_o else",
+      "the guard keeps the rougher map"),
+    M("cohort", _CO, "MF = template_spectrum.mass[:, None] * F", "MF = F",
+      "smoothness leak without the template's mass"),
     M("cohort", _CO, "if m_new <= factor * median and not", "if m_new >= factor * median and not",
       "a redone map kept only when it is still out of range"),
     M("cohort", _CO, "mis[i] > factor * median or", "mis[i] > 10 * factor * median or",

@@ -11,10 +11,12 @@ This step runs after the template is chosen and before any pair or field uses a 
    template, as the study would use it, and the mesh, back to the client.
 2. **Refinement** (``cohort="consistent"``, on the client): the groupwise refinement of
    :func:`hwks_lab.correspondence.consistent.refine_maps` (a leave-one-out shape model of the
-   best-fitting subjects, each pose searched for the best model fit). It improved the skull
-   maps of the sample cohorts (3.47 -> 0.93 mm mean error on the renumbered jaw cohort) and not
-   the face maps (1.15 -> 1.20 mm; the ICT faces 0.35 -> 0.46). That is why it is not the
-   default.
+   best-fitting subjects, each pose searched for the best model fit). The mesh task uses a
+   refined map only where it is no rougher than the subject's own (:func:`finish_map`). In
+   whole studies it improved the sample skulls (3.73 -> 1.88 mm mean map error, matrix rho
+   against the truth 0.879 -> 0.919, pairwise ZoomOut 0.891) and left the faces about as
+   they were (1.10 -> 1.06 mm). It costs 2.2-2.7x the CPU of the study without it, so it is
+   not the default.
 3. **Repair** (``"repair"``, the default, and after a refinement): every map's misfit to the
    cohort's mean shape. A map is suspect above ``SUSPECT_FACTOR`` times the median misfit, or
    when it reverses orientation. It is redone from a fresh rigid start onto the mean
@@ -124,10 +126,11 @@ def finish_map(tmap, status: str, md, planner, cache):
 
       Why that guard: on faces the refinement fits the shape model rather than the face,
       and its nearest-point maps are rougher than ZoomOut's. A map finished by a full
-      ZoomOut instead slides back on skulls. Measured on the sample jaw cohort (24
-      subjects, renumbered), with the refined map chosen where its leak is not larger:
-      faces 1.15 mm mean error with the own maps, 1.20 refined, 1.09 chosen; skulls 3.47,
-      0.93 and 1.35.
+      ZoomOut instead slides back on skulls. Measured in whole studies of the renumbered
+      24-subject jaw-coupled sample cohort (``benchmarks/bench_cohort_maps.py``): faces
+      1.10 mm mean map error with their own maps, 1.48 with every refined map, 1.06 with
+      the guard (matrix rho against the truth 0.9729, 0.8585, 0.9756); skulls 3.73, 1.48
+      and 1.88 mm (rho 0.879, 0.941, 0.919).
     - Every other map is used as it is.
     """
     from ..correspondence import template as tp
