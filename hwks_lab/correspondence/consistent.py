@@ -59,11 +59,16 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from tqdm.auto import tqdm
+
 from ..errors import HwksError
 from ..geometry import procrustes
+from ..mesh import Mesh
+from .evaluation import orientation_score
 from .fmaps import nearest, neighbour_graph
+from .nearest import rigid_align
 from .template import SUSPECT_FACTOR, TemplateMap
-from .zoomout import zoomout_steps
+from .zoomout import FLIP_THRESHOLD, ZoomOut, zoomout_steps
 
 #: Rounds of :func:`refine_maps`: on the renumbered jaw cohort's skulls 3.47 mm before, 0.90
 #: after 3 rounds; a first version of the search (steps down to half a degree) gave 2.00,
@@ -162,8 +167,6 @@ def zoomout_from(tmap: TemplateMap, mesh, spectrum, template, template_spectrum,
     steps at k = 100, against 0.0005 for ZoomOut from the same start; the test of the
     study's repair).
     """
-    from .zoomout import ZoomOut
-
     plugin = plugin if isinstance(plugin, ZoomOut) else ZoomOut()
     pm = plugin.refine_from(tmap.p2p_ts, mesh, spectrum, template, template_spectrum)
     return TemplateMap(np.asarray(pm.p2p_ab, dtype=np.int64),
@@ -314,8 +317,6 @@ def refine_maps(meshes, maps, template, rounds: int = ROUNDS, modes: int = MODES
     -------
     Refinement
     """
-    from tqdm.auto import tqdm
-
     if len(meshes) != len(maps) or not maps:
         raise HwksError(f"refine_maps: {len(meshes)} meshes and {len(maps)} maps; give one "
                         "map per subject")
@@ -386,8 +387,6 @@ def redo_map(vertices, area: float, mean: np.ndarray, mean_area: float, tmap: Te
     again from nearest-point matches moved the subjects far from the mean further off
     (S20 1.05 -> 1.89 mm, S21 2.35 -> 4.66 mm from the true pose).
     """
-    from .nearest import rigid_align
-
     v = np.asarray(vertices, dtype=np.float64)
     al = rigid_align(v, mean, area_a=area, area_b=mean_area)
     moved = al["transform"](v)
@@ -400,9 +399,6 @@ def redo_map(vertices, area: float, mean: np.ndarray, mean_area: float, tmap: Te
 
 
 def _flipped(mesh, mean_mesh, tmap) -> bool:
-    from .evaluation import orientation_score
-    from .zoomout import FLIP_THRESHOLD
-
     return orientation_score(mesh, mean_mesh, tmap.p2p_st) < FLIP_THRESHOLD
 
 
@@ -420,8 +416,6 @@ def repair_maps(meshes, maps, template, mean: np.ndarray | None = None, skip=Non
     in the cohort's range (misfit at most ``factor`` times the median, orientation kept);
     otherwise the subject stays suspect with its old map.
     """
-    from ..mesh import Mesh
-
     verts = [m.vertices for m in meshes]
     maps = list(maps)
     if mean is None:

@@ -45,6 +45,8 @@ import numpy as np
 
 from ..cache import ArrayCache, make_key
 from ..correspondence import consistent as cm
+from ..correspondence import template as tp
+from ..correspondence.fmaps import neighbour_graph
 from ..correspondence.template import SUSPECT_FACTOR, TemplateMap
 from ..errors import HwksError
 from .tasks import mesh_task
@@ -133,9 +135,6 @@ def finish_map(tmap, status: str, md, planner, cache):
       and 1.88 mm (rho 0.879, 0.941, 0.919).
     - Every other map is used as it is.
     """
-    from ..correspondence import template as tp
-    from ..correspondence.fmaps import neighbour_graph
-
     t_spec = planner.template_spectrum(cache)
     if status == "repaired":
         return cm.zoomout_from(tmap, md.mesh, md.spectrum, planner.template, t_spec,

@@ -45,6 +45,7 @@ from ..correspondence.template import DEFAULT_REFINE, TEMPLATE_CHOICES
 from ..errors import HwksError
 from ..measure import canonical, descriptor_field
 from ..mesh import Mesh
+from .cohort_maps import check_consistent, finish_map, read_map, run_cohort
 from .engine import mesh_delayeds
 from .scheduling import one_blas_thread, open_scheduler, progress_bar
 from .tasks import MeshData, mesh_task, resolve_correspondence
@@ -174,16 +175,15 @@ class TemplateMaps:
         """Map the subject to the template (cached) and build its neighbour graph.
 
         Once the cohort step has run (``self.cohort``), the subject's map is the cohort's
-        (:func:`.cohort_maps.read_map`, with the ZoomOut steps a redone map still needs);
-        ``cohort=False``: its own map (the cohort step's first tasks).
+        (:func:`.cohort_maps.read_map`), finished here, where the spectra are
+        (:func:`.cohort_maps.finish_map`); ``cohort=False``: its own map (the cohort step's
+        first tasks).
         """
         t0 = time.perf_counter()
         with one_blas_thread():
             if md.key == self.template_key:
                 tmap = tp.identity_template_map(md.mesh)
             elif cohort and self.cohort is not None:
-                from .cohort_maps import finish_map, read_map
-
                 tmap, status = read_map(cache, self.cohort, md.key)
                 from_cache = tmap.info["from_cache"]
                 tmap = finish_map(tmap, status, md, self, cache)
@@ -263,8 +263,6 @@ def plan_templates(manifest, options, cache, scheduler, workers, progress, templ
     cohort = cohort or {}
     for m, mode in cohort.items():
         if mode == "consistent":
-            from .cohort_maps import check_consistent
-
             check_consistent(m, len(_distinct_paths(manifest, m)))
     chosen = [m for m in manifest.modalities if template[m] in ("auto", "mean")]
     paths = {m: _distinct_paths(manifest, m) for m in chosen}
@@ -295,8 +293,6 @@ def plan_templates(manifest, options, cache, scheduler, workers, progress, templ
                 info[m]["kind"] = "mean"
         for m in manifest.modalities:
             if cohort.get(m, "none") != "none":
-                from .cohort_maps import run_cohort
-
                 hashes = _distinct_paths(manifest, m)
                 labels = {}
                 for h, label in zip(manifest.file_hashes(m), manifest.labels):
