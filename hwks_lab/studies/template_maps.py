@@ -56,7 +56,7 @@ TEMPLATE_CORRESPONDENCE = CORRESPONDENCE
 #: 3D neighbours of the refinement's local search (as ZoomOut's).
 N_NEIGHBOURS = 16
 
-_SPECTRA: dict = {}     # per process: (template hash, options) -> the template's Spectrum,
+_PER_PROCESS: dict = {}     # per process: (template hash, options) -> the template's Spectrum,
                         # ("neighbours", template hash) -> its neighbour graph
 
 
@@ -166,10 +166,10 @@ class TemplateMaps:
     def template_spectrum(self, cache):
         """The template's spectrum, solved (or read) once per process."""
         key = (self.template.content_hash(), repr(self.options.key_params()))
-        if key not in _SPECTRA:
-            _SPECTRA[key] = self.options.spectrum.compute(
+        if key not in _PER_PROCESS:
+            _PER_PROCESS[key] = self.options.spectrum.compute(
                 self.template, cache if cache is not None else False, threads=self.options.threads)
-        return _SPECTRA[key]
+        return _PER_PROCESS[key]
 
     def prepare_mesh(self, md: MeshData, cache, cohort: bool = True) -> TemplateMeshData:
         """Map the subject to the template (cached) and build its neighbour graph.
@@ -203,9 +203,9 @@ class TemplateMaps:
     def template_neighbours(self):
         """The template's 3D neighbour graph, built once per process."""
         key = ("neighbours", self.template.content_hash())
-        if key not in _SPECTRA:
-            _SPECTRA[key] = neighbour_graph(self.template.vertices, N_NEIGHBOURS)
-        return _SPECTRA[key]
+        if key not in _PER_PROCESS:
+            _PER_PROCESS[key] = neighbour_graph(self.template.vertices, N_NEIGHBOURS)
+        return _PER_PROCESS[key]
 
     def pair_map(self, md_i, md_j, cache):
         """The composed, refined map from row i's mesh to row j's (canonical order inside)."""
