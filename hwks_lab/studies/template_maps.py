@@ -57,7 +57,7 @@ TEMPLATE_CORRESPONDENCE = CORRESPONDENCE
 N_NEIGHBOURS = 16
 
 _PER_PROCESS: dict = {}     # per process: (template hash, options) -> the template's Spectrum,
-                        # ("neighbours", template hash) -> its neighbour graph
+                            # ("neighbours", template hash) -> its neighbour graph
 
 
 @dataclass
