@@ -27,9 +27,13 @@ N = 10
 @pytest.fixture(scope="module")
 def cohort():
     """Renumbered, rotated sample skulls; subject 0 is the template; true maps to it."""
-    c = make_cohort(subjects=N, seed=3)
+    return _renumbered_cohort(N)
+
+
+def _renumbered_cohort(n):
+    c = make_cohort(subjects=n, seed=3)
     meshes, true_st, true_ts = [], [], []
-    for i in range(N):
+    for i in range(n):
         m = Mesh(c.skulls[i], c.skull_faces, name=c.subjects[i])
         ident = np.arange(m.n_vertices)
         moved, new_of_old = (m, ident) if i == 0 else gt.rigid_permuted(
@@ -195,3 +199,20 @@ def test_smoothness_leak_tells_a_rough_map_from_a_smooth_one():
     assert identity < 1e-10
     assert turned < 0.02            # a rotation keeps each eigenspace: only the sampling leaks
     assert rough > 5 * max(turned, 1e-3)
+
+
+def test_the_best_fitting_subjects_correct_the_slid_ones():
+    """Half the cohort right, half slid by 5 degrees: the shape model is made of the
+    subjects that fit best (the right ones), so the slid maps come back and the right ones
+    stay right. A model of the worst-fitting subjects would be a model of the slides."""
+    c20 = _renumbered_cohort(20)
+    right = [identity_template_map(c20["t"])] + [
+        TemplateMap(st.copy(), ts.copy()) for st, ts in list(zip(c20["st"], c20["ts"]))[1:]]
+    slid = _slid(c20)
+    maps = right[:10] + slid[10:]
+    before = _error_mm(c20, maps)
+    ref = cs.refine_maps(c20["meshes"], maps, c20["t"], rounds=2, skip=0, polish_steps=0)
+    after = _error_mm(c20, ref.maps)
+    assert before[1:10].max() == 0 and before[10:].mean() > 1.0
+    assert after[10:].mean() < 0.4 * before[10:].mean()
+    assert after[1:10].mean() < 0.4 * before[10:].mean()
