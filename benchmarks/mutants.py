@@ -58,7 +58,7 @@ GROUPS = {
         "files": ["hwks_lab/studies/cohort_maps.py", "hwks_lab/correspondence/consistent.py",
                   "hwks_lab/studies/planners.py"],
         "tests": ["tests/test_consistent_maps.py", "tests/test_template_study.py", "-k",
-                  "cohort or repair or refine or spoil or turned or mirrored or smooth or leak"],
+                  "cohort or repair or refine or spoil or turned or mirrored or smooth or leak or slid"],
     },
     # options that must reach the similarity through every path (study, morph, tune, CLI)
     "pipeline": {
