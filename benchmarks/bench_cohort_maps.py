@@ -41,13 +41,11 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+from bench_template_distance import _cpu, _same_file  # noqa: E402  (their one home)
 
 METHODS = ("pairwise", "none", "repair", "consistent")
-
-
-def _cpu() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
 
 
 def make_cohort(root: Path, cohort: str, n: int, coupling: str | None) -> None:
@@ -146,11 +144,6 @@ def map_errors(res, m: str, root: Path) -> list[float]:
         errs.append(float(np.linalg.norm(res.templates[m]["positions"][i] - true_pos,
                                          axis=1).mean()))
     return errs
-
-
-def _same_file(manifest, m):
-    h = manifest.file_hashes(m)
-    return [[a == b for b in h] for a in h]
 
 
 def measure(root: Path, method: str, k: int) -> dict:
