@@ -86,6 +86,8 @@ SHIFT_PER_DEGREE = 1.25
 #: ZoomOut steps on each refined map at the end (:func:`polish`): the jaw cohort's faces
 #: 2.11 mm mean error with none, 1.20 with 2 (today's maps 1.15); its skulls 0.90 and 0.93.
 POLISH_STEPS = 2
+#: The spectrum size of those steps, and of every ZoomOut step here.
+POLISH_K = 100
 #: 3D neighbours of the local spectral search (as ZoomOut's).
 N_NEIGHBOURS = 16
 #: Eigenfunctions pulled back, and the template eigenfunctions they are projected on, of
@@ -144,7 +146,7 @@ def cohort_mean(vertex_sets, maps, target: np.ndarray, trusted=None,
 
 
 def polish(tmap: TemplateMap, spectrum, template_spectrum, neighbours_s, neighbours_t,
-           steps: int = 1, k: int = 100) -> TemplateMap:
+           steps: int = 1, k: int = POLISH_K) -> TemplateMap:
     """``steps`` ZoomOut steps at size ``k`` on both directions of a subject's map."""
     if steps == 0:
         return tmap
@@ -297,7 +299,7 @@ class Refinement:
 def refine_maps(meshes, maps, template, rounds: int = ROUNDS, modes: int = MODES,
                 trust: float = TRUST, max_degrees: float = MAX_DEGREES, skip=None,
                 polish_steps: int = POLISH_STEPS, spectra=None, template_spectrum=None,
-                k: int = 100, progress: bool = False) -> Refinement:
+                k: int = POLISH_K, progress: bool = False) -> Refinement:
     """Groupwise refinement of a cohort's template maps (module docstring).
 
     Parameters
@@ -376,7 +378,7 @@ class Repair:
 
 def redo_map(vertices, area: float, mean: np.ndarray, mean_area: float, tmap: TemplateMap,
              spectrum=None, template_spectrum=None, neighbours=None, polish_steps: int = 0,
-             k: int = 100) -> TemplateMap:
+             k: int = POLISH_K) -> TemplateMap:
     """A subject's map redone from scratch onto the cohort mean: rigid alignment of the
     whole subject onto ``mean`` (:func:`.nearest.rigid_align`: the identity and the four
     PCA-frame sign choices, ICP, trimmed chamfer; scaled by the areas), nearest points both
@@ -404,7 +406,7 @@ def _flipped(mesh, mean_mesh, tmap) -> bool:
 
 def repair_maps(meshes, maps, template, mean: np.ndarray | None = None, skip=None,
                 factor: float = SUSPECT_FACTOR, spectra=None, template_spectrum=None,
-                polish_steps: int = 0, k: int = 100) -> Repair:
+                polish_steps: int = 0, k: int = POLISH_K) -> Repair:
     """Find the wrong maps of a cohort and redo them.
 
     A map is suspect when its misfit to the cohort mean (``mean``, T's topology; None: the

@@ -30,20 +30,29 @@ DISTANCES = ("maps", "template")
 COHORT_MAPS = ("repair", "consistent", "none")
 
 
+def parse_per_modality(text: str, option: str, noun: str, example: str) -> dict:
+    """``{modality: value}`` of a per-modality option written ``"skull=A,face=B"``; an error
+    naming ``option`` for a part that is not ``MODALITY=VALUE`` or a modality given twice.
+    The one parser of ``template`` and ``cohort``."""
+    pairs = [[x.strip() for x in part.split("=", 1)] for part in text.split(",")]
+    keys = [p[0] for p in pairs]
+    twice = sorted({k for k in keys if keys.count(k) > 1})
+    if twice:
+        raise HwksError(f"{option} {text!r}: {', '.join(twice)} given twice (which one is "
+                        "meant?)")
+    if any(len(p) != 2 or not all(p) for p in pairs):
+        raise HwksError(f"{option} {text!r}: each part must be MODALITY={noun} (e.g. "
+                        f"{example})")
+    return dict(pairs)
+
+
 def _check_cohort(cohort):
     """``cohort`` as None, a mode, or ``{modality: mode}``; an error naming a bad mode."""
     if cohort is None:
         return None
     if isinstance(cohort, str) and "=" in cohort:
-        parts = [[x.strip() for x in part.split("=", 1)] for part in cohort.split(",")]
-        if any(len(p) != 2 or not all(p) for p in parts):
-            raise HwksError(f"cohort maps {cohort!r}: each part must be MODALITY=MODE "
-                            "(e.g. skull=consistent,face=repair)")
-        keys = [p[0] for p in parts]
-        twice = sorted({k for k in keys if keys.count(k) > 1})
-        if twice:
-            raise HwksError(f"cohort maps {cohort!r}: {', '.join(twice)} given twice")
-        cohort = dict(parts)
+        cohort = parse_per_modality(cohort, "cohort maps", "MODE",
+                                    "skull=consistent,face=repair")
     values = cohort.values() if isinstance(cohort, dict) else [cohort]
     for v in values:
         if v not in COHORT_MAPS:

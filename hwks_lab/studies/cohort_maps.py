@@ -28,12 +28,13 @@ This step runs after the template is chosen and before any pair or field uses a 
    the cohort), with its status. The study's mesh tasks read it there (:func:`read_map`),
    so it crosses to worker processes like a spectrum does. A redone or refined map is a
    nearest-point map at a pose; the mesh task, which holds the spectra, finishes it
-   (:func:`finish_map`): ZoomOut from it for a redone map, :data:`POLISH_STEPS` ZoomOut
-   steps for a refined one.
+   (:func:`finish_map`): ZoomOut from it for a redone map, :data:`.consistent.POLISH_STEPS`
+   ZoomOut steps for a refined one, which is then used only where it is no rougher than
+   the subject's own map.
 
 What the step found goes to ``study.json`` (``params.template.<modality>.cohort_maps``) and
 to the report: each subject's misfit before and after, and its status (``ok``, ``refined``,
-``repaired``, ``suspect``). The misfit is measured before the final ZoomOut steps, against
+``kept``, ``repaired``, ``suspect``). The misfit is measured before the final ZoomOut steps, against
 the cohort mean.
 """
 
@@ -54,10 +55,6 @@ from .tasks import mesh_task
 #: bumped when a change alters the cohort's maps, so that old entries are not reused
 COHORT_VERSION = 1
 NAMESPACE = "cohort-maps"
-#: ZoomOut steps on each redone or refined map (:data:`.consistent.POLISH_STEPS`)
-POLISH_STEPS = cm.POLISH_STEPS
-#: the spectrum size of those steps (:func:`hwks_lab.correspondence.consistent.polish`)
-POLISH_K = 100
 #: fewer distinct files than this: no cohort to judge a map by (the step is skipped, saying so)
 MIN_FILES = 4
 
@@ -66,8 +63,8 @@ def cohort_key(planner, hashes, mode: str) -> str:
     """The key of one modality's cohort maps: the template, how subjects are mapped to it,
     the mode, and every file of the cohort (another cohort is another mean)."""
     return make_key("cohort-maps", repr(planner), mode, sorted(hashes), COHORT_VERSION,
-                    {"factor": SUSPECT_FACTOR, "polish": POLISH_STEPS, "polish_k": POLISH_K,
-                     "guard": "smoothness_leak",
+                    {"factor": SUSPECT_FACTOR, "polish": cm.POLISH_STEPS,
+                     "polish_k": cm.POLISH_K, "guard": "smoothness_leak",
                      "rounds": cm.ROUNDS, "modes": cm.MODES, "trust": cm.TRUST})
 
 
@@ -121,7 +118,8 @@ def finish_map(tmap, status: str, md, planner, cache):
 
     - A redone map is the start of a ZoomOut (:func:`.consistent.zoomout_from`, with the
       study's subject-map plugin when it is a ZoomOut).
-    - A refined one gets :data:`POLISH_STEPS` ZoomOut steps (:func:`.consistent.polish`).
+    - A refined one gets :data:`.consistent.POLISH_STEPS` ZoomOut steps
+      (:func:`.consistent.polish`).
       It is then kept only if it carries the subject's low eigenfunctions onto the template
       at least as smoothly as the subject's own map (:func:`.consistent.smoothness_leak`);
       otherwise the own map stays (``info["cohort_status"]`` ``"kept"``).
@@ -143,7 +141,7 @@ def finish_map(tmap, status: str, md, planner, cache):
         return tmap
     refined = cm.polish(tmap, md.spectrum, t_spec, neighbour_graph(md.mesh.vertices,
                                                                    cm.N_NEIGHBOURS),
-                        planner.template_neighbours(), POLISH_STEPS, POLISH_K)
+                        planner.template_neighbours(), cm.POLISH_STEPS, cm.POLISH_K)
     own = tp.map_to_template(md.mesh, md.spectrum, planner.template, t_spec,
                              planner.correspondence, cache if cache is not None else False)
     leak_r = cm.smoothness_leak(refined.p2p_ts, md.spectrum, t_spec)

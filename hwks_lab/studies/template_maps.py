@@ -40,7 +40,7 @@ import numpy as np
 
 from ..correspondence import template as tp
 from ..correspondence.fmaps import neighbour_graph
-from ..correspondence.options import CORRESPONDENCE
+from ..correspondence.options import CORRESPONDENCE, parse_per_modality
 from ..correspondence.template import DEFAULT_REFINE, TEMPLATE_CHOICES
 from ..errors import HwksError
 from ..measure import canonical, descriptor_field
@@ -102,15 +102,7 @@ def _per_modality(template, modalities) -> dict:
     if template is None:
         template = "auto"
     if isinstance(template, str) and "=" in template:
-        pairs = [[x.strip() for x in part.split("=", 1)] for part in template.split(",")]
-        bad = [p for p in pairs if len(p) != 2 or not all(p)]
-        keys = [p[0] for p in pairs]
-        twice = sorted({k for k in keys if keys.count(k) > 1})
-        if bad or twice:
-            raise HwksError(f"template {template!r}: " + (
-                f"{', '.join(sorted(twice))} given twice (which one is meant?)" if twice else
-                "each part must be MODALITY=CHOICE (e.g. skull=auto,face=mean)"))
-        template = dict(pairs)
+        template = parse_per_modality(template, "template", "CHOICE", "skull=auto,face=mean")
     if isinstance(template, dict):
         unknown = set(template) - set(modalities)
         if unknown:
