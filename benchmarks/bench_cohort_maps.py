@@ -1,6 +1,6 @@
 """Whole template studies against ground truth: the cohort step (issue 28) against pairwise ZoomOut.
 
-    python benchmarks/bench_cohort_maps.py [--samples 24] [--coupling jaw] [--ict 20] [--k 100]
+    python benchmarks/bench_cohort_maps.py [--samples 24] [--coupling jaw] [--seed 0] [--ict 20] [--k 100]
         [--methods pairwise none repair consistent] [--json FILE]
 
 Cohorts that share one topology per modality, so the truth of every map is known: a sample
@@ -48,7 +48,7 @@ from bench_template_distance import _cpu, _same_file  # noqa: E402  (their one h
 METHODS = ("pairwise", "none", "repair", "consistent")
 
 
-def make_cohort(root: Path, cohort: str, n: int, coupling: str | None) -> None:
+def make_cohort(root: Path, cohort: str, n: int, coupling: str | None, seed: int = 0) -> None:
     """``root/original/manifest.csv`` (as generated) and ``root/renumbered/manifest.csv``,
     with ``root/truth.json``: per renumbered file, the new number of each original vertex."""
     from hwks_lab.correspondence.groundtruth import rigid_permuted
@@ -61,7 +61,7 @@ def make_cohort(root: Path, cohort: str, n: int, coupling: str | None) -> None:
         from hwks_lab.cohorts.samples import write_samples
 
         kw = {"coupling": coupling} if coupling else {}
-        write_samples(orig, subjects=n, **kw)
+        write_samples(orig, subjects=n, seed=seed, **kw)
         manifest = read_manifest(orig / "manifest.csv")
     else:
         data = Path(os.environ.get("HWKS_LAB_REAL_DATA", HERE.parent.parent / "shared" / "data"))
@@ -121,7 +121,7 @@ def run_one(root: Path, method: str, k: int) -> dict:
         out["map_errors"] = {m: map_errors(res, m, root) for m in res.templates}
         out["cohort"] = {m: {key: res.params["template"][m].get("cohort_maps", {}).get(key)
                              for key in ("repaired", "still_suspect", "suspect_before",
-                                         "seconds")}
+                                         "kept", "seconds")}
                          for m in res.templates}
     return out
 
@@ -168,8 +168,8 @@ def agreement(a: dict, truth: dict, m: str) -> tuple[float, float]:
 
 def table(cohort: str, runs: dict) -> list[str]:
     lines = [f"\n{cohort}\n", "| method | modality | rho vs truth | mean abs(dD) vs truth | "
-             "map error mean | max | over 5 | repaired | still suspect | wall (s) | CPU (s) | "
-             "CPU / none |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "map error mean | max | over 5 | repaired | still suspect | own kept | wall (s) | "
+             "CPU (s) | CPU / none |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     base = runs.get("none", {}).get("cpu")
     for method, r in runs.items():
         if method == "truth":
@@ -184,6 +184,7 @@ def table(cohort: str, runs: dict) -> list[str]:
                 + (f"{e.mean():.3f} | {e.max():.3f} | {(e > 5).sum()} | " if len(e) else
                    "- | - | - | ")
                 + f"{cell(c.get('repaired'))} | {cell(c.get('still_suspect'))} | "
+                + ("-" if c.get("kept") is None else str(len(c["kept"]))) + " | "
                 f"{r['wall']:.1f} | {r['cpu']:.1f} | "
                 + (f"{r['cpu'] / base:.2f} |" if base else "- |"))
     return lines
@@ -193,6 +194,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--samples", type=int, default=24, help="sample cohort subjects (0: none)")
     p.add_argument("--coupling", default="jaw", help="samples --coupling (default jaw)")
+    p.add_argument("--seed", type=int, default=0, help="samples --seed (default 0)")
     p.add_argument("--ict", type=int, default=20, help="ICT faces (0: none)")
     p.add_argument("--k", type=int, default=100, help="eigenpairs (default 100)")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
@@ -210,7 +212,8 @@ def main(argv=None) -> int:
             if not n:
                 continue
             root = Path(tmp) / cohort
-            make_cohort(root, cohort, n, args.coupling if cohort == "samples" else None)
+            make_cohort(root, cohort, n, args.coupling if cohort == "samples" else None,
+                        args.seed)
             runs = {}
             for method in ("truth", *args.methods):
                 runs[method] = measure(root, method, args.k)
@@ -219,7 +222,8 @@ def main(argv=None) -> int:
                 if args.json:
                     Path(args.json).write_text(json.dumps({**out, cohort: runs}))
             out[cohort] = runs
-            name = (f"samples --subjects {n} --coupling {args.coupling}" if cohort == "samples"
+            name = (f"samples --subjects {n} --coupling {args.coupling} --seed {args.seed}"
+                    if cohort == "samples"
                     else f"{n} ICT faces")
             lines += table(f"{name}, k = {args.k}", runs)
             print("\n".join(table(name, runs)), flush=True)

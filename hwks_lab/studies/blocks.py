@@ -22,10 +22,9 @@ from __future__ import annotations
 import math
 import time
 
-from ..cache import ArrayCache
 from ..errors import HwksError
 from .guards import located_mesh_task
-from .tasks import WriteOnlyCache, pair_task
+from .tasks import pair_task
 
 #: Most rows (and columns) of one tile. 8: a worker holds at most 9 spectra (about 1.1 GB
 #: at 50,000 vertices and 300 eigenpairs) and reads each mesh at most once per 4 pairs it computes.
@@ -104,10 +103,3 @@ def block_task(sources: dict, pairs: dict, options, cache, read_cache, descripto
         del md_v
     return {"pairs": out, "seconds": time.perf_counter() - t0, "load_seconds": load_s,
             "loaded": loaded}
-
-
-def readable(cache):
-    """The cache the tiles read per-mesh results from: ``cache`` itself, or, when the study
-    does not resume (a write-only cache), the same folder read normally (its mesh tasks
-    have just written every entry a tile reads)."""
-    return ArrayCache(cache.root) if isinstance(cache, WriteOnlyCache) else cache

@@ -11,8 +11,8 @@ This step runs after the template is chosen and before any pair or field uses a 
    template, as the study would use it, and the mesh, back to the client.
 2. **Refinement** (``cohort="consistent"``, on the client): the groupwise refinement of
    :func:`hwks_lab.correspondence.consistent.refine_maps` (a leave-one-out shape model of the
-   best-fitting subjects, each pose searched for the best model fit). The mesh task uses a
-   refined map only where it is no rougher than the subject's own (:func:`finish_map`). In
+   best-fitting subjects, each pose searched for the best model fit). A refined map is used
+   only where it is no rougher than the subject's own (:func:`finish_map`). In
    whole studies it improved the sample skulls (3.73 -> 1.88 mm mean map error, matrix rho
    against the truth 0.879 -> 0.919, pairwise ZoomOut 0.891) and left the faces about as
    they were (1.10 -> 1.06 mm). It costs 2.2-2.7x the CPU of the study without it, so it is
@@ -23,14 +23,17 @@ This step runs after the template is chosen and before any pair or field uses a 
    (:func:`hwks_lab.correspondence.consistent.repair_maps`) and kept only if it falls into
    the cohort's range. Otherwise it is *still suspect*, and ``MapOptions.leave_out_suspect``
    leaves its rows out of the whole study.
-4. **Storage**: every subject's resulting map goes to the shared cache under the cohort's key
-   (:func:`cohort_key`: the template, the subject-map method, the mode and every file of
-   the cohort), with its status. The study's mesh tasks read it there (:func:`read_map`),
-   so it crosses to worker processes like a spectrum does. A redone or refined map is a
-   nearest-point map at a pose; the mesh task, which holds the spectra, finishes it
+4. **Finishing** (one task per redone or refined map, on the study's scheduler,
+   :func:`finish_task`): a redone or refined map is a nearest-point map at a pose, and
+   the task, which reads the subject's spectrum back from the cache, finishes it
    (:func:`finish_map`): ZoomOut from it for a redone map, :data:`.consistent.POLISH_STEPS`
    ZoomOut steps for a refined one, which is then used only where it is no rougher than
-   the subject's own map.
+   the subject's own map (else status ``kept``: the own map). Once per study: every later
+   task that reads the map (the fields, each pair tile) gets it finished.
+5. **Storage**: every subject's resulting map goes to the shared cache under the cohort's key
+   (:func:`cohort_key`: the template, the subject-map method, the mode and every file of
+   the cohort), with its status. The study's mesh tasks read it there (:func:`read_map`),
+   so it crosses to worker processes like a spectrum does.
 
 What the step found goes to ``study.json`` (``params.template.<modality>.cohort_maps``) and
 to the report: each subject's misfit before and after, and its status (``ok``, ``refined``,
@@ -50,10 +53,12 @@ from ..correspondence import template as tp
 from ..correspondence.fmaps import neighbour_graph
 from ..correspondence.template import SUSPECT_FACTOR, TemplateMap
 from ..errors import HwksError
-from .tasks import mesh_task
+from .scheduling import one_blas_thread
+from .tasks import mesh_task, readable
 
-#: bumped when a change alters the cohort's maps, so that old entries are not reused
-COHORT_VERSION = 1
+#: bumped when a change alters the cohort's maps or what an entry holds, so that old entries
+#: are not reused (2: entries hold the finished maps)
+COHORT_VERSION = 2
 NAMESPACE = "cohort-maps"
 #: fewer distinct files than this: no cohort to judge a map by (the step is skipped, saying so)
 MIN_FILES = 4
@@ -87,9 +92,9 @@ def map_task(path, file_hash, options, cache, planner) -> dict:
             "info": dict(md.tmap.info)}
 
 
-def read_map(cache, key: str, file_hash: str):
-    """``(TemplateMap, status)`` of the subject in the cohort ``key`` (:func:`finish_map`
-    makes the map a study uses of it).
+def read_map(cache, key: str, file_hash: str) -> TemplateMap:
+    """The subject's map in the cohort ``key``, as the study uses it (finished by the cohort
+    step's :func:`finish_task`); ``info["cohort_status"]`` holds its status.
 
     Read with the plain :class:`ArrayCache` read, also when the study runs with
     ``resume=False`` (whose cache returns nothing): the cohort step has just written it.
@@ -103,18 +108,17 @@ def read_map(cache, key: str, file_hash: str):
         raise HwksError(f"the cohort's template map of file {file_hash[:12]} is not in the "
                         f"cache {cache.root} (removed while the study ran?): run the study again")
     arrays, meta = hit
-    tmap = TemplateMap(np.asarray(arrays["p2p_st"], dtype=np.int64),
+    return TemplateMap(np.asarray(arrays["p2p_st"], dtype=np.int64),
                        np.asarray(arrays["p2p_ts"], dtype=np.int64),
                        {"cohort_status": meta["status"],
                         # whether the subject's own map, which the cohort step started
                         # from, was read from the cache (the study's count of such maps)
                         "from_cache": bool(meta.get("own_from_cache", False))})
-    return tmap, str(meta["status"])
 
 
 def finish_map(tmap, status: str, md, planner, cache):
-    """The map a study uses of a cohort map (``read_map``), in the mesh task that holds the
-    spectra.
+    """The map a study uses of a redone or refined cohort map (in :func:`finish_task`;
+    ``md``: the subject's mesh task, which holds its spectrum).
 
     - A redone map is the start of a ZoomOut (:func:`.consistent.zoomout_from`, with the
       study's subject-map plugin when it is a ZoomOut).
@@ -151,6 +155,24 @@ def finish_map(tmap, status: str, md, planner, cache):
     chosen.info.update(cohort_status="refined" if chosen is refined else "kept",
                        leak_refined=leak_r, leak_own=leak_o)
     return chosen
+
+
+def finish_task(path, file_hash, options, cache, planner, p2p_st, p2p_ts, status) -> dict:
+    """One redone or refined map finished (:func:`finish_map`), once per study, in a task
+    that reads the subject's spectrum back from the cache the cohort's first tasks wrote.
+
+    Returns ``{"p2p_st", "p2p_ts", "status", "leak_own", "leak_refined"}`` (the leaks only
+    for a refined map): the map the study uses and its final status.
+    """
+    store = readable(cache)
+    md = mesh_task(path, file_hash, options, store)
+    with one_blas_thread():
+        tmap = finish_map(TemplateMap(np.asarray(p2p_st), np.asarray(p2p_ts)), status, md,
+                          planner, store)
+    out = {"p2p_st": tmap.p2p_st, "p2p_ts": tmap.p2p_ts,
+           "status": tmap.info.get("cohort_status", status)}
+    out.update({k: float(tmap.info[k]) for k in ("leak_own", "leak_refined") if k in tmap.info})
+    return out
 
 
 def run_cohort(runner, run_tasks, paths: dict, planner, options, cache, mode: str,
@@ -194,17 +216,27 @@ def run_cohort(runner, run_tasks, paths: dict, planner, options, cache, mode: st
             status.append("suspect")
         else:
             status.append("refined" if i in refined else "ok")
+    # the redone and refined maps are finished once, where the spectra are read back
+    finish = {h: dask.delayed(finish_task, pure=False)(
+                  paths[h], h, options, cache, planner, rep.maps[i].p2p_st, rep.maps[i].p2p_ts,
+                  status[i], dask_key_name=f"cohortfinish-{h[:16]}")
+              for i, h in enumerate(hashes) if status[i] in ("repaired", "refined")}
+    done = run_tasks(runner, finish, "study: finishing the cohort's maps") if finish else {}
     key = cohort_key(planner, hashes, mode)
     for i, h in enumerate(hashes):
-        cache.put(NAMESPACE, _entry_key(key, h),
-                  {"p2p_st": rep.maps[i].p2p_st, "p2p_ts": rep.maps[i].p2p_ts},
+        f = done.get(h)
+        if f is not None:
+            status[i] = f["status"]
+        m = f if f is not None else {"p2p_st": rep.maps[i].p2p_st, "p2p_ts": rep.maps[i].p2p_ts}
+        cache.put(NAMESPACE, _entry_key(key, h), {"p2p_st": m["p2p_st"], "p2p_ts": m["p2p_ts"]},
                   {"file_hash": h, "cohort": key, "status": status[i],
                    "own_from_cache": bool(got[h]["info"].get("from_cache", False))})
     planner.cohort = key
     planner.still_suspect = [hashes[i] for i in rep.still_suspect]
     subjects = [{"row": labels[h], "file": paths[h], "file_hash": h,
                  "misfit_before": float(before[i]),
-                 "misfit_after": float(rep.misfits[i]), "status": status[i]}
+                 "misfit_after": float(rep.misfits[i]), "status": status[i],
+                 **{k: v for k, v in done.get(h, {}).items() if k.startswith("leak_")}}
                 for i, h in enumerate(hashes)]
     by = lambda s: [x["row"] for x in subjects if x["status"] == s]  # noqa: E731
     return {"mode": mode, "factor": SUSPECT_FACTOR,
@@ -213,21 +245,5 @@ def run_cohort(runner, run_tasks, paths: dict, planner, options, cache, mode: st
             "median_misfit_after": rep.median, "suspect_before": [labels[hashes[i]]
                                                                   for i in rep.suspect_before],
             "repaired": by("repaired"), "still_suspect": by("suspect"),
-            "refined": len(refined), "subjects": subjects,
+            "refined": len(by("refined")), "kept": by("kept"), "subjects": subjects,
             "seconds": time.perf_counter() - t0}
-
-
-def record_choices(info: dict | None, choices: dict) -> None:
-    """Write into the cohort step's ``study.json`` entry what the mesh tasks chose
-    (:func:`finish_map`): a refined map the task kept its own map instead of becomes
-    ``"kept"``, and each refined subject gets its two :func:`.consistent.smoothness_leak`
-    values (``leak_own``, ``leak_refined``). ``choices``: ``{file hash: choice}``."""
-    if not info or "subjects" not in info:
-        return
-    for s in info["subjects"]:
-        c = choices.get(s["file_hash"]) or {}
-        if "leak_own" in c:   # a refined map, chosen or not by the mesh task
-            s["status"] = c["cohort_status"]
-            s["leak_own"], s["leak_refined"] = float(c["leak_own"]), float(c["leak_refined"])
-    info["kept"] = [s["row"] for s in info["subjects"] if s["status"] == "kept"]
-    info["refined"] = sum(s["status"] == "refined" for s in info["subjects"])

@@ -45,7 +45,8 @@ from .scheduling import (SCHEDULERS, Runner, one_blas_thread, open_scheduler,  #
                          progress_bar, worker_count)
 from .tasks import (PAIR_NAMESPACE, PAIR_VERSION, MeshData, PairwiseMaps,  # noqa: F401
                     StudyOptions, WriteOnlyCache, cached_pair, mesh_summary, mesh_task,
-                    pair_key, pair_task, resolve_cache, resolve_correspondence, study_options)
+                    pair_key, pair_task, readable, resolve_cache, resolve_correspondence,
+                    study_options)
 
 
 # ---------------------------------------------------------------------------------------
@@ -291,7 +292,7 @@ def plan_modality(manifest, modality, descriptors, options: StudyOptions, corres
             d, dask_key_name=f"summary-{modality}-{h[:16]}")
     plan.block = block or blocks.block_size(len(uniq), worker_count("serial", workers))
     sources = _sources(manifest, modality, uniq)
-    reader = blocks.readable(cache) if cache is not None else None
+    reader = readable(cache) if cache is not None else None
     for (I, J), tile in blocks.tiles(missing, plan.block).items():
         rows = {u for u, _ in tile} | {v for _, v in tile}
         first = next(iter(next(iter(tile.values())).values()))

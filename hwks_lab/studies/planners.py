@@ -29,7 +29,6 @@ import functools
 from ..correspondence.options import CORRESPONDENCE, MapOptions
 from ..manifest import require_subjects
 from . import template_maps as tm
-from .cohort_maps import record_choices
 from .tasks import PairwiseMaps, resolve_correspondence
 
 
@@ -142,7 +141,6 @@ class Template(MapPlanner):
         out = {m: tm.collect_fields(plan, results, manifest.labels) for m, plan in plans.items()}
         for m, t in out.items():
             tm.warn_suspect_maps(m, t["suspect_maps"])
-            record_choices(self.info.get(m, {}).get("cohort_maps"), t.pop("cohort_choice"))
         return out
 
     def params(self, collected: dict) -> dict:

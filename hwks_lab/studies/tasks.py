@@ -71,6 +71,13 @@ class WriteOnlyCache(ArrayCache):
         return None
 
 
+def readable(cache):
+    """The cache to read what this study's own tasks have just written: ``cache`` itself,
+    or, when the study does not resume (a write-only cache), the same folder read normally
+    (the pair tiles' per-mesh results, the cohort step's spectra and maps)."""
+    return ArrayCache(cache.root) if isinstance(cache, WriteOnlyCache) else cache
+
+
 def resolve_cache(cache, resume: bool = True):
     """The study's :class:`ArrayCache` (write-only when ``resume`` is False), or None."""
     store = resolve(cache)

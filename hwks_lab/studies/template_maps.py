@@ -45,7 +45,7 @@ from ..correspondence.template import DEFAULT_REFINE, TEMPLATE_CHOICES
 from ..errors import HwksError
 from ..measure import canonical, descriptor_field
 from ..mesh import Mesh
-from .cohort_maps import check_consistent, finish_map, read_map, run_cohort
+from .cohort_maps import check_consistent, read_map, run_cohort
 from .engine import mesh_delayeds
 from .scheduling import one_blas_thread, open_scheduler, progress_bar
 from .tasks import MeshData, mesh_task, resolve_correspondence
@@ -166,28 +166,22 @@ class TemplateMaps:
     def prepare_mesh(self, md: MeshData, cache, cohort: bool = True) -> TemplateMeshData:
         """Map the subject to the template (cached) and build its neighbour graph.
 
-        Once the cohort step has run (``self.cohort``), the subject's map is the cohort's
-        (:func:`.cohort_maps.read_map`), finished here, where the spectra are
-        (:func:`.cohort_maps.finish_map`); ``cohort=False``: its own map (the cohort step's
-        first tasks).
+        Once the cohort step has run (``self.cohort``), the subject's map is the cohort's,
+        read as the cohort step finished it (:func:`.cohort_maps.read_map`); ``cohort=False``:
+        its own map (the cohort step's first tasks).
         """
         t0 = time.perf_counter()
         with one_blas_thread():
             if md.key == self.template_key:
                 tmap = tp.identity_template_map(md.mesh)
             elif cohort and self.cohort is not None:
-                tmap, status = read_map(cache, self.cohort, md.key)
-                from_cache = tmap.info["from_cache"]
-                tmap = finish_map(tmap, status, md, self, cache)
-                tmap.info["from_cache"] = from_cache
+                tmap = read_map(cache, self.cohort, md.key)
             else:
                 tmap = tp.map_to_template(md.mesh, md.spectrum, self.template,
                                           self.template_spectrum(cache), self.correspondence,
                                           cache if cache is not None else False)
             nb = neighbour_graph(md.mesh.vertices, N_NEIGHBOURS) if self.refine else None
         info = {**md.info, "template_map_seconds": time.perf_counter() - t0,
-                "cohort_choice": {k: tmap.info[k] for k in ("cohort_status", "leak_own",
-                                                            "leak_refined") if k in tmap.info},
                 "template_map_from_cache": bool(tmap.info.get("from_cache", False)),
                 "flip_detected": bool(tmap.info.get("flip_detected", False))}
         return TemplateMeshData(md.key, md.mesh, md.spectrum, md.fields, info, tmap, nb)
@@ -341,8 +335,7 @@ def subject_fields(md: TemplateMeshData, descriptors: dict, template, units=Fals
             "map_residual": tp.map_residual(positions, template),
             "units": unit, "motion": tp.template_motion(md.mesh, template, md.tmap),  # issue 25
             "template_map_seconds": md.info["template_map_seconds"],
-            "template_map_from_cache": md.info["template_map_from_cache"],
-            "cohort_choice": md.info.get("cohort_choice", {})}
+            "template_map_from_cache": md.info["template_map_from_cache"]}
 
 
 def add_field_tasks(plan, manifest, cache) -> None:
@@ -383,9 +376,7 @@ def collect_fields(plan, results, labels=None) -> dict:
             "motions": np.stack([r["motion"] for r in per]),  # issue 25: fields/motion_*.npy
             "flips": int(sum(r["flip_detected"] for r in distinct)),
             "template_map_seconds": float(sum(r["template_map_seconds"] for r in distinct)),
-            "template_maps_from_cache": int(sum(r["template_map_from_cache"] for r in distinct)),
-            # the mesh tasks' choice between a refined and the own map (:mod:`.cohort_maps`)
-            "cohort_choice": {h: r.get("cohort_choice", {}) for h, r in zip(plan.uniq, distinct)}}
+            "template_maps_from_cache": int(sum(r["template_map_from_cache"] for r in distinct))}
 
 
 def warn_suspect_maps(modality: str, suspects: list) -> None:
