@@ -17,7 +17,8 @@ from scipy.stats import spearmanr
 
 from hwks_lab.cache import ArrayCache
 from hwks_lab.errors import HwksError
-from hwks_lab.studies.blocks import block_size, tiles
+from hwks_lab.studies import blocks
+from hwks_lab.studies.blocks import block_size, block_width, tiles
 
 from test_template_study import K, cohort, study  # noqa: F401 - the same cohort fixture
 
@@ -59,6 +60,49 @@ def test_block_rule_gives_several_tiles_per_worker_and_caps_the_rows():
     grouped = tiles(missing, 3)
     assert sum(len(t) for t in grouped.values()) == len(missing)
     assert all(u // 3 == i and v // 3 == j for (i, j), t in grouped.items() for u, v in t)
+    wide = tiles(missing, 2, 6)
+    assert sorted(p for t in wide.values() for p in t) == sorted(missing)
+    assert all(u // 2 == i and v // 6 == j for (i, j), t in wide.items() for u, v in t)
+
+
+def _reads_and_tiles(n, b, w):
+    """Mesh reads (rows, then the columns that are not rows) and tiles of the upper
+    triangle of n files in tiles of b rows by w columns, counted from the pairs."""
+    grouped = tiles({(u, v): 0 for u in range(n) for v in range(u + 1, n)}, b, w)
+    reads = sum(len({u for u, _ in t} | {v for _, v in t}) for t in grouped.values())
+    return reads, len(grouped)
+
+
+def test_tiles_widen_where_square_ones_are_more_than_the_balance_needs_and_read_less():
+    for n in (5, 24, 140, 1000):
+        for w in (1, 2, 16):
+            b = block_size(n, w)
+            width = block_width(n, w, b)
+            assert width % b == 0 and width >= b
+            reads, count = _reads_and_tiles(n, b, width)
+            assert count >= min(4 * w, _reads_and_tiles(n, b, b)[1])   # still balanced
+    # where the row rule just balances the work, the tiles stay square
+    assert block_width(24, 2, block_size(24, 2)) == block_size(24, 2) == 6
+    # the paper's size, 2 workers: 8-row strips read about half the meshes square tiles do
+    b = block_size(144, 2)
+    square, wide = _reads_and_tiles(144, b, b)[0], _reads_and_tiles(144, b, block_width(144, 2, b))[0]
+    pairs = 144 * 143 // 2
+    assert b == 8 and wide / pairs < 0.16 < 0.24 < square / pairs
+
+
+def test_wide_tiles_give_the_square_tiles_csvs(cohort, tmp_path, monkeypatch):
+    # one worker for both (the solves' threads, and so every bit, depend on it); one-pair
+    # tiles against the rule with its rows capped at 1, which widens this small cohort's
+    square = study(cohort, tmp_path / "sq", cache=ArrayCache(tmp_path / "c1"), workers=1,
+                   block=1)
+    monkeypatch.setattr(blocks, "MAX_BLOCK", 1)
+    res = study(cohort, tmp_path / "out", cache=ArrayCache(tmp_path / "c2"), workers=1)
+    for m in ("skull", "face"):
+        assert res.params["block"][m] == 1 and res.params["block_width"][m] > 1
+        assert square.params["block_width"][m] == 1
+        assert res.cache[m]["tiles"] < square.cache[m]["tiles"]
+        name = f"{m}_similarity.csv"
+        assert (tmp_path / "out" / name).read_bytes() == (tmp_path / "sq" / name).read_bytes()
 
 
 def test_tiles_give_the_pair_by_pair_matrix_exactly(cohort, default_run, tmp_path):

@@ -177,12 +177,13 @@ def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
 
 def composed_map(map_a: TemplateMap, map_b: TemplateMap, mesh_a=None, spectrum_a=None,
                  mesh_b=None, spectrum_b=None, refine: int = DEFAULT_REFINE,
-                 neighbours=None) -> PointMap:
+                 neighbours=None, score: bool = True) -> PointMap:
     """The pair map A <-> B through the template, refined by ``refine`` ZoomOut steps.
 
     The meshes and spectra are needed only when ``refine > 0`` (``neighbours``: see
-    :func:`refine_composed`). With the meshes, ``info`` holds the orientation score of the
-    result (:func:`.evaluation.orientation_score`).
+    :func:`refine_composed`). With the meshes and ``score``, ``info`` holds the orientation
+    score of the result (:func:`.evaluation.orientation_score`; a study, which reads no
+    pair map's score, passes ``score=False``: 12% of a 50k-vertex pair map's time).
     """
     pm = compose(map_a, map_b)
     if refine:
@@ -190,7 +191,7 @@ def composed_map(map_a: TemplateMap, map_b: TemplateMap, mesh_a=None, spectrum_a
             raise HwksError("composed_map: refine > 0 needs both meshes and both spectra")
         pm = refine_composed(pm, mesh_a, spectrum_a, mesh_b, spectrum_b, refine,
                              neighbours=neighbours)
-    if mesh_a is not None and mesh_b is not None:
+    if score and mesh_a is not None and mesh_b is not None:
         pm.info["orientation_score"] = orientation_score(mesh_a, mesh_b, pm.p2p_ab)
     return pm
 

@@ -1,20 +1,26 @@
-"""The pair phase of a study in blocks: square tiles of the upper triangle of D, one task each.
+"""The pair phase of a study in blocks: tiles of the upper triangle of D, one task each.
 
 A study's missing pairs ``(u, v)``, ``u < v`` over its distinct files, are grouped into tiles
-of ``b`` rows by ``b`` columns (:func:`block_size`); each tile is one task
-(:func:`block_task`) that gets only the cache keys and file paths of its rows and columns,
-reads their per-mesh results (mesh, spectrum, descriptor fields, template map) back from the
-shared cache in the worker, holds its ``b`` rows and streams its columns one at a time, and
-returns the small floats of its pairs. Nothing O(N^2) crosses the network (a tile's
-arguments and result are O(b) and O(b^2)) and no process holds more than ``b + 1``
+of ``b`` rows by ``w`` columns (:func:`block_size`, :func:`block_width`); each tile is one
+task (:func:`block_task`) that gets only the cache keys and file paths of its rows and
+columns, reads their per-mesh results (mesh, spectrum, descriptor fields, template map) back
+from the shared cache in the worker, holds its ``b`` rows and streams its columns one at a
+time, and returns the small floats of its pairs. Nothing O(N^2) crosses the network (a
+tile's arguments and result are O(b + w) and O(b w)) and no process holds more than ``b + 1``
 spectra, whatever the cohort's size; every pair is still computed by
 :func:`~hwks_lab.studies.tasks.pair_task`, stored in the cache as soon as it is done, and
 read back on resume, so that the blocked study gives the pair-by-pair results exactly.
 
-The block size rule (:func:`block_size`): ``b = floor(n / s)`` with ``s = ceil(sqrt(8 W))``
-tiles per side, so that the ``s (s + 1) / 2`` tiles are at least four per worker (the
-scheduler can balance them), capped at :data:`MAX_BLOCK` rows (memory: ``b + 1`` spectra
-per worker; re-reading: each tile reads at most ``2 b`` meshes for up to ``b^2`` pairs).
+The tile rule: ``b = floor(n / s)`` rows with ``s = ceil(sqrt(8 W))`` tiles per side, so
+that the ``s (s + 1) / 2`` tiles are at least four per worker (the scheduler can balance
+them), capped at :data:`MAX_BLOCK` rows (memory: ``b + 1`` spectra per worker). Where the
+cap binds (large cohorts) square tiles would be many more than the balance needs, and each
+reads its ``b`` rows again: a tile reads up to ``b + w`` meshes for up to ``b w`` pairs, so
+the columns widen, ``w`` a multiple of ``b``, while the tiles stay at least four per worker
+(:func:`block_width`). At the paper's size (144 distinct faces, 2 workers) that is one
+strip of 8 rows by every column per tile, 0.13 mesh reads per pair instead of 0.25; a
+50k-vertex mesh read (mesh, a 300-eigenpair spectrum of 120 MB, its checksum, the 3D
+neighbour graph) costs about as much as one composed pair map.
 """
 
 from __future__ import annotations
@@ -37,6 +43,14 @@ def block_size(n: int, workers: int) -> int:
     return max(1, min(MAX_BLOCK, n // s))
 
 
+def block_width(n: int, workers: int, b: int) -> int:
+    """Columns of a tile of ``b`` rows for ``n`` distinct files and ``workers`` workers: the
+    widest multiple of ``b`` whose tiles, about ``n^2 / (2 b w)``, are still at least four
+    per worker (``b`` itself where the row rule already gives that many)."""
+    w = b * max(1, (n * n) // (8 * max(1, int(workers)) * b * b))
+    return max(b, min(w, b * -(-n // b)))
+
+
 def check_block(block) -> None:
     """``block``: None (the rule) or a whole number of rows >= 1, checked before any work."""
     if block is None:
@@ -46,11 +60,13 @@ def check_block(block) -> None:
                         f"of hwks_lab.studies.blocks.block_size), got {block!r}")
 
 
-def tiles(missing: dict, b: int) -> dict:
-    """``{(I, J): {(u, v): keys}}``: the missing pairs grouped by tile, in tile order."""
+def tiles(missing: dict, b: int, w: int | None = None) -> dict:
+    """``{(I, J): {(u, v): keys}}``: the missing pairs grouped by tile of ``b`` rows and
+    ``w`` columns (None: ``b``), in tile order."""
+    w = b if w is None else int(w)
     out: dict = {}
     for (u, v), keys in sorted(missing.items()):
-        out.setdefault((u // b, v // b), {})[(u, v)] = keys
+        out.setdefault((u // b, v // w), {})[(u, v)] = keys
     return out
 
 

@@ -238,7 +238,8 @@ class ModalityPlan:
     delayeds: dict = field(default_factory=dict)    # task name -> Delayed
     n_pairs: int = 0
     meshes: dict = field(default_factory=dict)      # file hash -> Delayed MeshData (needed ones)
-    block: int = 1                                  # rows (and columns) of a pair tile
+    block: int = 1                                  # rows of a pair tile
+    width: int = 1                                  # columns of a pair tile
     weights: dict = field(default_factory=dict)     # task name -> pairs it computes
     pairs: bool = True                              # False: no pair tasks (template space)
 
@@ -255,8 +256,9 @@ def plan_modality(manifest, modality, descriptors, options: StudyOptions, corres
     ``descriptors``: one plugin or ``{name: plugin}``. A mesh is read and solved only when
     one of its pairs is missing, so that a finished study re-run from the cache reads
     nothing but the pair results. The missing pairs run as tiles of ``block`` rows by
-    ``block`` columns (default :func:`~hwks_lab.studies.blocks.block_size` of the distinct
-    files and ``workers``), one task each (:func:`~hwks_lab.studies.blocks.block_task`),
+    ``block`` columns (default: :func:`~hwks_lab.studies.blocks.block_size` rows and
+    :func:`~hwks_lab.studies.blocks.block_width` columns for the distinct files and
+    ``workers``), one task each (:func:`~hwks_lab.studies.blocks.block_task`),
     which reads its meshes' results back from the cache; a pair computes only the
     descriptors it misses. ``pairs=False`` (a template-space distance) plans no pair at all.
     """
@@ -290,10 +292,12 @@ def plan_modality(manifest, modality, descriptors, options: StudyOptions, corres
     for h, d in meshes.items():
         plan.delayeds[(modality, "mesh", h)] = dask.delayed(mesh_summary, pure=False)(
             d, dask_key_name=f"summary-{modality}-{h[:16]}")
-    plan.block = block or blocks.block_size(len(uniq), worker_count("serial", workers))
+    n_workers = worker_count("serial", workers)
+    plan.block = block or blocks.block_size(len(uniq), n_workers)
+    plan.width = block or blocks.block_width(len(uniq), n_workers, plan.block)
     sources = _sources(manifest, modality, uniq)
     reader = readable(cache) if cache is not None else None
-    for (I, J), tile in blocks.tiles(missing, plan.block).items():
+    for (I, J), tile in blocks.tiles(missing, plan.block, plan.width).items():
         rows = {u for u, _ in tile} | {v for _, v in tile}
         first = next(iter(next(iter(tile.values())).values()))
         name = (modality, "block", I, J)

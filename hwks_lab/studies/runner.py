@@ -277,6 +277,7 @@ def study_params(specs, map_params, options, weighted, stats, run, store, *, n_s
             "manifest": str(manifest.path), "on_error": run.on_error,
             "skipped": n_skipped, "distance": distance, "frame": stats.frame,
             "block": {m: plan.block for m, plan in plans.items()},
+            "block_width": {m: plan.width for m, plan in plans.items()},
             **{k: v for k, v in map_params.items() if k != "correspondence"}}
 
 

@@ -200,7 +200,7 @@ class TemplateMaps:
         with one_blas_thread():
             pm = tp.composed_map(a.tmap, b.tmap, a.mesh, a.spectrum, b.mesh, b.spectrum,
                               refine=self.refine, neighbours=(a.neighbours, b.neighbours)
-                              if self.refine else None)
+                              if self.refine else None, score=False)
         pm.info["seconds"] = time.perf_counter() - t0
         return pm.reversed() if swapped else pm
 
