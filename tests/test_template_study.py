@@ -188,6 +188,9 @@ def test_dask_processes_give_the_serial_bits(cohort, template_run, tmp_path):
     ({"template": "no/such/mesh.ply"}, "no/such/mesh.ply"),
     ({"refine": -1}, "refine must be"),
     ({"refine": 1.5}, "refine must be"),
+    # the subject maps' ZoomOut needs 100 eigenpairs (it failed inside the first map task)
+    ({"k": 50, "descriptor": "hks"}, "needs 100 eigenpairs, -k is 50"),
+    ({"k": 50, "descriptor": "hks", "distance": "template"}, "needs 100 eigenpairs"),
 ])
 def test_bad_template_options_are_refused_before_any_work(cohort, tmp_path, kw, message):
     with pytest.raises(HwksError, match=message.replace("(", r"\(")):

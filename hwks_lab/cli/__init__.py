@@ -188,8 +188,8 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="recompute everything (results are still cached)")
     g.add_argument("--block", type=int, default=None, metavar="ROWS",
                    help="rows (and columns) of each tile of pairs, one task per tile "
-                        "(default: about four tiles per worker, at most 8 rows); results "
-                        "do not depend on it")
+                        "(default: about four tiles per worker, at most 8 rows, and past "
+                        "that wider tiles); results do not depend on it")
     g.add_argument("--on-error", choices=list(ON_ERROR), default=ON_ERROR[0],
                    help="a row whose mesh cannot be read, cleaned or solved: stop, naming its "
                         "manifest line (default), or skip it, listing it in OUT/skipped.csv "

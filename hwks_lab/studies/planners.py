@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import functools
 
+from .._checks import check_required_k
 from ..correspondence.options import CORRESPONDENCE, MapOptions
 from ..manifest import require_subjects
 from . import template_maps as tm
@@ -95,6 +96,9 @@ class Template(MapPlanner):
         self.cohort = self.options.cohort_modes(list(modalities))
 
     def check_study(self, options) -> None:
+        # the pairs have no single plugin (``correspondence`` is None), but the subject maps
+        # have one, whose eigenpairs are checked here, before any work
+        check_required_k([resolve_correspondence(tm.TEMPLATE_CORRESPONDENCE)], options.k)
         tm.check_given_templates(self.per_modality, options)
 
     @property
