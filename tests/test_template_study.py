@@ -498,3 +498,22 @@ def test_consistent_maps_use_a_refined_map_only_where_it_is_smoother(skulls8, tm
             assert s["leak_refined"] <= s["leak_own"]
             assert not np.array_equal(a, b)
     assert "Template map quality" in (tmp_path / "out" / "index.html").read_text()
+
+
+def test_cohort_maps_are_finished_once_whatever_reads_them(skulls8, tmp_path, monkeypatch):
+    """The redone and refined maps are finished (ZoomOut steps, the guard) once per study, in
+    the cohort step: the field tasks and every pair tile read them finished. Tiles of 2 rows
+    read each file in up to 4 tiles; the matrix is that of one tile for all pairs."""
+    from hwks_lab.studies import cohort_maps
+
+    calls = []
+    polish = cohort_maps.cm.polish
+    monkeypatch.setattr(cohort_maps.cm, "polish",
+                        lambda *a, **k: calls.append(1) or polish(*a, **k))
+    res = study(skulls8, cache=ArrayCache(tmp_path / "c1"), cohort="consistent", block=2)
+    c = res.params["template"]["skull"]["cohort_maps"]
+    assert res.cache["skull"]["tile_meshes_read"] > 8          # files read again by the tiles
+    assert len(calls) == c["refined"] + len(c["kept"]) == 7       # every subject but T, once
+    one = study(skulls8, cache=ArrayCache(tmp_path / "c2"), cohort="consistent", block=8)
+    np.testing.assert_array_equal(res.matrices["skull"].to_numpy(),
+                                  one.matrices["skull"].to_numpy())

@@ -18,9 +18,12 @@ cap binds (large cohorts) square tiles would be many more than the balance needs
 reads its ``b`` rows again: a tile reads up to ``b + w`` meshes for up to ``b w`` pairs, so
 the columns widen, ``w`` a multiple of ``b``, while the tiles stay at least four per worker
 (:func:`block_width`). At the paper's size (144 distinct faces, 2 workers) that is one
-strip of 8 rows by every column per tile, 0.13 mesh reads per pair instead of 0.25; a
-50k-vertex mesh read (mesh, a 300-eigenpair spectrum of 120 MB, its checksum, the 3D
-neighbour graph) costs about as much as one composed pair map.
+strip of 8 rows by every column per tile, 0.13 mesh reads per pair instead of 0.25. A read
+is dear: on 48 skulls of 50k vertices at k = 300 with 2 workers, a tile's mesh read (the
+mesh, its 120 MB spectrum and checksum, its fields, its map, its 3D neighbour graph) took
+0.78 s and a composed pair map with its distance 0.51-0.59 s; tiles of 8 x 16 instead of
+8 x 8 read 0.19 meshes per pair instead of 0.26, and the whole study took 415 s instead of
+541 s (``benchmarks/bench_pair_tiles.py``).
 """
 
 from __future__ import annotations
