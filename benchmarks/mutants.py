@@ -58,7 +58,13 @@ GROUPS = {
         "files": ["hwks_lab/studies/cohort_maps.py", "hwks_lab/correspondence/consistent.py",
                   "hwks_lab/studies/planners.py"],
         "tests": ["tests/test_consistent_maps.py", "tests/test_template_study.py", "-k",
-                  "cohort or repair or refine or spoil or turned or mirrored or smooth or leak or slid"],
+                  "cohort or repair or refine or spoil or turned or mirrored or smooth or leak "
+                  "or slid or refused_before"],
+    },
+    # issue 26: the pair phase in tiles, wider where the row cap binds
+    "tiles": {
+        "files": ["hwks_lab/studies/blocks.py"],
+        "tests": ["tests/test_study_blocks.py"],
     },
     # options that must reach the similarity through every path (study, morph, tune, CLI)
     "pipeline": {
@@ -315,6 +321,17 @@ MUTANTS = [
     M("cohort", _CO, "trusted = [int(i) for i in np.argsort(scores)[:n_trust]]",
       "trusted = [int(i) for i in np.argsort(-scores)[:n_trust]]",
       "the worst-scored subjects form the shape model"),
+    M("cohort", _CM, '            status[i] = f["status"]', '            status[i] = status[i]',
+      "a finished map's status (kept) is not recorded"),
+    M("cohort", "hwks_lab/studies/planners.py",
+      "check_required_k([resolve_correspondence(tm.TEMPLATE_CORRESPONDENCE)], options.k)",
+      "check_required_k([], options.k)", "a -k too small for the subject maps is not refused"),
+    # --- the pair tiles (tests/test_study_blocks.py) -------------------------------------
+    M("tiles", "hwks_lab/studies/blocks.py", "out.setdefault((u // b, v // w), {})",
+      "out.setdefault((u // b, v // b), {})", "tiles ignore their width"),
+    M("tiles", "hwks_lab/studies/blocks.py",
+      "w = b * max(1, (n * n) // (8 * max(1, int(workers)) * b * b))", "w = b",
+      "the rule never widens the tiles"),
     # --- options that must reach every path (tests/test_weighted_paths.py) ---------------
     M("pipeline", "hwks_lab/morph.py", "weighted=weighted,", "weighted=False,",
       "morph curves ignore weighted=True"),

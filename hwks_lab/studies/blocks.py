@@ -35,8 +35,9 @@ from ..errors import HwksError
 from .guards import located_mesh_task
 from .tasks import pair_task
 
-#: Most rows (and columns) of one tile. 8: a worker holds at most 9 spectra (about 1.1 GB
-#: at 50,000 vertices and 300 eigenpairs) and reads each mesh at most once per 4 pairs it computes.
+#: Most rows of one tile (and columns of a square one). 8: a worker holds at most 9 spectra
+#: (about 1.1 GB at 50,000 vertices and 300 eigenpairs) and reads each mesh at most once per
+#: 4 pairs it computes (once per 8 pairs in the widest tiles).
 MAX_BLOCK = 8
 
 
