@@ -553,10 +553,11 @@ def test_k_1_and_a_too_coarse_template_are_refused_before_any_work_and_named(tmp
     with pytest.raises(HwksError, match=r"needs 3 eigenpairs, -k is 1") as err:
         study(manifest, k=1)  # was blamed on manifest line 4
     assert "line" not in str(err.value)
+    # k = 100: what the subject maps' ZoomOut needs (a smaller k is refused before this)
     with pytest.raises(HwksError, match=r"--template .*tiny.ply \(skull template\): the mesh has "
-                                        r"12 vertices, fewer than the 20 eigenpairs") as err:
-        study(manifest, k=20, correspondence="template", template=f"skull={tmp_path / 'tiny.ply'}",
-              on_error="skip")
+                                        r"12 vertices, fewer than the 100 eigenpairs") as err:
+        study(manifest, k=100, correspondence="template",
+              template=f"skull={tmp_path / 'tiny.ply'}", on_error="skip")
     assert "manifest" not in str(err.value) and "--on-error" not in str(err.value)
 
 
