@@ -203,8 +203,7 @@ def run_cohort(runner, run_tasks, paths: dict, planner, options, cache, mode: st
     mean0 = cm.cohort_mean(verts, maps, template.vertices)
     before = np.array([cm.misfit(v, mean0, m) for v, m in zip(verts, maps)])
     refined, mean = set(), None
-    if mode == "consistent":
-        check_consistent("", len(hashes))
+    if mode == "consistent":  # its file count was checked before any work (plan_templates)
         ref = cm.refine_maps(meshes, maps, template, skip=skip, polish_steps=0)
         maps, mean = ref.maps, ref.mean
         refined = {i for i in range(len(hashes)) if i != skip}
