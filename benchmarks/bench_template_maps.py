@@ -3,6 +3,7 @@
     python benchmarks/bench_template_maps.py --cohort FOLDER --modality skulls [--subjects 24]
         [--k 100] [--rounds 3]
     python benchmarks/bench_template_maps.py --ict [--subjects 20]
+    ... [--pairs 12]
 
 A shared-topology cohort (a sample cohort's skulls or faces, ``hwks-lab samples``; or the
 ICT faces of the real data folder), every mesh renumbered (``groundtruth.rigid_permuted``,
@@ -13,6 +14,13 @@ default ZoomOut), then :func:`hwks_lab.correspondence.consistent.repair_maps` an
 on the template between each subject vertex's image and its true image (mesh units: mm for
 the sample cohorts). Prints one row per subject and a summary; spectra and template maps go
 through ``$HWKS_LAB_CACHE`` (their seconds count only what was computed).
+
+``--pairs N``: besides, N pairs of subjects (seeded, the template left out), each mapped
+directly (the default ZoomOut A <-> B) and composed through the template with the study's
+default refinement (``template.DEFAULT_REFINE`` steps), from the own maps, from the refined
+maps and from the guarded ones (:func:`~hwks_lab.correspondence.consistent.guard`, the rule
+of a study's consistent mode: a refined map used only where it is as smooth as the own map). Error of a pair map: the mean distance on B between each
+vertex's image and its true image, the mean of both directions; ratio = composed / direct.
 """
 
 from __future__ import annotations
@@ -62,6 +70,59 @@ def errors(maps, template, new_of_old, ti) -> np.ndarray:
                                     axis=1).mean() for i, m in enumerate(maps)])
 
 
+def guarded(own, refined, spectra, template_spectrum, skip):
+    """The maps a study's consistent mode uses (:func:`consistent.guard`): each refined map
+    where it is as smooth as the own map, else the own map."""
+    return [r if i == skip or cs.guard(r, o, spectra[i], template_spectrum)[0] else o
+            for i, (o, r) in enumerate(zip(own, refined))]
+
+
+def pair_error(pm, a, b, truth_ab) -> float:
+    """Mean distance on B (A's units) of A's images from the truth, averaged with B -> A."""
+    truth_ba = np.argsort(truth_ab)
+    e_ab = np.linalg.norm(b.vertices[pm.p2p_ab] - b.vertices[truth_ab], axis=1).mean()
+    e_ba = np.linalg.norm(a.vertices[pm.p2p_ba] - a.vertices[truth_ba], axis=1).mean()
+    return float(0.5 * (e_ab + e_ba))
+
+
+def pair_table(meshes, spectra, new_of_old, ti, map_sets: dict, n_pairs: int, seed: int = 0):
+    """Rows ``(A, B, direct error, {map set: composed error})`` for ``n_pairs`` pairs."""
+    from hwks_lab import correspondence as corr
+
+    rng = np.random.default_rng(seed)
+    others = [i for i in range(len(meshes)) if i != ti]
+    pairs = set()
+    while len(pairs) < min(n_pairs, len(others) * (len(others) - 1) // 2):
+        i, j = sorted(rng.choice(others, 2, replace=False).tolist())
+        pairs.add((i, j))
+    zoomout = corr.get("zoomout")
+    rows = []
+    for i, j in sorted(pairs):
+        a, b = meshes[i], meshes[j]
+        truth_ab = new_of_old[j][np.argsort(new_of_old[i])]
+        direct = pair_error(zoomout.match(a, spectra[i], b, spectra[j]), a, b, truth_ab)
+        composed = {name: pair_error(tp.composed_map(maps[i], maps[j], a, spectra[i], b,
+                                                     spectra[j], score=False), a, b, truth_ab)
+                    for name, maps in map_sets.items()}
+        rows.append((a.name, b.name, direct, composed))
+    return rows
+
+
+def print_pairs(rows) -> None:
+    names = list(rows[0][3])
+    print(f"\n| pair | direct | " + " | ".join(f"{n} | {n} / direct" for n in names) + " |")
+    print("|---|---|" + "---|---|" * len(names))
+    for a, b, d, comp in rows:
+        print(f"| {a} - {b} | {d:.3f} | "
+              + " | ".join(f"{comp[n]:.3f} | {comp[n] / d:.2f}" for n in names) + " |")
+    direct = np.array([r[2] for r in rows])
+    for n in names:
+        c = np.array([r[3][n] for r in rows])
+        print(f"{n}: mean {c.mean():.3f} against direct {direct.mean():.3f} "
+              f"({c.mean() / direct.mean():.2f}x); worst pair ratio {(c / direct).max():.2f}; "
+              f"median ratio {np.median(c / direct):.2f}")
+
+
 def main(argv=None) -> int:
     from threadpoolctl import threadpool_limits
 
@@ -74,6 +135,8 @@ def main(argv=None) -> int:
     p.add_argument("--rounds", type=int, default=cs.ROUNDS)
     p.add_argument("--polish", type=int, default=cs.POLISH_STEPS,
                    help="ZoomOut steps on the refined maps (default consistent.POLISH_STEPS)")
+    p.add_argument("--pairs", type=int, default=0,
+                   help="also this many pairs: direct ZoomOut against composed maps")
     args = p.parse_args(argv)
     if not args.ict and not args.cohort:
         p.error("give --cohort FOLDER or --ict")
@@ -112,6 +175,16 @@ def main(argv=None) -> int:
           f"{[meshes[i].name for i in rep.repaired]}")
     print(f"seconds: spectra {t1 - t0:.1f}, template maps {t2 - t1:.1f}, repair {t3 - t2:.1f}, "
           f"refinement {t4 - t3:.1f} ({args.rounds} rounds; CPU {c4 - c3:.1f})")
+    if args.pairs:
+        with threadpool_limits(1):
+            t5 = time.perf_counter()
+            kept = guarded(rep.maps, ref.maps, spectra, ct.spectrum, ti)
+            rows = pair_table(meshes, spectra, new_of_old, ti,
+                              {"own": rep.maps, "refined": ref.maps, "guarded": kept},
+                              args.pairs)
+        print_pairs(rows)
+        print(f"guarded: {sum(m is not o for m, o in zip(kept, rep.maps))} refined maps used; "
+              f"pairs {time.perf_counter() - t5:.1f} s")
     print(f"# load at the end {os.getloadavg()}")
     return 0
 

@@ -116,7 +116,9 @@ def test_refinement_from_per_mesh_bases_gives_the_same_bits(trio):
     small = tp.refine_composed(tp.compose(ma, mb), a, sa, b, sb, steps=1, k=20)
     wide = tp.refine_composed(tp.compose(ma, mb), a, sa, b, sb, steps=1, k=20,
                               bases=(basis_a, basis_b))
-    assert np.array_equal(small.p2p_ab, wide.p2p_ab) and small.info["refine_k"] == 20
+    assert small.info["refine_k"] == 20 and wide.fmap_ab.shape == (20, 20)
+    for name in ("p2p_ab", "p2p_ba", "fmap_ab", "fmap_ba"):
+        assert np.array_equal(getattr(small, name), getattr(wide, name)), name
     with pytest.raises(HwksError, match=f"basis given for {b.name}.*needs"):
         tp.refine_composed(tp.compose(ma, mb), a, sa, b, sb, steps=1,
                            bases=(basis_a, basis_b[:, :10]))

@@ -31,21 +31,18 @@ subject a few hundred nearest-point queries of the template's size.
 Measured (renumbered 24-subject jaw cohort, ``benchmarks/bench_template_maps.py``,
 benchmarks/README.md "Consistent template maps"): skulls 3.47 -> **0.93 mm** mean error
 (0.90 without the final ZoomOut steps), maps over 5 mm 5 -> 2, 20-29 s CPU for 3 rounds;
-sample faces 1.15 -> **1.20 mm**, no better (2.11 without the final steps: their ZoomOut maps
-were not slid, and a nearest-point map at any pose is rougher); the 20 ICT faces 0.35 ->
-0.46, worse. So this is for cohorts whose wrong maps are slid poses of smooth shapes
-(skulls), not for faces, and it changes no default of any study. The model needs many more subjects than modes: with 8 subjects and 6
-modes it explains too much (a cohort of 8 with every map slid 5 degrees: 3 of 7 fixed; of
-10: the tests' bound, mean error under half, holds).
+sample faces 1.15 -> **1.20 mm**, no better (2.11 without the final steps: a nearest-point
+map at any pose is rougher than their unslid ZoomOut maps); the 20 ICT faces 0.35 -> 0.46,
+worse. So this is for slid poses of smooth shapes (skulls), not for faces; no default uses
+it. The model needs many more subjects than modes (8 subjects, 6 modes, every map slid 5
+degrees: 3 of 7 fixed; of 10: the tests' bound, mean error under half, holds).
 
 Why this and not the alternatives the issue names: rounds of re-mapping onto the cohort
 mean start from the same poses and keep a slide (measured: 2 rounds, 3.32 -> 3.04 mm);
 rotation synchronisation over 72 pairwise rigid alignments left 3.6 degrees of mean pose
 error (3.9 mm); a shape model fitted from all maps takes the slides into its modes (3.32 ->
-2.44 mm in 4 rounds). Consistent ZoomOut on a functional-map network was not run: it
-refines intrinsically from the same starts, and the intrinsic measures above do not tell a
-slid map from the true one, so it was not expected to remove the slides (untested).
-
+2.44 mm in 4 rounds). Consistent ZoomOut (not run) refines intrinsically from the same
+starts, and no intrinsic measure above tells a slid map from the true one.
 Gross failures (a map turned or mirrored) lie outside the pose search; :func:`repair_maps`
 finds them against the cohort mean (misfit, orientation) and redoes them from a rigid
 start onto the mean.
@@ -70,9 +67,8 @@ from .nearest import rigid_align
 from .template import SUSPECT_FACTOR, TemplateMap
 from .zoomout import FLIP_THRESHOLD, ZoomOut, zoomout_steps
 
-#: Rounds of :func:`refine_maps`: on the renumbered jaw cohort's skulls 3.47 mm before, 0.90
-#: after 3 rounds; a first version of the search (steps down to half a degree) gave 2.00,
-#: 1.39, 1.14 mm after 1, 2, 3 rounds.
+#: Rounds of :func:`refine_maps`: the renumbered jaw cohort's skulls 3.47 mm before, 0.90 after
+#: 3 (a first search, steps down to half a degree: 2.00, 1.39, 1.14 mm after 1, 2, 3).
 ROUNDS = 3
 #: Principal modes of the shape model.
 MODES = 6
@@ -80,8 +76,7 @@ MODES = 6
 TRUST = 0.4
 #: Largest first step of the pose search, in degrees (then halved down to a quarter degree).
 MAX_DEGREES = 4.0
-#: Shift step per degree of rotation step, in percent of the mean's RMS radius (1.25: about
-#: 1 mm per degree on the sample skulls).
+#: Shift step per degree of rotation, in % of the mean's RMS radius (sample skulls: about 1 mm).
 SHIFT_PER_DEGREE = 1.25
 #: ZoomOut steps on each refined map at the end (:func:`polish`): the jaw cohort's faces
 #: 2.11 mm mean error with none, 1.20 with 2 (today's maps 1.15); its skulls 0.90 and 0.93.
@@ -194,6 +189,14 @@ def smoothness_leak(p2p_ts, spectrum, template_spectrum, k1: int = LEAK_K[0],
     C = template_spectrum.eigenvectors[:, :k2].T @ MF
     total = np.maximum((F * MF).sum(axis=0), 1e-300)
     return float(np.mean(1.0 - (C * C).sum(axis=0) / total))
+
+
+def guard(refined: TemplateMap, own: TemplateMap, spectrum, template_spectrum):
+    """``(use_refined, leak_refined, leak_own)``, a consistent study's rule: a refined map is
+    used only where it is as smooth as the subject's own map (:func:`smoothness_leak`)."""
+    leak_r, leak_o = (smoothness_leak(m.p2p_ts, spectrum, template_spectrum)
+                      for m in (refined, own))
+    return leak_r <= leak_o, leak_r, leak_o
 
 
 def angle_between(rot_a: np.ndarray, rot_b: np.ndarray) -> float:

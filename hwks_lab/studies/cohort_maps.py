@@ -126,7 +126,7 @@ def finish_map(tmap, status: str, md, planner, cache):
     - A refined one gets :data:`.consistent.POLISH_STEPS` ZoomOut steps
       (:func:`.consistent.polish`).
       It is then kept only if it carries the subject's low eigenfunctions onto the template
-      at least as smoothly as the subject's own map (:func:`.consistent.smoothness_leak`);
+      at least as smoothly as the subject's own map (:func:`.consistent.guard`);
       otherwise the own map stays (``info["cohort_status"]`` ``"kept"``).
 
       Why that guard: on faces the refinement fits the shape model rather than the face,
@@ -149,10 +149,8 @@ def finish_map(tmap, status: str, md, planner, cache):
                         planner.template_neighbours(), cm.POLISH_STEPS, cm.POLISH_K)
     own = tp.map_to_template(md.mesh, md.spectrum, planner.template, t_spec,
                              planner.correspondence, cache if cache is not None else False)
-    leak_r = cm.smoothness_leak(refined.p2p_ts, md.spectrum, t_spec)
-    leak_o = cm.smoothness_leak(own.p2p_ts, md.spectrum, t_spec)
-    chosen = refined if leak_r <= leak_o else TemplateMap(own.p2p_st, own.p2p_ts,
-                                                          dict(tmap.info))
+    use_refined, leak_r, leak_o = cm.guard(refined, own, md.spectrum, t_spec)
+    chosen = refined if use_refined else TemplateMap(own.p2p_st, own.p2p_ts, dict(tmap.info))
     chosen.info.update(cohort_status="refined" if chosen is refined else "kept",
                        leak_refined=leak_r, leak_own=leak_o)
     return chosen
