@@ -21,9 +21,7 @@ results of the two runs must be the same bytes (``skull_similarity.csv``); the s
 refuses to print a table otherwise.
 
 Besides, on 3 pairs of the cohort in this process: one composed pair map with refine 1 with
-and without the orientation score a study never reads (``composed_map(score=...)``), and
-with the per-mesh C-contiguous bases a study's tiles pass (``tp.refine_basis``).
-``--maps-only``: that timing alone, on a cohort of 4 (no study run).
+and without the orientation score a study never reads (``composed_map(score=...)``).
 """
 
 from __future__ import annotations
@@ -77,17 +75,9 @@ def study(manifest: Path, out: Path, cache: Path, k: int, workers: int, *extra) 
             "csv": (out / "skull_similarity.csv").read_bytes()}
 
 
-#: The variants of one composed pair map timed in this process: (orientation score, the
-#: per-mesh C-contiguous bases of ``tp.refine_basis``, as a study's tiles pass them).
-MAP_VARIANTS = {"score": (True, False), "no score": (False, False),
-                "no score, per-mesh bases": (False, True)}
-
-
-def map_timing(manifest: Path, cache: Path, k: int, repeats: int = 3) -> dict:
-    """Seconds of one composed pair map (refine 1) per :data:`MAP_VARIANTS`: the median over
-    3 pairs of the cohort's first 4 subjects, each mapped to the first, ``repeats`` times
-    each, the variants in turn. The bases are made once per mesh (as in a tile) and their
-    copy is not in the times; the three variants must give the same maps."""
+def score_timing(manifest: Path, cache: Path, k: int) -> tuple[float, float]:
+    """Seconds of one composed pair map (refine 1) with and without the orientation score,
+    the median over 3 pairs of the cohort's first 4 subjects, each mapped to the first."""
     import numpy as np
     from threadpoolctl import threadpool_limits
 
@@ -106,32 +96,15 @@ def map_timing(manifest: Path, cache: Path, k: int, repeats: int = 3) -> dict:
         maps = [tp.map_to_template(x, s, meshes[0], spectra[0], corr, store)
                 for x, s in zip(meshes[1:], spectra[1:])]
         nbs = [neighbour_graph(x.vertices, 16) for x in meshes[1:]]
-        bases = [tp.refine_basis(s) for s in spectra[1:]]
-        times = {name: [] for name in MAP_VARIANTS}
+        times = {True: [], False: []}
         for i, j in ((0, 1), (0, 2), (1, 2)):
-            results = {}
-            for _ in range(repeats):
-                for name, (score, with_bases) in MAP_VARIANTS.items():
-                    t0 = time.perf_counter()
-                    results[name] = tp.composed_map(
-                        maps[i], maps[j], meshes[i + 1], spectra[i + 1], meshes[j + 1],
-                        spectra[j + 1], refine=1, neighbours=(nbs[i], nbs[j]), score=score,
-                        bases=(bases[i], bases[j]) if with_bases else None)
-                    times[name].append(time.perf_counter() - t0)
-            first = results["score"]
-            for name, pm in results.items():
-                if not (np.array_equal(pm.p2p_ab, first.p2p_ab)
-                        and np.array_equal(pm.p2p_ba, first.p2p_ba)):
-                    raise SystemExit(f"composed map variant {name!r} gave another map")
-    return {name: float(np.median(t)) for name, t in times.items()}
-
-
-def print_map_timing(timing: dict) -> None:
-    base = timing["score"]
-    print("\n| one composed pair map (refine 1) | seconds, median | against the first |")
-    print("|---|---|---|")
-    for name, t in timing.items():
-        print(f"| {name} | {t:.3f} | {t / base:.2f} |")
+            for score in (True, False):
+                t0 = time.perf_counter()
+                tp.composed_map(maps[i], maps[j], meshes[i + 1], spectra[i + 1], meshes[j + 1],
+                                spectra[j + 1], refine=1, neighbours=(nbs[i], nbs[j]),
+                                score=score)
+                times[score].append(time.perf_counter() - t0)
+    return float(np.median(times[True])), float(np.median(times[False]))
 
 
 def main(argv=None) -> int:
@@ -143,18 +116,8 @@ def main(argv=None) -> int:
     p.add_argument("--k", type=int, default=300)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--json", help="also write the runs to this file")
-    p.add_argument("--maps-only", action="store_true",
-                   help="time only the composed pair maps in this process (4 subjects)")
     args = p.parse_args(argv)
     n = args.subjects
-    if args.maps_only:
-        with tempfile.TemporaryDirectory() as tmp:
-            manifest = skull_manifest(Path(tmp) / "cohort", 4, args.skull_vertices)
-            print(f"# {time.strftime('%Y-%m-%d %H:%M')}, load average at the start: "
-                  f"{open('/proc/loadavg').read().strip()}", flush=True)
-            print_map_timing(map_timing(manifest, Path(tmp) / "cache", args.k, repeats=3))
-        print(f"# load average at the end: {open('/proc/loadavg').read().strip()}")
-        return 0
     b = block_size(n, args.workers)
     print(f"# {time.strftime('%Y-%m-%d %H:%M')}, load average at the start: "
           f"{open('/proc/loadavg').read().strip()}", flush=True)
@@ -175,7 +138,7 @@ def main(argv=None) -> int:
             runs[name] = study(manifest, tmp / f"out-{name}", cache, args.k, args.workers,
                                *extra)
             print(f"  {name}: {runs[name]['wall']:.0f} s", flush=True)
-        timing = map_timing(manifest, warm, args.k)
+        with_score, without = score_timing(manifest, warm, args.k)
     if runs["square"]["csv"] != runs["wide"]["csv"]:
         raise SystemExit("the square and the wide tiles gave different similarity matrices")
     print(f"\nskull-only samples --subjects {n} --skull-vertices {args.skull_vertices}, "
@@ -192,7 +155,8 @@ def main(argv=None) -> int:
               f"{r['wall']:.0f} | {r['cpu']:.0f} | {r['peak_mb']:.0f} |")
     ratio = runs["square"]["wall"] / runs["wide"]["wall"]
     print(f"\nwall square / wide: {ratio:.2f}; the same skull_similarity.csv bytes")
-    print_map_timing(timing)
+    print(f"one composed pair map (refine 1), median of 3 pairs: {with_score:.3f} s with the "
+          f"orientation score, {without:.3f} s without ({with_score / without:.2f}x)")
     print(f"# load average at the end: {open('/proc/loadavg').read().strip()}")
     if args.json:
         Path(args.json).write_text(json.dumps({k: {x: y for x, y in r.items() if x != "csv"}

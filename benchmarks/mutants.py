@@ -64,7 +64,7 @@ GROUPS = {
     # issue 26: the pair phase in tiles, wider where the row cap binds
     "tiles": {
         "files": ["hwks_lab/studies/blocks.py"],
-        "tests": ["tests/test_study_blocks.py", "tests/test_template.py"],
+        "tests": ["tests/test_study_blocks.py"],
     },
     # options that must reach the similarity through every path (study, morph, tune, CLI)
     "pipeline": {
@@ -332,13 +332,7 @@ MUTANTS = [
     M("tiles", "hwks_lab/studies/blocks.py",
       "w = b * max(1, (n * n) // (8 * max(1, int(workers)) * b * b))", "w = b",
       "the rule never widens the tiles"),
-    M("tiles", "hwks_lab/correspondence/template.py",
-      "return np.ascontiguousarray(spectrum.eigenvectors[:, :refine_k(spectrum, k)])",
-      "return np.ascontiguousarray(spectrum.eigenvectors[:, 1:refine_k(spectrum, k) + 1])",
-      "the tiles' refinement basis starts at the second eigenvector"),
-    M("tiles", "hwks_lab/correspondence/template.py",
-      "return basis if basis.shape[1] == k else basis[:, :k]", "return basis",
-      "a wider basis given is used at its full width"),
+
     # --- options that must reach every path (tests/test_weighted_paths.py) ---------------
     M("pipeline", "hwks_lab/morph.py", "weighted=weighted,", "weighted=False,",
       "morph curves ignore weighted=True"),

@@ -98,32 +98,6 @@ def test_composed_map_close_to_truth_and_to_direct(trio):
         assert pm.info["orientation_score"] > 0.9
 
 
-def test_refinement_from_per_mesh_bases_gives_the_same_bits(trio):
-    """A study's tiles pass each mesh's C-contiguous basis (refine_basis) instead of the
-    spectrum's Fortran-ordered columns: the same maps, bit for bit, only faster."""
-    a, b, s = trio["a"], trio["b"], trio["spec"]
-    ma, mb = _maps(trio)
-    sa, sb = s["A"], s[b.name]
-    plain = tp.composed_map(ma, mb, a, sa, b, sb, refine=2)
-    basis_a, basis_b = tp.refine_basis(sa), tp.refine_basis(sb)
-    assert basis_a.flags["C_CONTIGUOUS"] and basis_a.shape == (a.n_vertices, tp.refine_k(sa))
-    assert np.shares_memory(basis_a, sa.eigenvectors) is False
-    given = tp.composed_map(ma, mb, a, sa, b, sb, refine=2, bases=(basis_a, basis_b))
-    assert not np.array_equal(plain.p2p_ab, tp.compose(ma, mb).p2p_ab)  # the steps moved it
-    for name in ("p2p_ab", "p2p_ba", "fmap_ab", "fmap_ba"):
-        assert np.array_equal(getattr(plain, name), getattr(given, name)), name
-    # wider bases are cut to the refinement's size; narrower ones are refused, by mesh
-    small = tp.refine_composed(tp.compose(ma, mb), a, sa, b, sb, steps=1, k=20)
-    wide = tp.refine_composed(tp.compose(ma, mb), a, sa, b, sb, steps=1, k=20,
-                              bases=(basis_a, basis_b))
-    assert small.info["refine_k"] == 20 and wide.fmap_ab.shape == (20, 20)
-    for name in ("p2p_ab", "p2p_ba", "fmap_ab", "fmap_ba"):
-        assert np.array_equal(getattr(small, name), getattr(wide, name)), name
-    with pytest.raises(HwksError, match=f"basis given for {b.name}.*needs"):
-        tp.refine_composed(tp.compose(ma, mb), a, sa, b, sb, steps=1,
-                           bases=(basis_a, basis_b[:, :10]))
-
-
 def test_compose_checks_its_input(trio, base):
     ma, _ = _maps(trio)
     small = tp.identity_template_map(shapes.torus(10, 8))

@@ -134,25 +134,9 @@ def check_refine(steps, option: str = "refine") -> int:
     return check_int(steps, option, minimum=0, maximum=MAX_REFINE, hint="ZoomOut steps")
 
 
-def refine_k(spectrum, k: int | None = None) -> int:
-    """The basis size of :func:`refine_composed` for a mesh's spectrum: ``k`` (None: the
-    ZoomOut default :data:`.zoomout.K_FINAL`), capped by the spectrum."""
-    return min(K_FINAL if k is None else int(k), spectrum.k)
-
-
-def refine_basis(spectrum, k: int | None = None) -> np.ndarray:
-    """(n, :func:`refine_k`) C-contiguous: the first eigenvectors that the refinement of a
-    composed map reads, for a caller that reuses them over many pairs (a study's tile).
-
-    The spectra are stored Fortran-ordered (n, k_spectrum); each ZoomOut step gathers rows
-    of the basis, which on a column slice of that array cost a 50k-vertex pair map about a
-    third of its time. The copy gives the same bits (``tests/test_template.py``)."""
-    return np.ascontiguousarray(spectrum.eigenvectors[:, :refine_k(spectrum, k)])
-
-
 def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
                     steps: int = DEFAULT_REFINE, k: int | None = None,
-                    n_neighbours: int = 16, neighbours=None, bases=None) -> PointMap:
+                    n_neighbours: int = 16, neighbours=None) -> PointMap:
     """``steps`` ZoomOut steps at size ``k`` from a composed map, each direction on its own.
 
     Parameters
@@ -168,9 +152,6 @@ def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
     neighbours : ((n_a, K), (n_b, K)) int arrays, optional
         Each mesh's nearest vertices in 3D (:func:`.fmaps.neighbour_graph` of its vertices),
         for a caller that reuses them over many pairs; None: computed here.
-    bases : ((n_a, k_a), (n_b, k_b)) arrays, optional
-        Each mesh's :func:`refine_basis` at this ``k``, for a caller that reuses them over
-        many pairs; the first ``k`` columns of the smaller are used. None: the spectra's.
 
     Returns
     -------
@@ -180,13 +161,9 @@ def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
     if steps == 0:
         return pm
     t0 = time.perf_counter()
-    k = min(refine_k(spectrum_a, k), refine_k(spectrum_b, k))
-    if bases is None:
-        phi_a = spectrum_a.eigenvectors[:, :k]
-        phi_b = spectrum_b.eigenvectors[:, :k]
-    else:
-        phi_a, phi_b = (_basis_columns(basis, k, name)
-                        for basis, name in zip(bases, (mesh_a.name, mesh_b.name)))
+    k = min(K_FINAL if k is None else int(k), spectrum_a.k, spectrum_b.k)
+    phi_a = spectrum_a.eigenvectors[:, :k]
+    phi_b = spectrum_b.eigenvectors[:, :k]
     if neighbours is None:
         neighbours = (neighbour_graph(mesh_a.vertices, n_neighbours),
                       neighbour_graph(mesh_b.vertices, n_neighbours))
@@ -198,21 +175,13 @@ def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
     return PointMap(p2p_ab, p2p_ba, fmap_ab, fmap_ba, info)
 
 
-def _basis_columns(basis, k: int, name) -> np.ndarray:
-    basis = np.asarray(basis)
-    if basis.ndim != 2 or basis.shape[1] < k:
-        raise HwksError(f"refine_composed: the basis given for {name} has shape {basis.shape}; "
-                        f"the refinement needs {k} columns (refine_basis)")
-    return basis if basis.shape[1] == k else basis[:, :k]
-
-
 def composed_map(map_a: TemplateMap, map_b: TemplateMap, mesh_a=None, spectrum_a=None,
                  mesh_b=None, spectrum_b=None, refine: int = DEFAULT_REFINE,
-                 neighbours=None, score: bool = True, bases=None) -> PointMap:
+                 neighbours=None, score: bool = True) -> PointMap:
     """The pair map A <-> B through the template, refined by ``refine`` ZoomOut steps.
 
-    The meshes and spectra are needed only when ``refine > 0`` (``neighbours``, ``bases``:
-    see :func:`refine_composed`). With the meshes and ``score``, ``info`` holds the orientation
+    The meshes and spectra are needed only when ``refine > 0`` (``neighbours``: see
+    :func:`refine_composed`). With the meshes and ``score``, ``info`` holds the orientation
     score of the result (:func:`.evaluation.orientation_score`; a study, which reads no
     pair map's score, passes ``score=False``: 12% of a 50k-vertex pair map's time).
     """
@@ -221,7 +190,7 @@ def composed_map(map_a: TemplateMap, map_b: TemplateMap, mesh_a=None, spectrum_a
         if any(x is None for x in (mesh_a, spectrum_a, mesh_b, spectrum_b)):
             raise HwksError("composed_map: refine > 0 needs both meshes and both spectra")
         pm = refine_composed(pm, mesh_a, spectrum_a, mesh_b, spectrum_b, refine,
-                             neighbours=neighbours, bases=bases)
+                             neighbours=neighbours)
     if score and mesh_a is not None and mesh_b is not None:
         pm.info["orientation_score"] = orientation_score(mesh_a, mesh_b, pm.p2p_ab)
     return pm

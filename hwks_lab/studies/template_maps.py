@@ -66,14 +66,6 @@ class TemplateMeshData(MeshData):
 
     tmap: object = None         # TemplateMap
     neighbours: object = None   # (n, K) int array, or None when refine == 0
-    basis: object = None        # (n, k) tp.refine_basis, made by the first pair that needs it
-
-    def refine_basis(self) -> np.ndarray:
-        """The C-contiguous eigenvectors a composed map's refinement reads
-        (:func:`.template.refine_basis`), made once per mesh held, not once per pair."""
-        if self.basis is None:
-            self.basis = tp.refine_basis(self.spectrum)
-        return self.basis
 
 
 def check_template_options(maps, modalities=("skull", "face")) -> dict:
@@ -208,9 +200,7 @@ class TemplateMaps:
         with one_blas_thread():
             pm = tp.composed_map(a.tmap, b.tmap, a.mesh, a.spectrum, b.mesh, b.spectrum,
                               refine=self.refine, neighbours=(a.neighbours, b.neighbours)
-                              if self.refine else None, score=False,
-                              bases=(a.refine_basis(), b.refine_basis()) if self.refine
-                              else None)
+                              if self.refine else None, score=False)
         pm.info["seconds"] = time.perf_counter() - t0
         return pm.reversed() if swapped else pm
 
