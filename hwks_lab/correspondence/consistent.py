@@ -2,13 +2,13 @@
 
 A template study maps each subject S_i to one template T alone (:mod:`.template`). On the
 renumbered 24-subject jaw-coupled sample cohort 12 of 23 skull maps erred more than 3 mm
-(mean 3.5 mm), and what was wrong with them was their pose: nearest points after the rigid
-alignment (:func:`.nearest.rigid_align`) already erred 7.9-12.6 mm for three of them (S20,
-S21, S02; 0.3 mm for a right one), nearest points from the true similarity pose 0.48 mm on
-average, and ZoomOut kept the error of its start. Such a map slides the whole surface by a few
-degrees; it is as good as the true map by every measure one pair can give (the misfit after
-a similarity fit, the WKS discrepancy, the Laplacian commutativity of its functional map
-were all as low as the truth's), so no pairwise check or refinement can find it.
+(mean 3.5 mm). Nearest points from the true similarity pose err 0.48 mm, and 2 ZoomOut steps
+at k = 100 from them 0.58 mm; but a whole ZoomOut from that right start returns the same slid
+maps as from the rigid alignment (:func:`.nearest.rigid_align`, its pose 4 degrees off on
+average): 3.47 mm on that cohort, 4.44 mm on a second (against 4.43), and k_init 40 instead
+of 4 still 2.56 mm. The slid maps are ZoomOut's own fixed points, smooth and as good as the
+truth by every measure one pair gives (misfit after a similarity fit, WKS discrepancy, the
+commutativity of the functional map), so a right map needs a right pose and few steps.
 
 The cohort can: with the right maps the subjects' matched points lie near a space of few
 shape modes (the sample generator's skulls have a handful), with slid maps they do not
