@@ -9,7 +9,7 @@ A shared-topology cohort (a sample cohort's skulls or faces, ``hwks-lab samples`
 ICT faces of the real data folder), every mesh renumbered (``groundtruth.rigid_permuted``,
 so that no code can see the shared numbering), so the true subject -> template map is known.
 Template maps as a template study makes them (``template.build_template``, auto template,
-default ZoomOut), then :func:`hwks_lab.correspondence.consistent.repair_maps` and
+default ZoomOut), then :func:`hwks_lab.correspondence.map_repair.repair_maps` and
 :func:`~hwks_lab.correspondence.consistent.refine_maps`. Error of a map: the mean distance
 on the template between each subject vertex's image and its true image (mesh units: mm for
 the sample cohorts). Prints one row per subject and a summary; spectra and template maps go
@@ -40,6 +40,7 @@ sys.path.insert(0, str(ROOT))
 from hwks_lab.correspondence import consistent as cs  # noqa: E402
 from hwks_lab.correspondence import groundtruth as gt  # noqa: E402
 from hwks_lab.correspondence import template as tp  # noqa: E402
+from hwks_lab.correspondence.map_repair import repair_maps  # noqa: E402
 from hwks_lab.mesh import load_mesh  # noqa: E402
 from hwks_lab.spectral import compute_spectrum  # noqa: E402
 
@@ -149,7 +150,7 @@ def main(argv=None) -> int:
         ct = tp.build_template(meshes, spectra, "auto", progress=False)
         t2 = time.perf_counter()
         ti = ct.choice.index
-        rep = cs.repair_maps(meshes, ct.maps, ct.template, skip=ti)
+        rep = repair_maps(meshes, ct.maps, ct.template, skip=ti)
         t3, c3 = time.perf_counter(), time.process_time()
         ref = cs.refine_maps(meshes, rep.maps, ct.template, rounds=args.rounds, skip=ti,
                              polish_steps=args.polish, spectra=spectra,

@@ -56,7 +56,7 @@ GROUPS = {
     # issue 28: the cohort step of template studies (repair, consistent refinement, leave-out)
     "cohort": {
         "files": ["hwks_lab/studies/cohort_maps.py", "hwks_lab/correspondence/consistent.py",
-                  "hwks_lab/studies/planners.py"],
+                  "hwks_lab/correspondence/map_repair.py", "hwks_lab/studies/planners.py"],
         "tests": ["tests/test_consistent_maps.py", "tests/test_template_study.py", "-k",
                   "cohort or repair or refine or spoil or turned or mirrored or smooth or leak "
                   "or slid or refused_before"],
@@ -90,6 +90,7 @@ _LA = "hwks_lab/spectral/laplacian.py"
 _EI = "hwks_lab/spectral/eigensolvers.py"
 _CM = "hwks_lab/studies/cohort_maps.py"
 _CO = "hwks_lab/correspondence/consistent.py"
+_MR = "hwks_lab/correspondence/map_repair.py"
 
 MUTANTS = [
     # --- similarity (SPEC section 5) ---------------------------------------------------
@@ -312,9 +313,9 @@ MUTANTS = [
       "the guard keeps the rougher map"),
     M("cohort", _CO, "MF = template_spectrum.mass[:, None] * F", "MF = F",
       "smoothness leak without the template's mass"),
-    M("cohort", _CO, "if m_new <= factor * median and not", "if m_new >= factor * median and not",
+    M("cohort", _MR, "if m_new <= factor * median and not", "if m_new >= factor * median and not",
       "a redone map kept only when it is still out of range"),
-    M("cohort", _CO, "mis[i] > factor * median or", "mis[i] > 10 * factor * median or",
+    M("cohort", _MR, "mis[i] > factor * median or", "mis[i] > 10 * factor * median or",
       "suspect bound ten times too loose"),
     M("cohort", "hwks_lab/studies/planners.py", "if h in bad and i not in",
       "if h not in bad and i not in", "leave-out removes the good rows"),

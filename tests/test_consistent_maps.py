@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from hwks_lab.correspondence import consistent as cs
 from hwks_lab.correspondence import groundtruth as gt
+from hwks_lab.correspondence import map_repair
 from hwks_lab.correspondence.fmaps import nearest, neighbour_graph
 from hwks_lab.correspondence.template import TemplateMap, identity_template_map
 from hwks_lab.errors import HwksError
@@ -142,7 +143,7 @@ def test_spoiled_map_is_found_and_repaired(cohort, how):
     maps = _spoiled(cohort, bad, how)
     err = _error_mm(cohort, maps)
     assert err[bad] > 20 and err[np.arange(N) != bad].max() == 0
-    rep = cs.repair_maps(cohort["meshes"], maps, cohort["t"], skip=0)
+    rep = map_repair.repair_maps(cohort["meshes"], maps, cohort["t"], skip=0)
     assert rep.suspect_before == [bad] and rep.repaired == [bad] and rep.still_suspect == []
     fixed = _error_mm(cohort, rep.maps)
     # the redone map is as good as its rigid start onto the mean (a few mm on these smooth
@@ -164,7 +165,7 @@ def test_a_map_that_cannot_be_redone_stays_suspect(cohort):
                 m.faces, name="ball")
     meshes[bad] = ball
     maps = [TemplateMap(st, ts) for st, ts in zip(cohort["st"], cohort["ts"])]
-    rep = cs.repair_maps(meshes, maps, cohort["t"], skip=0)
+    rep = map_repair.repair_maps(meshes, maps, cohort["t"], skip=0)
     assert rep.still_suspect == [bad] and rep.repaired == []
     assert rep.maps[bad] is maps[bad]
 

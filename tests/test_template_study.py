@@ -401,10 +401,10 @@ def test_the_cohort_finds_and_redoes_a_wrong_map_that_its_pair_checks_would_use(
 
 def test_a_map_the_repair_cannot_mend_stays_suspect_or_leaves_the_study(
         cohort, cache, tmp_path, monkeypatch):
-    from hwks_lab.correspondence import consistent
+    from hwks_lab.correspondence import map_repair
 
     label = _spoil_own_face_map(monkeypatch, cohort)
-    monkeypatch.setattr(consistent, "redo_map", lambda v, area, mean, mean_area, tmap, *a, **k:
+    monkeypatch.setattr(map_repair, "redo_map", lambda v, area, mean, mean_area, tmap, *a, **k:
                         tmap)   # a redo that gives the wrong map back
     kept = study(cohort, cache=cache, distance="template")
     c = kept.params["template"]["face"]["cohort_maps"]

@@ -21,7 +21,7 @@ This step runs after the template is chosen and before any pair or field uses a 
 3. **Repair** (``"repair"``, the default, and after a refinement): every map's misfit to the
    cohort's mean shape. A map is suspect above ``SUSPECT_FACTOR`` times the median misfit, or
    when it reverses orientation. It is redone from a fresh rigid start onto the mean
-   (:func:`hwks_lab.correspondence.consistent.repair_maps`) and kept only if it falls into
+   (:func:`hwks_lab.correspondence.map_repair.repair_maps`) and kept only if it falls into
    the cohort's range. Otherwise it is *still suspect*, and ``MapOptions.leave_out_suspect``
    leaves its rows out of the whole study.
 4. **Finishing** (one task per redone or refined map, on the study's scheduler,
@@ -52,6 +52,7 @@ from ..cache import ArrayCache, make_key
 from ..correspondence import consistent as cm
 from ..correspondence import template as tp
 from ..correspondence.fmaps import neighbour_graph
+from ..correspondence.map_repair import repair_maps
 from ..correspondence.template import SUSPECT_FACTOR, TemplateMap
 from ..errors import HwksError
 from .scheduling import one_blas_thread
@@ -205,7 +206,7 @@ def run_cohort(runner, run_tasks, paths: dict, planner, options, cache, mode: st
         ref = cm.refine_maps(meshes, maps, template, skip=skip, polish_steps=0)
         maps, mean = ref.maps, ref.mean
         refined = {i for i in range(len(hashes)) if i != skip}
-    rep = cm.repair_maps(meshes, maps, template, mean=mean, skip=skip)
+    rep = repair_maps(meshes, maps, template, mean=mean, skip=skip)
     status = []
     for i in range(len(hashes)):
         if i in rep.repaired:
