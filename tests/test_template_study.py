@@ -500,6 +500,29 @@ def test_consistent_maps_use_a_refined_map_only_where_it_is_smoother(skulls8, tm
     assert "Template map quality" in (tmp_path / "out" / "index.html").read_text()
 
 
+@pytest.mark.parametrize("kw", [{"cohort": "consistent", "block": 2}, {"template": "mean"}],
+                         ids=["consistent-2-row-tiles", "mean-template"])
+def test_a_template_study_solves_each_mesh_once_at_its_k(skulls8, tmp_path, monkeypatch, kw):
+    """One spectrum per mesh, shared by the template choice (shape-DNA), the subject maps
+    (k 100), the cohort step, the fields and every tile that reads the mesh again: as many
+    solves as distinct meshes (the mean template is one more mesh), each at the study's k,
+    and none when the study runs again on its cache."""
+    from hwks_lab import spectral
+
+    solves = []
+    solve = spectral.eigenpairs
+    monkeypatch.setattr(spectral, "eigenpairs",
+                        lambda W, M, k, **o: solves.append((W.shape[0], k)) or solve(W, M, k, **o))
+    k = 120  # above the subject maps' 100: a second, smaller spectrum would show
+    res = study(skulls8, cache=ArrayCache(tmp_path / "c"), k=k, **kw)
+    assert res.cache["skull"]["tile_meshes_read"] >= 8
+    assert len(solves) == 8 + (kw.get("template") == "mean")
+    assert {kk for _, kk in solves} == {k}
+    solves.clear()
+    study(skulls8, tmp_path / "again", cache=ArrayCache(tmp_path / "c"), k=k, **kw)
+    assert solves == []
+
+
 def test_cohort_maps_are_finished_once_whatever_reads_them(skulls8, tmp_path, monkeypatch):
     """The redone and refined maps are finished (ZoomOut steps, the guard) once per study, in
     the cohort step: the field tasks and every pair tile read them finished. Tiles of 2 rows
