@@ -199,14 +199,18 @@ def run_cohort(runner, run_tasks, paths: dict, planner, options, cache, mode: st
     skip = hashes.index(planner.template_key) if planner.template_key in hashes else None
     template = planner.template
     verts = [m.vertices for m in meshes]
-    mean0 = cm.cohort_mean(verts, maps, template.vertices)
-    before = np.array([cm.misfit(v, mean0, m) for v, m in zip(verts, maps)])
     refined, mean = set(), None
-    if mode == "consistent":  # its file count was checked before any work (plan_templates)
-        ref = cm.refine_maps(meshes, maps, template, skip=skip, polish_steps=0)
-        maps, mean = ref.maps, ref.mean
-        refined = {i for i in range(len(hashes)) if i != skip}
-    rep = repair_maps(meshes, maps, template, mean=mean, skip=skip)
+    # one BLAS thread on the client, as in every task: the maps do not depend on its cores,
+    # and its small products gain nothing from a second thread (samples 24, consistent:
+    # 73.2 CPU s in 56.4 s of wall time with the default threads)
+    with one_blas_thread():
+        mean0 = cm.cohort_mean(verts, maps, template.vertices)
+        before = np.array([cm.misfit(v, mean0, m) for v, m in zip(verts, maps)])
+        if mode == "consistent":  # its file count was checked before any work (plan_templates)
+            ref = cm.refine_maps(meshes, maps, template, skip=skip, polish_steps=0)
+            maps, mean = ref.maps, ref.mean
+            refined = {i for i in range(len(hashes)) if i != skip}
+        rep = repair_maps(meshes, maps, template, mean=mean, skip=skip)
     status = []
     for i in range(len(hashes)):
         if i in rep.repaired:
