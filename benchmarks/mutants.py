@@ -317,6 +317,8 @@ MUTANTS = [
       "a redone map kept only when it is still out of range"),
     M("cohort", _MR, "mis[i] > factor * median or", "mis[i] > 10 * factor * median or",
       "suspect bound ten times too loose"),
+    M("cohort", _CO, "key = tuple(p)  # sums", "key = tuple(p[:3])  # sums",
+      "the pose search's memory forgets the shifts"),
     M("cohort", "hwks_lab/studies/planners.py", "if h in bad and i not in",
       "if h not in bad and i not in", "leave-out removes the good rows"),
     M("cohort", _CO, "trusted = [int(i) for i in np.argsort(scores)[:n_trust]]",
