@@ -19,8 +19,9 @@ through ``$HWKS_LAB_CACHE`` (their seconds count only what was computed).
 directly (the default ZoomOut A <-> B) and composed through the template with the study's
 default refinement (``template.DEFAULT_REFINE`` steps), from the own maps, from the refined
 maps and from the guarded ones (:func:`~hwks_lab.correspondence.consistent.guard`, the rule
-of a study's consistent mode: a refined map used only where it is as smooth as the own map). Error of a pair map: the mean distance on B between each
-vertex's image and its true image, the mean of both directions; ratio = composed / direct.
+of a study's consistent mode: a refined map used only where it is as smooth as the own map).
+Error of a pair map: the mean distance on B between each vertex's image and its true image,
+the mean of both directions; ratio = composed / direct.
 """
 
 from __future__ import annotations

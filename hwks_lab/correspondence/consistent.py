@@ -154,11 +154,11 @@ def zoomout_from(tmap: TemplateMap, mesh, spectrum, template, template_spectrum,
     """ZoomOut from a subject's map as its start (:meth:`.zoomout.ZoomOut.refine_from`;
     ``plugin``: a ZoomOut instance, default ZoomOut's defaults), subject as A, template as B.
 
-    For a map redone from a fresh pose (:func:`.map_repair.redo_map`): its nearest points are right in
-    the large and rough in the small, which a few steps at the final size do not mend (a
-    jaw-open sample face redone onto the cohort mean: 0.030 sqrt(area) mean error after 2
-    steps at k = 100, against 0.0005 for ZoomOut from the same start; the test of the
-    study's repair).
+    For a map redone from a fresh pose (:func:`.map_repair.redo_map`): its nearest points
+    are right in the large and rough in the small, which a few steps at the final size do
+    not mend (a jaw-open sample face redone onto the cohort mean: 0.030 sqrt(area) mean
+    error after 2 steps at k = 100, against 0.0005 for ZoomOut from the same start; the
+    test of the study's repair).
     """
     plugin = plugin if isinstance(plugin, ZoomOut) else ZoomOut()
     pm = plugin.refine_from(tmap.p2p_ts, mesh, spectrum, template, template_spectrum)
