@@ -66,10 +66,16 @@ def renumbered(files):
     return meshes, new_of_old
 
 
-def errors(maps, template, new_of_old, ti) -> np.ndarray:
+def map_error(tmap, template, new_of_old, i, ti) -> float:
+    """Subject i's map error: the mean distance on the template ti between each subject
+    vertex's image and its true image."""
     v = template.vertices
-    return np.array([np.linalg.norm(v[m.p2p_st] - v[new_of_old[ti][np.argsort(new_of_old[i])]],
-                                    axis=1).mean() for i, m in enumerate(maps)])
+    truth = new_of_old[ti][np.argsort(new_of_old[i])]
+    return float(np.linalg.norm(v[tmap.p2p_st] - v[truth], axis=1).mean())
+
+
+def errors(maps, template, new_of_old, ti) -> np.ndarray:
+    return np.array([map_error(m, template, new_of_old, i, ti) for i, m in enumerate(maps)])
 
 
 def guarded(own, refined, spectra, template_spectrum, skip):

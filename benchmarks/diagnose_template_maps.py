@@ -79,8 +79,7 @@ def starts_table(meshes, spectra, ct, new_of_old, k_inits) -> None:
         for k in k_inits:
             maps.append(cs.zoomout_from(start, m, spectra[i], ct.template, ct.spectrum,
                                         corr.get("zoomout", k_init=k)))
-        rows.append([btm.errors([x if j == i else ct.maps[j] for j in range(len(meshes))],
-                                ct.template, new_of_old, ti)[i] for x in maps])
+        rows.append([btm.map_error(x, ct.template, new_of_old, i, ti) for x in maps])
     e = np.array(rows)
     print("\n| map | mean error | max | over 5 mm |\n|---|---|---|---|")
     for c, name in enumerate(cols):
@@ -115,8 +114,7 @@ def search_table(meshes, ct, new_of_old, n_true, modes) -> None:
         return cs.reconstruction_error(cs.posed_vertices(matched, matched, mean).ravel(), model)
 
     def err(i, tmap):
-        return btm.errors([tmap if j == i else ct.maps[j] for j in range(len(meshes))],
-                          ct.template, new_of_old, ti)[i]
+        return btm.map_error(tmap, ct.template, new_of_old, i, ti)
 
     print(f"\nmodel: the true maps of the {n_true} subjects whose own maps err least, "
           f"{modes} modes\n")
