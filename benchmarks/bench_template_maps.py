@@ -66,12 +66,16 @@ def renumbered(files):
     return meshes, new_of_old
 
 
+def true_p2p(new_of_old, a: int, b: int) -> np.ndarray:
+    """For each vertex of renumbered mesh a, its true vertex on renumbered mesh b."""
+    return new_of_old[b][np.argsort(new_of_old[a])]
+
+
 def map_error(tmap, template, new_of_old, i, ti) -> float:
     """Subject i's map error: the mean distance on the template ti between each subject
     vertex's image and its true image."""
     v = template.vertices
-    truth = new_of_old[ti][np.argsort(new_of_old[i])]
-    return float(np.linalg.norm(v[tmap.p2p_st] - v[truth], axis=1).mean())
+    return float(np.linalg.norm(v[tmap.p2p_st] - v[true_p2p(new_of_old, i, ti)], axis=1).mean())
 
 
 def errors(maps, template, new_of_old, ti) -> np.ndarray:
@@ -107,7 +111,7 @@ def pair_table(meshes, spectra, new_of_old, ti, map_sets: dict, n_pairs: int, se
     rows = []
     for i, j in sorted(pairs):
         a, b = meshes[i], meshes[j]
-        truth_ab = new_of_old[j][np.argsort(new_of_old[i])]
+        truth_ab = true_p2p(new_of_old, i, j)
         direct = pair_error(zoomout.match(a, spectra[i], b, spectra[j]), a, b, truth_ab)
         composed = {name: pair_error(tp.composed_map(maps[i], maps[j], a, spectra[i], b,
                                                      spectra[j], score=False), a, b, truth_ab)

@@ -50,9 +50,8 @@ TURNS = (-8.0, -4.0, 4.0, 8.0)
 
 def true_map(new_of_old, i, ti) -> tp.TemplateMap:
     """Subject i's true map to the template ti, from the renumbering."""
-    ts = new_of_old[i][np.argsort(new_of_old[ti])]
-    st = new_of_old[ti][np.argsort(new_of_old[i])]
-    return tp.TemplateMap(st.astype(np.int64), ts.astype(np.int64))
+    return tp.TemplateMap(btm.true_p2p(new_of_old, i, ti).astype(np.int64),
+                          btm.true_p2p(new_of_old, ti, i).astype(np.int64))
 
 
 def nearest_map(posed, target) -> tp.TemplateMap:
