@@ -317,6 +317,8 @@ MUTANTS = [
       "a redone map kept only when it is still out of range"),
     M("cohort", _MR, "mis[i] > factor * median or", "mis[i] > 10 * factor * median or",
       "suspect bound ten times too loose"),
+    M("cohort", _CO, ">= (self.reach - moved) * (1.0 - 1e-9)", ">= self.reach * (1.0 - 1e-9)",
+      "the pose search's nearest points trust candidates that the query moved away from"),
     M("cohort", _CO, "key = tuple(p)  # sums", "key = tuple(p[:3])  # sums",
       "the pose search's memory forgets the shifts"),
     M("cohort", "hwks_lab/studies/planners.py", "if h in bad and i not in",

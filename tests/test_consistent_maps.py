@@ -217,3 +217,32 @@ def test_the_best_fitting_subjects_correct_the_slid_ones():
     assert before[1:10].max() == 0 and before[10:].mean() > 1.0
     assert after[10:].mean() < 0.4 * before[10:].mean()
     assert after[1:10].mean() < 0.4 * before[10:].mean()
+
+
+@pytest.mark.parametrize("renew", [0.0, 0.5, 1.01])
+def test_moving_nearest_is_the_trees_answer(renew):
+    """The pose search's nearest points from candidate lists are the KD tree's, exactly,
+    for queries moved a little and far (rotations up to 12 degrees, shifts up to twice the
+    point spacing), for queries on the cloud and off it (up to a radius away), whether the
+    anchor moves often (``renew`` 0), sometimes, or never (1.01: the tree answers the
+    rest). Checked against a brute-force argmin over all rows."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(1)
+    u = rng.normal(size=(1500, 3))
+    points = 50.0 * u / np.linalg.norm(u, axis=1, keepdims=True) * (1 + 0.05 * rng.random((1500, 1)))
+    w = rng.normal(size=(800, 3))
+    queries = 50.0 * w / np.linalg.norm(w, axis=1, keepdims=True) * rng.uniform(0.0, 2.0, (800, 1))
+    def brute(q):
+        return np.argmin(((points[None, :, :] - q[:, None, :]) ** 2).sum(axis=2), axis=1)
+
+    nearest_rows = cs.MovingNearest(cKDTree(points), queries, renew=renew)
+    at_rest, changed = brute(queries), 0
+    for deg in (0.0, 0.25, 1.0, 3.0, 12.0, 0.5, 6.0):
+        for axis in "xyz":
+            q = queries @ Rotation.from_euler(axis, deg, degrees=True).as_matrix().T
+            q = q + rng.normal(scale=2.0, size=3) * deg / 12.0
+            got = nearest_rows.query(q)
+            np.testing.assert_array_equal(got, brute(q))
+            changed += int((got != at_rest).sum())
+    assert changed > 1000    # the moves change many answers: the first ones would be wrong
