@@ -116,7 +116,7 @@ def render_mesh(mesh, values, ax=None, *, view="auto", cmap: str = CMAP,
     from matplotlib.colors import Normalize
 
     if ax is None:
-        fig = _figure((4.0, 4.0))
+        fig = agg_figure((4.0, 4.0))
         ax = fig.add_subplot(1, 1, 1)
     v = np.asarray(mesh.vertices, dtype=np.float64)
     f = np.asarray(mesh.faces, dtype=np.int64)
@@ -176,7 +176,7 @@ def render_grid(panels, ncols: int | None = None, *, panel_size=(3.6, 3.4),
         raise ValueError("render_grid: no panels")
     ncols = ncols or len(panels)
     nrows = -(-len(panels) // ncols)
-    fig = _figure((panel_size[0] * ncols, panel_size[1] * nrows + (0.4 if suptitle else 0)))
+    fig = agg_figure((panel_size[0] * ncols, panel_size[1] * nrows + (0.4 if suptitle else 0)))
     for i, (mesh, values, title, *view) in enumerate(panels):
         opts = {**kwargs, "view": view[0]} if view else kwargs
         render_mesh(mesh, values, fig.add_subplot(nrows, ncols, i + 1), title=title, **opts)
@@ -185,7 +185,9 @@ def render_grid(panels, ncols: int | None = None, *, panel_size=(3.6, 3.4),
     return fig
 
 
-def _figure(size):
+def agg_figure(size):
+    """A matplotlib Figure of ``size`` inches at the renders' 110 dpi, on its own Agg canvas
+    (no pyplot state: safe in tasks and threads); every still of this module is drawn on one."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg   # here: see render_mesh
     from matplotlib.figure import Figure
 

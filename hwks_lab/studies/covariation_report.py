@@ -24,7 +24,7 @@ from .._atomic import write_bytes, write_text
 from ..correspondence.options import TEMPLATE, MapOptions
 from ..errors import HwksError
 from ..manifest import MODALITIES
-from ..render import CMAP, _figure, render_grid
+from ..render import CMAP, agg_figure, render_grid
 from ..stats import covariation as cv
 from .covariation_study import covariation, field_block, fields_of, neutral_rows, shape_block, \
     template_mesh
@@ -213,7 +213,7 @@ def cmc_figure(doc: dict, size=(5.0, 3.8)):
         curves.append(("similarity matrices", doc["similarity_identification"]))
     if not curves:
         return None
-    fig = _figure(size)
+    fig = agg_figure(size)
     ax = fig.add_subplot(1, 1, 1)
     for label, ident in curves:
         ax.step(np.arange(1, len(ident["cmc"]) + 1), ident["cmc"], where="post",
