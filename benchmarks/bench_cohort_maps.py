@@ -1,7 +1,7 @@
 """Whole template studies against ground truth: the cohort step (issue 28) against pairwise ZoomOut.
 
     python benchmarks/bench_cohort_maps.py [--samples 24] [--coupling jaw] [--seed 0] [--ict 20] [--k 100]
-        [--methods pairwise none repair consistent] [--json FILE]
+        [--methods pairwise none repair consistent] [--repeat 1] [--json FILE]
 
 Cohorts that share one topology per modality, so the truth of every map is known: a sample
 cohort (``hwks-lab samples --subjects N --coupling C``, skulls and faces) and the first N ICT
@@ -23,6 +23,11 @@ subject maps' error against the truth (mean over the template's vertices of the 
 the subject between the matched and the true vertex; mesh units, mm for the samples) and how
 many exceed 5 mm; what the cohort step repaired and left suspect; wall and CPU seconds of
 the whole study, and CPU relative to ``none`` (today's template study).
+
+``--repeat R`` runs the methods in turn R times (none, consistent, none, consistent, ...),
+so that a shared machine whose speed drifts slows each method alike: the table gives the
+median wall and CPU seconds, and the median of the R paired ratios to ``none``. The studies
+are deterministic; a repeat whose matrices differ from the first run's is an error.
 """
 
 from __future__ import annotations
@@ -170,7 +175,7 @@ def table(cohort: str, runs: dict) -> list[str]:
     lines = [f"\n{cohort}\n", "| method | modality | rho vs truth | mean abs(dD) vs truth | "
              "map error mean | max | over 5 | repaired | still suspect | own kept | wall (s) | "
              "CPU (s) | CPU / none |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    base = runs.get("none", {}).get("cpu")
+    base = runs.get("none", {}).get("cpus")
     for method, r in runs.items():
         if method == "truth":
             continue
@@ -185,9 +190,29 @@ def table(cohort: str, runs: dict) -> list[str]:
                    "- | - | - | ")
                 + f"{cell(c.get('repaired'))} | {cell(c.get('still_suspect'))} | "
                 + ("-" if c.get("kept") is None else str(len(c["kept"]))) + " | "
-                f"{r['wall']:.1f} | {r['cpu']:.1f} | "
-                + (f"{r['cpu'] / base:.2f} |" if base else "- |"))
+                f"{np.median(r['walls']):.1f} | {np.median(r['cpus']):.1f} | "
+                + (f"{np.median(np.divide(r['cpus'], base)):.2f} |" if base else "- |"))
     return lines
+
+
+def measure_repeated(root: Path, methods, k: int, repeat: int, cohort: str, save) -> dict:
+    """Every method's first run, with ``walls`` and ``cpus`` of all ``repeat`` rounds."""
+    runs = {"truth": measure(root, "truth", k)}
+    for rep in range(repeat):
+        for method in methods:
+            r = measure(root, method, k)
+            if rep == 0:
+                runs[method] = {**r, "walls": [], "cpus": []}
+            elif r["matrices"] != runs[method]["matrices"]:
+                raise RuntimeError(f"{cohort} {method}: repeat {rep + 1} gave other matrices")
+            runs[method]["walls"].append(r["wall"])
+            runs[method]["cpus"].append(r["cpu"])
+            print(f"  {cohort} {method} ({rep + 1}/{repeat}): {r['wall']:.1f} s wall, "
+                  f"{r['cpu']:.1f} s CPU, load {open('/proc/loadavg').read().split()[0]}",
+                  flush=True)
+            save(runs)
+    runs["truth"].update(walls=[runs["truth"]["wall"]], cpus=[runs["truth"]["cpu"]])
+    return runs
 
 
 def main(argv=None) -> int:
@@ -198,9 +223,13 @@ def main(argv=None) -> int:
     p.add_argument("--ict", type=int, default=20, help="ICT faces (0: none)")
     p.add_argument("--k", type=int, default=100, help="eigenpairs (default 100)")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--repeat", type=int, default=1,
+                   help="rounds of the methods in turn (default 1; the table gives medians)")
     p.add_argument("--json", help="also write every run to this file")
     p.add_argument("--one", nargs=2, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.repeat < 1:
+        p.error(f"--repeat {args.repeat}: give at least 1 round")
     if args.one:
         print(json.dumps(run_one(Path(args.one[0]), args.one[1], args.k)))
         return 0
@@ -214,13 +243,11 @@ def main(argv=None) -> int:
             root = Path(tmp) / cohort
             make_cohort(root, cohort, n, args.coupling if cohort == "samples" else None,
                         args.seed)
-            runs = {}
-            for method in ("truth", *args.methods):
-                runs[method] = measure(root, method, args.k)
-                print(f"  {cohort} {method}: {runs[method]['wall']:.1f} s wall, "
-                      f"{runs[method]['cpu']:.1f} s CPU", flush=True)
+            def save(runs, cohort=cohort):
                 if args.json:
                     Path(args.json).write_text(json.dumps({**out, cohort: runs}))
+
+            runs = measure_repeated(root, args.methods, args.k, args.repeat, cohort, save)
             out[cohort] = runs
             name = (f"samples --subjects {n} --coupling {args.coupling} --seed {args.seed}"
                     if cohort == "samples"

@@ -30,10 +30,11 @@ subject a few hundred nearest-point queries of the template's size.
 
 Measured (renumbered 24-subject jaw cohort, ``benchmarks/bench_template_maps.py``,
 benchmarks/README.md "Consistent template maps"): skulls 3.47 -> **0.93 mm** mean error
-(0.90 without the final ZoomOut steps), maps over 5 mm 5 -> 2, 20-29 s CPU for 3 rounds;
-sample faces 1.15 -> **1.20 mm**, no better (2.11 without the final steps: a nearest-point
-map at any pose is rougher than their unslid ZoomOut maps); the 20 ICT faces 0.35 -> 0.46,
-worse. So this is for slid poses of smooth shapes (skulls), not for faces; no default uses
+(0.90 without the final ZoomOut steps), maps over 5 mm 5 -> 2, 20-29 s CPU for 3 rounds
+(1.6x less since :class:`MovingNearest`, the same maps); in a whole study of 140 such
+subjects, with the guard, 2.89 -> 1.15 mm; sample faces 1.15 -> **1.20 mm**, no better
+(2.11 without the final steps: a nearest-point map at any pose is rougher than their
+unslid ZoomOut maps); the 20 ICT faces 0.35 -> 0.46, worse. So this is for slid poses of smooth shapes (skulls), not for faces; no default uses
 it. The model needs many more subjects than modes (8 subjects, 6 modes, every map slid 5
 degrees: 3 of 7 fixed; of 10: the tests' bound, mean error under half, holds).
 
