@@ -59,7 +59,7 @@ GROUPS = {
                   "hwks_lab/correspondence/map_repair.py", "hwks_lab/studies/planners.py"],
         "tests": ["tests/test_consistent_maps.py", "tests/test_template_study.py", "-k",
                   "cohort or repair or refine or spoil or turned or mirrored or smooth or leak "
-                  "or slid or refused_before"],
+                  "or slid or refused_before or moving_nearest"],
     },
     # issue 26: the pair phase in tiles, wider where the row cap binds
     "tiles": {
