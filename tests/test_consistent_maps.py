@@ -222,17 +222,19 @@ def test_the_best_fitting_subjects_correct_the_slid_ones():
 @pytest.mark.parametrize("renew", [0.0, 0.5, 1.01])
 def test_moving_nearest_is_the_trees_answer(renew):
     """The pose search's nearest points from candidate lists are the KD tree's, exactly,
-    for queries moved a little and far (rotations up to 12 degrees, shifts up to twice the
-    point spacing), for queries on the cloud and off it (up to a radius away), whether the
+    for queries moved a little and far (rotations up to 12 degrees, shifts of a few units,
+    the points being about 4.6 apart), for queries on the cloud and off it, whether the
     anchor moves often (``renew`` 0), sometimes, or never (1.01: the tree answers the
     rest). Checked against a brute-force argmin over all rows."""
     from scipy.spatial import cKDTree
 
     rng = np.random.default_rng(1)
     u = rng.normal(size=(1500, 3))
-    points = 50.0 * u / np.linalg.norm(u, axis=1, keepdims=True) * (1 + 0.05 * rng.random((1500, 1)))
+    points = 50.0 * u / np.linalg.norm(u, axis=1, keepdims=True)
+    points *= 1 + 0.05 * rng.random((1500, 1))
     w = rng.normal(size=(800, 3))
     queries = 50.0 * w / np.linalg.norm(w, axis=1, keepdims=True) * rng.uniform(0.0, 2.0, (800, 1))
+
     def brute(q):
         return np.argmin(((points[None, :, :] - q[:, None, :]) ** 2).sum(axis=2), axis=1)
 

@@ -34,9 +34,10 @@ benchmarks/README.md "Consistent template maps"): skulls 3.47 -> **0.93 mm** mea
 (1.6x less since :class:`MovingNearest`, the same maps); in a whole study of 140 such
 subjects, with the guard, 2.89 -> 1.15 mm; sample faces 1.15 -> **1.20 mm**, no better
 (2.11 without the final steps: a nearest-point map at any pose is rougher than their
-unslid ZoomOut maps); the 20 ICT faces 0.35 -> 0.46, worse. So this is for slid poses of smooth shapes (skulls), not for faces; no default uses
-it. The model needs many more subjects than modes (8 subjects, 6 modes, every map slid 5
-degrees: 3 of 7 fixed; of 10: the tests' bound, mean error under half, holds).
+unslid ZoomOut maps); the 20 ICT faces 0.35 -> 0.46, worse. So this is for slid poses of
+smooth shapes (skulls), not for faces; no default uses it. The model needs many more
+subjects than modes (8 subjects, 6 modes, every map slid 5 degrees: 3 of 7 fixed; of 10:
+the tests' bound, mean error under half, holds).
 
 Why this and not the alternatives the issue names: rounds of re-mapping onto the cohort
 mean start from the same poses and keep a slide (measured: 2 rounds, 3.32 -> 3.04 mm);
@@ -239,8 +240,8 @@ class MovingNearest:
     the anchor) from the anchor, so at least ``reach - moved`` from the moved query: where
     the best candidate is nearer than that it is the nearest point, elsewhere the tree is
     asked. When more than ``renew`` of the queries need the tree, the anchor moves to them.
-    On the 24 sample jaw cohort's skulls and faces (about 2,500 vertices) this made the
-    pose search 1.4x and 1.7x cheaper (k 12, renew 0.5; the same maps).
+    On the 24-subject sample jaw cohort's skulls and faces (about 2,500 vertices) it made
+    :func:`refine_maps` 1.57x and 1.56x cheaper (k 12, renew 0.5; the same maps).
     """
 
     def __init__(self, tree: cKDTree, queries: np.ndarray, k: int = 12, renew: float = 0.5):
