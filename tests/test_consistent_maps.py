@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from hwks_lab.correspondence import consistent as cs
@@ -226,8 +227,6 @@ def test_moving_nearest_is_the_trees_answer(renew):
     the points being about 4.6 apart), for queries on the cloud and off it, whether the
     anchor moves often (``renew`` 0), sometimes, or never (1.01: the tree answers the
     rest). Checked against a brute-force argmin over all rows."""
-    from scipy.spatial import cKDTree
-
     rng = np.random.default_rng(1)
     u = rng.normal(size=(1500, 3))
     points = 50.0 * u / np.linalg.norm(u, axis=1, keepdims=True)

@@ -16,8 +16,9 @@ This step runs after the template is chosen and before any pair or field uses a 
    whole studies it improved the sample skulls (3.73 -> 1.88 mm mean map error, matrix rho
    against the truth 0.879 -> 0.919, pairwise ZoomOut 0.891) and left the faces about as
    they were (1.10 -> 1.06 mm), but on a held-out cohort it made the face matrix worse. It
-   costs 1.61-1.65x the CPU of the study without it (``benchmarks/bench_cohort_maps.py``).
-   It is not the default.
+   costs 1.29-1.59x the CPU of the study without it on 24 sample subjects (median 1.35 in
+   paired rounds) and 1.22x on 140 (``benchmarks/bench_cohort_maps.py``). It is not the
+   default.
 3. **Repair** (``"repair"``, the default, and after a refinement): every map's misfit to the
    cohort's mean shape. A map is suspect above ``SUSPECT_FACTOR`` times the median misfit, or
    when it reverses orientation. It is redone from a fresh rigid start onto the mean
