@@ -56,10 +56,12 @@ GROUPS = {
     # issue 28: the cohort step of template studies (repair, consistent refinement, leave-out)
     "cohort": {
         "files": ["hwks_lab/studies/cohort_maps.py", "hwks_lab/correspondence/consistent.py",
-                  "hwks_lab/correspondence/map_repair.py", "hwks_lab/studies/planners.py"],
+                  "hwks_lab/correspondence/map_repair.py", "hwks_lab/correspondence/map_guard.py",
+                  "hwks_lab/studies/planners.py"],
         "tests": ["tests/test_consistent_maps.py", "tests/test_template_study.py", "-k",
                   "cohort or repair or refine or spoil or turned or mirrored or smooth or leak "
-                  "or slid or refused_before or moving_nearest"],
+                  "or slid or refused_before or moving_nearest or second_search or poorly or guard "
+                  "or rougher or tolerates"],
     },
     # issue 26: the pair phase in tiles, wider where the row cap binds
     "tiles": {
@@ -91,6 +93,7 @@ _EI = "hwks_lab/spectral/eigensolvers.py"
 _CM = "hwks_lab/studies/cohort_maps.py"
 _CO = "hwks_lab/correspondence/consistent.py"
 _MR = "hwks_lab/correspondence/map_repair.py"
+_MG = "hwks_lab/correspondence/map_guard.py"
 
 MUTANTS = [
     # --- similarity (SPEC section 5) ---------------------------------------------------
@@ -304,15 +307,27 @@ MUTANTS = [
     M("spectral", "hwks_lab/spectral/__init__.py", "| {int(k)})", "| set())",
       "the index never records a k"),
     # --- the cohort step of template studies (issue 28) ---------------------------------
-    M("cohort", _CM, 'if i in rep.repaired:\n            status.append("repaired")',
-      'if i in rep.still_suspect:\n            status.append("repaired")',
+    M("cohort", _CM, '"repaired" if i in rep.repaired else',
+      '"repaired" if i in rep.still_suspect else',
       "status: still-suspect maps called repaired"),
     M("cohort", _CM, 'if status == "repaired":', 'if status == "ok":',
       "a redone map is used without ZoomOut from it"),
-    M("cohort", _CO, "return leak_r <= leak_o, leak_r, leak_o", "return leak_r >= leak_o, leak_r, leak_o",
+    M("cohort", _MG, "return lr <= tol * lo, median, tol", "return lr >= tol * lo, median, tol",
       "the guard keeps the rougher map"),
-    M("cohort", _CO, "MF = template_spectrum.mass[:, None] * F", "MF = F",
+    M("cohort", _MG, "tol = float(tolerance) if median <= ratio else 1.0",
+      "tol = float(tolerance) if median >= ratio else 1.0",
+      "the guard tolerates rougher refined maps where the cohort finds them rough"),
+    M("cohort", _MG, "MF = template_spectrum.mass[:, None] * F", "MF = F",
       "smoothness leak without the template's mass"),
+    M("cohort", _CO, "        if scores[i] <= bound:\n            continue",
+      "        if scores[i] >= bound:\n            continue",
+      "the second search searches the well-fitted subjects"),
+    M("cohort", _CO, "        if best > bound:\n            poor.append(i)",
+      "        if best > 10 * bound:\n            poor.append(i)",
+      "poorly-fitted bound ten times too loose"),
+    M("cohort", _CO, "                        found, best = cand, s",
+      "                        found = cand",
+      "the second search keeps any start better than the first, not the best"),
     M("cohort", _MR, "if m_new <= factor * median and not", "if m_new >= factor * median and not",
       "a redone map kept only when it is still out of range"),
     M("cohort", _MR, "mis[i] > factor * median or", "mis[i] > 10 * factor * median or",

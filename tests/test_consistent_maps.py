@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 
 from hwks_lab.correspondence import consistent as cs
 from hwks_lab.correspondence import groundtruth as gt
-from hwks_lab.correspondence import map_repair
+from hwks_lab.correspondence import map_guard, map_repair
 from hwks_lab.correspondence.fmaps import nearest, neighbour_graph
 from hwks_lab.correspondence.template import TemplateMap, identity_template_map
 from hwks_lab.errors import HwksError
@@ -182,7 +182,7 @@ def test_refine_checks_its_input(cohort):
 
 
 def test_smoothness_leak_tells_a_rough_map_from_a_smooth_one():
-    """The guard of refined maps (:func:`consistent.smoothness_leak`) against maps whose
+    """The guard of refined maps (:func:`map_guard.smoothness_leak`) against maps whose
     smoothness we made: the identity, a rigid turn of a sphere (smooth, though wrong), and
     the identity with every vertex sent to a random neighbour (rough, though near)."""
     from hwks_lab.mesh.shapes import icosphere
@@ -191,13 +191,13 @@ def test_smoothness_leak_tells_a_rough_map_from_a_smooth_one():
     sphere = icosphere(4)
     spec = compute_spectrum(sphere, 100, cache=False)
     n = sphere.n_vertices
-    identity = cs.smoothness_leak(np.arange(n), spec, spec)
+    identity = map_guard.smoothness_leak(np.arange(n), spec, spec)
     turned_points = sphere.vertices @ Rotation.from_euler("y", 20, degrees=True).as_matrix().T
-    turned = cs.smoothness_leak(nearest(sphere.vertices, turned_points)[1], spec, spec)
+    turned = map_guard.smoothness_leak(nearest(sphere.vertices, turned_points)[1], spec, spec)
     rng = np.random.default_rng(0)
     nb = neighbour_graph(sphere.vertices, 6)
     jittered = nb[np.arange(n), rng.integers(1, 6, n)]
-    rough = cs.smoothness_leak(jittered, spec, spec)
+    rough = map_guard.smoothness_leak(jittered, spec, spec)
     assert identity < 1e-10
     assert turned < 0.02            # a rotation keeps each eigenspace: only the sampling leaks
     assert rough > 5 * max(turned, 1e-3)
@@ -218,6 +218,86 @@ def test_the_best_fitting_subjects_correct_the_slid_ones():
     assert before[1:10].max() == 0 and before[10:].mean() > 1.0
     assert after[10:].mean() < 0.4 * before[10:].mean()
     assert after[1:10].mean() < 0.4 * before[10:].mean()
+
+
+def test_a_second_search_from_turned_starts_mends_a_slid_map_the_rounds_leave():
+    """8 right maps, 3 slid by 5 degrees and one turned by 25 in a cohort of 12: the rounds
+    bring the turned one back but leave one slid map over 5 mm, which the model of the
+    others fits worst; searched again from turned starts (:func:`consistent.search_again`)
+    it comes right. Without the second search (``second_factor`` inf) it stays wrong."""
+    c12 = _renumbered_cohort(12)
+    right = [identity_template_map(c12["t"])] + [
+        TemplateMap(st.copy(), ts.copy()) for st, ts in list(zip(c12["st"], c12["ts"]))[1:]]
+    maps = right[:8] + _slid(c12)[8:11] + [_slid(c12, degrees=25.0, seed=1)[11]]
+    kw = dict(rounds=2, skip=0, polish_steps=0)
+    without = _error_mm(c12, cs.refine_maps(c12["meshes"], maps, c12["t"], **kw,
+                                            second_factor=np.inf).maps)
+    ref = cs.refine_maps(c12["meshes"], maps, c12["t"], **kw)
+    after = _error_mm(c12, ref.maps)
+    wrong = int(np.argmax(without))
+    assert without[wrong] > 5.0 and wrong in ref.searched_again
+    assert after[wrong] < 1.0 and after.max() < 1.0
+    assert ref.poorly_fitted == []
+    assert cs.refine_maps(c12["meshes"], maps, c12["t"], **kw,
+                          second_factor=np.inf).searched_again == []
+
+
+@pytest.mark.parametrize("subject", [3, 6])
+def test_the_pose_search_mends_a_map_slid_by_a_shift(cohort, subject):
+    """A map slid by 8 mm along x (every match moved to the template vertex nearest its
+    right one shifted): :func:`consistent.fit_pose` with the model of the others' true maps
+    finds a pose with a shift, and the map comes back under 0.5 mm (5 mm before)."""
+    verts = [m.vertices for m in cohort["meshes"]]
+    true = [TemplateMap(st, ts) for st, ts in zip(cohort["st"], cohort["ts"])]
+    mean = cs.cohort_mean(verts, true, cohort["t"].vertices)
+    rows = cs._pose_rows(verts, cohort["ts"], mean)
+    tv = cohort["t"].vertices
+    shift = np.array([8.0, 0.0, 0.0])
+    other, inverse = nearest(tv, tv + shift)[1], nearest(tv, tv - shift)[1]
+    start = TemplateMap(other[cohort["st"][subject]], cohort["ts"][subject][inverse])
+    found, _ = cs.fit_pose(verts[subject], start.p2p_ts, mean,
+                           cs.shape_model(np.delete(rows, subject, 0), cs.MODES))
+    before, after = (_error_mm(cohort, [m] * N)[subject] for m in (start, found))
+    assert before > 4.0 and after < 0.5
+    assert np.abs(found.info["pose_search"]["shift"]).max() > 1.0
+
+
+def test_a_subject_the_model_cannot_fit_is_poorly_fitted():
+    """A ball in a skull's place: the second search finds no pose that the cohort's shape
+    model fits, so it is listed as poorly fitted, and it is the worst-fitted subject. The
+    list is a warning, not a verdict: a right map of a skull far from the others may be
+    on it too (here one of the 10 others)."""
+    c12 = _renumbered_cohort(12)
+    meshes = list(c12["meshes"])
+    m = meshes[5]
+    centre = m.vertices.mean(axis=0)
+    d = m.vertices - centre
+    r = np.linalg.norm(d, axis=1).mean()
+    meshes[5] = Mesh(centre + r * d / np.linalg.norm(d, axis=1, keepdims=True) * [1.0, 0.3, 1.0],
+                     m.faces, name="ball")
+    maps = [TemplateMap(st, ts) for st, ts in zip(c12["st"], c12["ts"])]
+    ref = cs.refine_maps(meshes, maps, c12["t"], rounds=1, skip=0, polish_steps=0)
+    assert 5 in ref.poorly_fitted and 5 in ref.searched_again and len(ref.poorly_fitted) <= 2
+    assert int(np.argmax(ref.score_after)) == 5
+
+
+def test_the_cohort_guard_tolerates_a_little_roughness_only_where_the_cohort_is_smooth():
+    """:func:`map_guard.cohort_guard`: at a median leak ratio up to the bound a refined map
+    is used up to the tolerance times its own map's leak; above the bound only where it is
+    not above it."""
+    own = np.array([1.0, 1.0, 1.0, 1.0, 1.0])
+    near = np.array([0.8, 0.9, 1.05, 1.3, 2.0])      # median 1.05
+    use, ratio, tol = map_guard.cohort_guard(near, own, ratio=1.1, tolerance=1.2)
+    assert ratio == pytest.approx(1.05) and tol == 1.2
+    np.testing.assert_array_equal(use, [True, True, True, False, False])
+    rough = np.array([0.8, 1.15, 1.3, 1.0, 2.0])     # median 1.15
+    use, ratio, tol = map_guard.cohort_guard(rough, own, ratio=1.1, tolerance=1.2)
+    assert ratio == pytest.approx(1.15) and tol == 1.0
+    np.testing.assert_array_equal(use, [True, False, False, True, False])
+    use, _, _ = map_guard.cohort_guard(rough, own, ratio=1.2, tolerance=1.2)
+    np.testing.assert_array_equal(use, [True, True, False, True, False])
+    with pytest.raises(ValueError, match="4 refined and 5 own"):
+        map_guard.cohort_guard(rough[:4], own)
 
 
 @pytest.mark.parametrize("renew", [0.0, 0.5, 1.01])

@@ -20,6 +20,7 @@ import pytest
 from scipy.stats import spearmanr
 
 from hwks_lab.cache import ArrayCache
+from hwks_lab.correspondence import map_guard
 from hwks_lab.errors import HwksError
 from hwks_lab.studies import template_maps as tm
 from hwks_lab.manifest import read_manifest
@@ -476,10 +477,12 @@ def skulls8(tmp_path_factory):
     return write_manifest(root / "manifest.csv", rows)
 
 
-def test_consistent_maps_use_a_refined_map_only_where_it_is_smoother(skulls8, tmp_path):
-    """The guard of the consistent mode: a refined map is used where its smoothness leak is
-    not above the own map's, otherwise the own map, exactly as the study without the step
-    has it; the positions of a used refined map differ from the own map's."""
+def test_consistent_maps_use_refined_maps_by_the_cohorts_guard(skulls8, tmp_path):
+    """The guard of the consistent mode, from what the study wrote: where the cohort's median
+    leak ratio (refined / own) is within the bound, a refined map is used up to the
+    tolerance times its own map's leak, otherwise only where it is not above it; a kept
+    subject's positions are exactly those of the study without the step, a used refined
+    map's differ."""
     cache = ArrayCache(tmp_path / "cache")
     own = study(skulls8, cache=cache, distance="template", cohort="none")
     res = study(skulls8, tmp_path / "out", cache=cache, distance="template",
@@ -488,16 +491,76 @@ def test_consistent_maps_use_a_refined_map_only_where_it_is_smoother(skulls8, tm
     labels = res.manifest.labels
     statuses = {s["row"]: s for s in c["subjects"]}
     assert c["mode"] == "consistent" and c["refined"] + len(c["kept"]) == 7   # all but T
+    judged = [s for s in statuses.values() if s["status"] in ("refined", "kept")]
+    ratio = np.median([s["leak_refined"] / s["leak_own"] for s in judged])
+    assert c["guard"]["median_leak_ratio"] == pytest.approx(ratio)
+    tol = c["guard"]["tolerance"]
+    assert tol == (map_guard.LEAK_TOLERANCE if ratio <= c["guard"]["bound"] else 1.0)
     for label, s in statuses.items():
         i = labels.index(label)
         a, b = res.templates["skull"]["positions"][i], own.templates["skull"]["positions"][i]
         if s["status"] == "kept":
-            assert s["leak_refined"] > s["leak_own"]
+            assert s["leak_refined"] > tol * s["leak_own"]
             np.testing.assert_array_equal(a, b)
         elif s["status"] == "refined":
-            assert s["leak_refined"] <= s["leak_own"]
+            assert s["leak_refined"] <= tol * s["leak_own"]
             assert not np.array_equal(a, b)
+    assert set(c["poorly_fitted"]) <= set(c["searched_again"]) <= set(statuses)
     assert "Template map quality" in (tmp_path / "out" / "index.html").read_text()
+
+
+def test_a_subject_the_shape_model_cannot_fit_is_reported_poorly_fitted(skulls8, tmp_path):
+    """A ball in a skull's place in a consistent study of 8: ``study.json`` lists it as
+    searched again and poorly fitted, and the report's warnings and its map-quality table
+    name it."""
+    from hwks_lab.manifest import write_manifest
+    from hwks_lab.mesh import load_mesh, write_ply
+
+    root = Path(skulls8).parent
+    rows = [{"subject": f"S0{i}", "skull": str(root / f"s/skulls/S0{i}.ply")} for i in range(1, 9)]
+    m = load_mesh(rows[4]["skull"])
+    centre = m.vertices.mean(axis=0)
+    d = m.vertices - centre
+    r = np.linalg.norm(d, axis=1).mean()
+    write_ply(tmp_path / "ball.ply",
+              centre + r * d / np.linalg.norm(d, axis=1, keepdims=True) * [1.0, 0.3, 1.0],
+              m.faces)
+    rows[4]["skull"] = str(tmp_path / "ball.ply")
+    manifest = write_manifest(tmp_path / "manifest.csv", rows)
+    res = study(manifest, tmp_path / "out", cache=ArrayCache(tmp_path / "c"),
+                distance="template", cohort="consistent")
+    c = res.params["template"]["skull"]["cohort_maps"]
+    ball = rows[4]["subject"]
+    assert ball in c["searched_again"] and ball in c["poorly_fitted"]
+    html = (tmp_path / "out" / "index.html").read_text()
+    assert f"still fits worst after a second search (over {c['second_factor']:g}x" in html
+    assert f"<td>{ball}</td>" in html and "poorly fitted</td>" in html
+
+
+def test_a_cohort_of_rougher_refined_maps_keeps_the_smoother_map_of_each(skulls8, tmp_path,
+                                                                        monkeypatch):
+    """The guard's other branch in a study: with the bound below every ratio, each refined
+    map rougher than its own map is kept as the own map, exactly the study's without the
+    step, and the others are used."""
+    from hwks_lab.studies import cohort_maps
+
+    monkeypatch.setattr(cohort_maps, "COHORT_LEAK_RATIO", 0.0)
+    cache = ArrayCache(tmp_path / "cache")
+    own = study(skulls8, cache=cache, distance="template", cohort="none")
+    res = study(skulls8, cache=cache, distance="template", cohort="consistent")
+    c = res.params["template"]["skull"]["cohort_maps"]
+    assert c["guard"]["rule"] == "the smoother map of each subject"
+    labels = res.manifest.labels
+    kept = 0
+    for s in c["subjects"]:
+        if s["status"] not in ("refined", "kept"):
+            continue
+        i = labels.index(s["row"])
+        a, b = res.templates["skull"]["positions"][i], own.templates["skull"]["positions"][i]
+        assert (s["status"] == "kept") == (s["leak_refined"] > s["leak_own"])
+        assert np.array_equal(a, b) == (s["status"] == "kept")
+        kept += s["status"] == "kept"
+    assert 0 < kept < 7
 
 
 @pytest.mark.parametrize("kw", [{"cohort": "consistent", "block": 2}, {"template": "mean"}],

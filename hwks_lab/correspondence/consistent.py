@@ -23,21 +23,22 @@ for today's). :func:`refine_maps` makes that the criterion, in rounds:
    pattern search from ``max_degrees`` down to a quarter degree) for the pose whose
    nearest-point map onto the mean fits the model best (:func:`fit_pose`); the map is
    then the nearest points both ways at that pose;
-3. after the last round, ``polish_steps`` ZoomOut steps on each refined map (:func:`polish`).
+3. after the last round, the subjects the model still fits worst are searched again from
+   turned starts (:func:`search_again`); those still over its bound are *poorly fitted*;
+4. ``polish_steps`` ZoomOut steps on each refined map (:func:`polish`).
 
 O(N) per round: one SVD of the trusted subjects' positions per subject left out, and per
 subject a few hundred nearest-point queries of the template's size.
 
-Measured (renumbered 24-subject jaw cohort, ``benchmarks/bench_template_maps.py``,
-benchmarks/README.md "Consistent template maps"): skulls 3.47 -> **0.93 mm** mean error
-(0.90 without the final ZoomOut steps), maps over 5 mm 5 -> 2, 20-29 s CPU for 3 rounds
-(1.6x less since :class:`MovingNearest`, the same maps); in a whole study of 140 such
-subjects, with the guard, 2.89 -> 1.15 mm; sample faces 1.15 -> **1.20 mm**, no better
-(2.11 without the final steps: a nearest-point map at any pose is rougher than their
-unslid ZoomOut maps); the 20 ICT faces 0.35 -> 0.46, worse. So this is for slid poses of
-smooth shapes (skulls), not for faces; no default uses it. The model needs many more
-subjects than modes (8 subjects, 6 modes, every map slid 5 degrees: 3 of 7 fixed; of 10:
-the tests' bound, mean error under half, holds).
+Measured with the maps alone (renumbered 24-subject jaw cohorts of seeds 0, 1, 2,
+``benchmarks/bench_template_maps.py``, benchmarks/README.md "Consistent template maps"):
+skulls 3.47, 4.43, 3.53 -> **0.71, 3.71, 1.55 mm** mean error, maps over 5 mm 5, 11, 6 ->
+1, 9, 3, 10-12 CPU s for 3 rounds; in a whole study of 140 such subjects 2.89 -> 1.15 mm;
+sample faces 1.15, 1.53, 1.26 -> 1.21, 1.99, 1.62 and the 20 ICT faces 0.35 -> 0.46,
+worse (a nearest-point map at any pose is rougher than their unslid ZoomOut maps). So this
+is for slid poses of smooth shapes (skulls), not for faces; :mod:`.map_guard` chooses per
+cohort, and no default uses it. The model needs many more subjects than modes (8
+subjects, 6 modes, every map slid 5 degrees: 3 of 7 fixed; of 10: the tests' bound holds).
 
 Why this and not the alternatives the issue names: rounds of re-mapping onto the cohort
 mean start from the same poses and keep a slide (measured: 2 rounds, 3.32 -> 3.04 mm);
@@ -76,6 +77,11 @@ TRUST = 0.4
 MAX_DEGREES = 4.0
 #: Shift step per degree of rotation, in % of the mean's RMS radius (sample skulls: about 1 mm).
 SHIFT_PER_DEGREE = 1.25
+#: A subject whose model error after the rounds is over this many times the cohort's median
+#: is searched again from turned starts (:func:`search_again`).
+SECOND_FACTOR = 1.5
+#: The turns, in degrees, of those starts: each sign about each axis.
+SECOND_TURNS = (4.0, 8.0)
 #: ZoomOut steps on each refined map at the end (:func:`polish`): the jaw cohort's faces
 #: 2.11 mm mean error with none, 1.20 with 2 (today's maps 1.15); its skulls 0.90 and 0.93.
 POLISH_STEPS = 2
@@ -83,9 +89,6 @@ POLISH_STEPS = 2
 POLISH_K = 100
 #: 3D neighbours of the local spectral search (as ZoomOut's).
 N_NEIGHBOURS = 16
-#: Eigenfunctions pulled back, and the template eigenfunctions they are projected on, of
-#: :func:`smoothness_leak`.
-LEAK_K = (30, 100)
 
 
 def pose(points: np.ndarray, target: np.ndarray):
@@ -166,35 +169,6 @@ def zoomout_from(tmap: TemplateMap, mesh, spectrum, template, template_spectrum,
     pm = plugin.refine_from(tmap.p2p_ts, mesh, spectrum, template, template_spectrum)
     return TemplateMap(np.asarray(pm.p2p_ab, dtype=np.int64),
                        np.asarray(pm.p2p_ba, dtype=np.int64), {**tmap.info, **pm.info})
-
-
-def smoothness_leak(p2p_ts, spectrum, template_spectrum, k1: int = LEAK_K[0],
-                    k2: int = LEAK_K[1]) -> float:
-    """How roughly a map carries smooth functions: the subject's eigenfunctions 1 to ``k1``
-    pulled back onto the template through ``p2p_ts``, and the mean share of their energy
-    (M-norm on the template) outside the template's first ``k2`` eigenfunctions.
-
-    0 for an isometry between shapes with the same spectrum. A map that jumps between
-    neighbouring vertices makes the pulled-back functions rough and raises it. A map that
-    is smooth but slid does not. Measured on the renumbered sample jaw cohort (24 subjects,
-    k 30 in 100): true maps 0.0001-0.0029, ZoomOut maps 0.0002-0.0086, nearest-point maps
-    of the refinement after 2 ZoomOut steps 0.0003-0.0098.
-    """
-    k2 = min(int(k2), template_spectrum.k)
-    k1 = min(int(k1), spectrum.k, k2)
-    F = spectrum.eigenvectors[np.asarray(p2p_ts), 1:k1]
-    MF = template_spectrum.mass[:, None] * F
-    C = template_spectrum.eigenvectors[:, :k2].T @ MF
-    total = np.maximum((F * MF).sum(axis=0), 1e-300)
-    return float(np.mean(1.0 - (C * C).sum(axis=0) / total))
-
-
-def guard(refined: TemplateMap, own: TemplateMap, spectrum, template_spectrum):
-    """``(use_refined, leak_refined, leak_own)``, a consistent study's rule: a refined map is
-    used only where it is as smooth as the subject's own map (:func:`smoothness_leak`)."""
-    leak_r, leak_o = (smoothness_leak(m.p2p_ts, spectrum, template_spectrum)
-                      for m in (refined, own))
-    return leak_r <= leak_o, leak_r, leak_o
 
 
 def angle_between(rot_a: np.ndarray, rot_b: np.ndarray) -> float:
@@ -345,12 +319,64 @@ class Refinement:
     trusted: list                    # the last round's model subjects
     pose_change: np.ndarray          # (N,) degrees between the given and the returned map's pose
     info: dict = field(default_factory=dict)
+    searched_again: list = field(default_factory=list)   # subjects of the second search
+    poorly_fitted: list = field(default_factory=list)    # ... still over its bound after it
+
+
+def search_again(vertices, p2p_ts, mean: np.ndarray, rows: np.ndarray, scores: np.ndarray,
+                 trusted, skip=None, modes: int = MODES, factor: float = SECOND_FACTOR,
+                 turns=SECOND_TURNS, max_degrees: float = MAX_DEGREES):
+    """The subjects the shape model still fits worst, searched again from turned starts.
+
+    A subject whose ``scores`` entry (leave-one-out model error, :func:`model_scores` of
+    ``rows``) is over ``factor`` times the cohort's median (``skip``, the template, left
+    out) is searched again (:func:`fit_pose`, the model of the ``trusted`` subjects but
+    itself) from its current pose and from that pose turned by each of ``turns`` degrees,
+    either sign, about each axis; the best-scored result is kept. The local search cannot
+    leave a pose that a wrong model of a few subjects fits a little better than its
+    neighbours. Measured with the maps alone (``benchmarks/bench_template_maps.py``, after
+    2 ZoomOut steps), the sample skulls searched again ended at 7.94 and 0.84 mm mean error
+    (seed 0; 7.96 and 5.81 without it), 9.42 (seed 1; 8.15) and 1.37 (seed 2; 8.54), for
+    1.4-4.0 CPU s a cohort of 24.
+
+    Returns
+    -------
+    (better, searched, poor) : ``{subject: TemplateMap}`` of the new maps, the subjects
+        searched again, and those whose best score is still over the bound
+    """
+    others = [i for i in range(len(scores)) if i != skip]
+    bound = factor * float(np.median(np.asarray(scores)[others]))
+    better, searched, poor = {}, [], []
+    for i in others:
+        if scores[i] <= bound:
+            continue
+        searched.append(i)
+        model = shape_model(rows[[j for j in trusted if j != i]], modes)
+        v = np.asarray(vertices[i], dtype=np.float64)
+        start = posed_vertices(v, v[p2p_ts[i]], mean)
+        centre = start.mean(axis=0)
+        found, best = fit_pose(v, p2p_ts[i], mean, model, max_degrees)
+        for axis in range(3):
+            for degrees in turns:
+                for sign in (1.0, -1.0):
+                    rotvec = np.zeros(3)
+                    rotvec[axis] = np.radians(sign * degrees)
+                    turned = (start - centre) @ Rotation.from_rotvec(rotvec).as_matrix().T + centre
+                    p2p = cKDTree(turned).query(mean)[1]
+                    cand, s = fit_pose(v, p2p, mean, model, max_degrees)
+                    if s < best - 1e-12:
+                        found, best = cand, s
+        better[i] = found
+        if best > bound:
+            poor.append(i)
+    return better, searched, poor
 
 
 def refine_maps(meshes, maps, template, rounds: int = ROUNDS, modes: int = MODES,
                 trust: float = TRUST, max_degrees: float = MAX_DEGREES, skip=None,
                 polish_steps: int = POLISH_STEPS, spectra=None, template_spectrum=None,
-                k: int = POLISH_K, progress: bool = False) -> Refinement:
+                k: int = POLISH_K, progress: bool = False,
+                second_factor: float = SECOND_FACTOR) -> Refinement:
     """Groupwise refinement of a cohort's template maps (module docstring).
 
     Parameters
@@ -358,8 +384,8 @@ def refine_maps(meshes, maps, template, rounds: int = ROUNDS, modes: int = MODES
     meshes : the subjects (one modality), one per map
     maps : list of TemplateMap, all to ``template``
     template : Mesh, the template T (the first mean is fitted onto its vertices)
-    rounds, modes, trust, max_degrees : see :data:`ROUNDS`, :data:`MODES`, :data:`TRUST`,
-        :data:`MAX_DEGREES`
+    rounds, modes, trust, max_degrees, second_factor : see :data:`ROUNDS`, :data:`MODES`,
+        :data:`TRUST`, :data:`MAX_DEGREES`, :data:`SECOND_FACTOR` (inf: no second search)
     skip : int or None
         The subject that is the template (its map, the identity, is kept as it is).
     polish_steps, spectra, template_spectrum, k : ZoomOut steps at size ``k`` on each
@@ -397,6 +423,13 @@ def refine_maps(meshes, maps, template, rounds: int = ROUNDS, modes: int = MODES
             model = shape_model(rows[[j for j in trusted if j != i]], modes)
             maps[i], _ = fit_pose(verts[i], p2p[i], mean, model, max_degrees)
             p2p[i] = maps[i].p2p_ts
+    mean = cohort_mean(verts, maps, mean)
+    rows = _pose_rows(verts, p2p, mean)
+    better, searched, poor = search_again(verts, p2p, mean, rows, model_scores(rows, modes),
+                                          trusted, skip, modes, second_factor,
+                                          max_degrees=max_degrees)
+    for i, m in better.items():
+        maps[i], p2p[i] = m, m.p2p_ts
     if polish_steps:
         nb_t = neighbour_graph(np.asarray(template.vertices), N_NEIGHBOURS)
         for i in range(len(maps)):
@@ -410,4 +443,6 @@ def refine_maps(meshes, maps, template, rounds: int = ROUNDS, modes: int = MODES
                        for v, a, b in zip(verts, first, p2p)])
     return Refinement(maps, mean, before, after, trusted, turned,
                       {"rounds": int(rounds), "modes": int(modes), "trust": float(trust),
-                       "max_degrees": float(max_degrees)})
+                       "max_degrees": float(max_degrees),
+                       "second_factor": float(second_factor)},
+                      searched, poor)

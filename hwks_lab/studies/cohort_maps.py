@@ -11,14 +11,15 @@ This step runs after the template is chosen and before any pair or field uses a 
    template, as the study would use it, and the mesh, back to the client.
 2. **Refinement** (``cohort="consistent"``, on the client): the groupwise refinement of
    :func:`hwks_lab.correspondence.consistent.refine_maps` (a leave-one-out shape model of the
-   best-fitting subjects, each pose searched for the best model fit). A refined map is used
-   only where it is no rougher than the subject's own (:func:`finish_map`). In
-   whole studies it improved the sample skulls (3.73 -> 1.88 mm mean map error, matrix rho
-   against the truth 0.879 -> 0.919, pairwise ZoomOut 0.891) and left the faces about as
-   they were (1.10 -> 1.06 mm), but on a held-out cohort it made the face matrix worse. It
-   costs 1.29-1.59x the CPU of the study without it on 24 sample subjects (median 1.35 in
-   paired rounds) and 1.22x on 140 (``benchmarks/bench_cohort_maps.py``). It is not the
-   default.
+   best-fitting subjects, each pose searched for the best model fit; the worst-fitting
+   searched again from turned starts). Which refined maps are used is the cohort's guard
+   (:func:`hwks_lab.correspondence.map_guard.cohort_guard`, after step 4). In whole
+   studies of three 24-subject sample cohorts (``benchmarks/bench_cohort_maps.py``) it
+   brought the skulls' mean map error from 3.73, 4.85, 3.55 to 1.52, 4.04, 1.32 mm and
+   their matrices' rho against the truth from 0.879, 0.896, 0.971 to 0.931, 0.947, 0.973
+   (pairwise ZoomOut 0.891, 0.932, 0.922), but on one cohort it made the face matrix
+   worse. It cost 1.19-1.52x the CPU of the study without it there (single runs) and
+   1.22x on 140 subjects. It is not the default.
 3. **Repair** (``"repair"``, the default, and after a refinement): every map's misfit to the
    cohort's mean shape. A map is suspect above ``SUSPECT_FACTOR`` times the median misfit, or
    when it reverses orientation. It is redone from a fresh rigid start onto the mean
@@ -29,9 +30,13 @@ This step runs after the template is chosen and before any pair or field uses a 
    :func:`finish_task`): a redone or refined map is a nearest-point map at a pose, and
    the task, which reads the subject's spectrum back from the cache, finishes it
    (:func:`finish_map`): ZoomOut from it for a redone map, :data:`.consistent.POLISH_STEPS`
-   ZoomOut steps for a refined one, which is then used only where it is no rougher than
-   the subject's own map (else status ``kept``: the own map). Once per study: every later
-   task that reads the map (the fields, each pair tile) gets it finished.
+   ZoomOut steps and the smoothness leaks of it and of the own map for a refined one. On
+   the client the guard then uses a refined map up to
+   :data:`~hwks_lab.correspondence.map_guard.LEAK_TOLERANCE` times its own map's leak
+   where the cohort's median leak ratio is at most
+   :data:`~hwks_lab.correspondence.map_guard.COHORT_LEAK_RATIO`, and otherwise the smoother
+   map of each subject (status ``kept``: the own map). Once per study: every
+   later task that reads the map (the fields, each pair tile) gets it finished.
 5. **Storage**: every subject's resulting map goes to the shared cache under the cohort's key
    (:func:`cohort_key`: the template, the subject-map method, the mode and every file of
    the cohort), with its status. The study's mesh tasks read it there (:func:`read_map`),
@@ -40,7 +45,9 @@ This step runs after the template is chosen and before any pair or field uses a 
 What the step found goes to ``study.json`` (``params.template.<modality>.cohort_maps``) and
 to the report: each subject's misfit before and after, and its status (``ok``, ``refined``,
 ``kept``, ``repaired``, ``suspect``). The misfit is measured before the final ZoomOut steps, against
-the cohort mean.
+the cohort mean. A consistent study adds the guard (its median leak ratio, bound, tolerance
+and rule), the subjects searched again and those still *poorly fitted* after it: a warning
+to distrust their maps, not a leave-out (it also lists right maps of unusual subjects).
 """
 
 from __future__ import annotations
@@ -53,6 +60,7 @@ from ..cache import ArrayCache, make_key
 from ..correspondence import consistent as cm
 from ..correspondence import template as tp
 from ..correspondence.fmaps import neighbour_graph
+from ..correspondence.map_guard import COHORT_LEAK_RATIO, LEAK_TOLERANCE, cohort_guard, leaks
 from ..correspondence.map_repair import repair_maps
 from ..correspondence.template import SUSPECT_FACTOR, TemplateMap
 from ..errors import HwksError
@@ -60,8 +68,8 @@ from .scheduling import one_blas_thread
 from .tasks import mesh_task, readable
 
 #: bumped when a change alters the cohort's maps or what an entry holds, so that old entries
-#: are not reused (2: entries hold the finished maps)
-COHORT_VERSION = 2
+#: are not reused (2: entries hold the finished maps; 3: the cohort's guard, the second search)
+COHORT_VERSION = 3
 NAMESPACE = "cohort-maps"
 #: fewer distinct files than this: no cohort to judge a map by (the step is skipped, saying so)
 MIN_FILES = 4
@@ -73,6 +81,8 @@ def cohort_key(planner, hashes, mode: str) -> str:
     return make_key("cohort-maps", repr(planner), mode, sorted(hashes), COHORT_VERSION,
                     {"factor": SUSPECT_FACTOR, "polish": cm.POLISH_STEPS,
                      "polish_k": cm.POLISH_K, "guard": "smoothness_leak",
+                     "guard_ratio": COHORT_LEAK_RATIO, "tolerance": LEAK_TOLERANCE,
+                     "second_factor": cm.SECOND_FACTOR, "second_turns": cm.SECOND_TURNS,
                      "rounds": cm.ROUNDS, "modes": cm.MODES, "trust": cm.TRUST})
 
 
@@ -126,18 +136,10 @@ def finish_map(tmap, status: str, md, planner, cache):
     - A redone map is the start of a ZoomOut (:func:`.consistent.zoomout_from`, with the
       study's subject-map plugin when it is a ZoomOut).
     - A refined one gets :data:`.consistent.POLISH_STEPS` ZoomOut steps
-      (:func:`.consistent.polish`).
-      It is then kept only if it carries the subject's low eigenfunctions onto the template
-      at least as smoothly as the subject's own map (:func:`.consistent.guard`);
-      otherwise the own map stays (``info["cohort_status"]`` ``"kept"``).
-
-      Why that guard: on faces the refinement fits the shape model rather than the face,
-      and its nearest-point maps are rougher than ZoomOut's. A map finished by a full
-      ZoomOut instead slides back on skulls. Measured in whole studies of the renumbered
-      24-subject jaw-coupled sample cohort (``benchmarks/bench_cohort_maps.py``): faces
-      1.10 mm mean map error with their own maps, 1.48 with every refined map, 1.06 with
-      the guard (matrix rho against the truth 0.9729, 0.8585, 0.9756); skulls 3.73, 1.48
-      and 1.88 mm (rho 0.879, 0.941, 0.919).
+      (:func:`.consistent.polish`), and ``info`` the smoothness leaks of it and of the
+      subject's own map (:func:`.map_guard.leaks`), by which :func:`run_cohort` chooses
+      between the two (:func:`.map_guard.cohort_guard`). A map finished by a full ZoomOut
+      instead slides back on skulls.
     - Every other map is used as it is.
     """
     t_spec = planner.template_spectrum(cache)
@@ -151,11 +153,9 @@ def finish_map(tmap, status: str, md, planner, cache):
                         planner.template_neighbours(), cm.POLISH_STEPS, cm.POLISH_K)
     own = tp.map_to_template(md.mesh, md.spectrum, planner.template, t_spec,
                              planner.correspondence, cache if cache is not None else False)
-    use_refined, leak_r, leak_o = cm.guard(refined, own, md.spectrum, t_spec)
-    chosen = refined if use_refined else TemplateMap(own.p2p_st, own.p2p_ts, dict(tmap.info))
-    chosen.info.update(cohort_status="refined" if chosen is refined else "kept",
-                       leak_refined=leak_r, leak_own=leak_o)
-    return chosen
+    leak_r, leak_o = leaks(refined, own, md.spectrum, t_spec)
+    refined.info.update(cohort_status="refined", leak_refined=leak_r, leak_own=leak_o)
+    return refined
 
 
 def finish_task(path, file_hash, options, cache, planner, p2p_st, p2p_ts, status) -> dict:
@@ -163,7 +163,7 @@ def finish_task(path, file_hash, options, cache, planner, p2p_st, p2p_ts, status
     that reads the subject's spectrum back from the cache the cohort's first tasks wrote.
 
     Returns ``{"p2p_st", "p2p_ts", "status", "leak_own", "leak_refined"}`` (the leaks only
-    for a refined map): the map the study uses and its final status.
+    for a refined map): the finished map and its status.
     """
     store = readable(cache)
     md = mesh_task(path, file_hash, options, store)
@@ -174,6 +174,29 @@ def finish_task(path, file_hash, options, cache, planner, p2p_st, p2p_ts, status
            "status": tmap.info.get("cohort_status", status)}
     out.update({k: float(tmap.info[k]) for k in ("leak_own", "leak_refined") if k in tmap.info})
     return out
+
+
+def _statuses(n: int, rep, refined) -> list:
+    """Each subject's status after the refinement (``refined``: its subjects) and the repair."""
+    return ["repaired" if i in rep.repaired else "suspect" if i in rep.still_suspect
+            else "refined" if i in refined else "ok" for i in range(n)]
+
+
+def _choose_refined(done: dict, own: dict) -> dict:
+    """The cohort's guard over its finished refined maps (:func:`.map_guard.cohort_guard`):
+    in ``done`` (``{file hash: finish_task result}``) each refined map not to be used is
+    replaced by the subject's own map (``own[h]``, :func:`map_task`'s), status ``kept``.
+    Returns the guard's entry of ``study.json``."""
+    refined = [h for h, f in done.items() if f["status"] == "refined"]
+    use, ratio, tol = cohort_guard([done[h]["leak_refined"] for h in refined],
+                                   [done[h]["leak_own"] for h in refined], COHORT_LEAK_RATIO)
+    for h, u in zip(refined, use):
+        if not u:
+            done[h] = {**done[h], "p2p_st": own[h]["p2p_st"], "p2p_ts": own[h]["p2p_ts"],
+                       "status": "kept"}
+    return {"median_leak_ratio": ratio if refined else None, "bound": COHORT_LEAK_RATIO,
+            "tolerance": tol, "rule": f"a refined map where its leak is at most {tol:g}x the "
+            "own map's" if tol != 1.0 else "the smoother map of each subject"}
 
 
 def run_cohort(runner, run_tasks, paths: dict, planner, options, cache, mode: str,
@@ -200,7 +223,7 @@ def run_cohort(runner, run_tasks, paths: dict, planner, options, cache, mode: st
     skip = hashes.index(planner.template_key) if planner.template_key in hashes else None
     template = planner.template
     verts = [m.vertices for m in meshes]
-    refined, mean = set(), None
+    refined, mean, ref = set(), None, None
     # one BLAS thread on the client, as in every task: the maps do not depend on its cores,
     # and its small products gain nothing from a second thread (samples 24, consistent:
     # 73.2 CPU s in 56.4 s of wall time with the default threads)
@@ -212,20 +235,14 @@ def run_cohort(runner, run_tasks, paths: dict, planner, options, cache, mode: st
             maps, mean = ref.maps, ref.mean
             refined = {i for i in range(len(hashes)) if i != skip}
         rep = repair_maps(meshes, maps, template, mean=mean, skip=skip)
-    status = []
-    for i in range(len(hashes)):
-        if i in rep.repaired:
-            status.append("repaired")
-        elif i in rep.still_suspect:
-            status.append("suspect")
-        else:
-            status.append("refined" if i in refined else "ok")
+    status = _statuses(len(hashes), rep, refined)
     # the redone and refined maps are finished once, where the spectra are read back
     finish = {h: dask.delayed(finish_task, pure=False)(
                   paths[h], h, options, cache, planner, rep.maps[i].p2p_st, rep.maps[i].p2p_ts,
                   status[i], dask_key_name=f"cohortfinish-{h[:16]}")
               for i, h in enumerate(hashes) if status[i] in ("repaired", "refined")}
     done = run_tasks(runner, finish, "study: finishing the cohort's maps") if finish else {}
+    guard = _choose_refined(done, got) if ref is not None else None
     key = cohort_key(planner, hashes, mode)
     for i, h in enumerate(hashes):
         f = done.get(h)
@@ -243,7 +260,11 @@ def run_cohort(runner, run_tasks, paths: dict, planner, options, cache, mode: st
                  **{k: v for k, v in done.get(h, {}).items() if k.startswith("leak_")}}
                 for i, h in enumerate(hashes)]
     by = lambda s: [x["row"] for x in subjects if x["status"] == s]  # noqa: E731
-    return {"mode": mode, "factor": SUSPECT_FACTOR,
+    extra = {} if ref is None else {
+        "guard": guard, "second_factor": cm.SECOND_FACTOR,
+        "searched_again": [labels[hashes[i]] for i in ref.searched_again],
+        "poorly_fitted": [labels[hashes[i]] for i in ref.poorly_fitted]}
+    return {"mode": mode, "factor": SUSPECT_FACTOR, **extra,
             "median_misfit_before": float(np.median(np.delete(before, skip) if skip is not None
                                                     else before)),
             "median_misfit_after": rep.median, "suspect_before": [labels[hashes[i]]

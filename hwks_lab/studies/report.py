@@ -351,6 +351,11 @@ def suspect_lines(params: dict) -> list[str]:
             lines.append(f"  {m}: template map(s) still suspect after the cohort's repair "
                          f"(over {c['factor']:g}x the median misfit to the cohort mean, or "
                          f"mirrored): {', '.join(c['still_suspect'])}")
+        if c.get("poorly_fitted"):
+            lines.append(f"  {m}: template map(s) the cohort's shape model still fits worst "
+                         f"after a second search (over "
+                         f"{c['second_factor']:g}x the median model error): "
+                         f"{', '.join(c['poorly_fitted'])}")
     return lines
 
 
@@ -363,13 +368,18 @@ def map_quality_html(params: dict) -> str:
         if "subjects" not in c:
             parts.append(f"<p>{e(m)}: cohort step skipped ({e(c.get('skipped', ''))}).</p>")
             continue
+        poor = set(c.get("poorly_fitted", ()))
         rows = "".join(
             f"<tr><td>{e(s['row'])}</td><td>{s['misfit_before']:.4f}</td>"
-            f"<td>{s['misfit_after']:.4f}</td><td>{e(s['status'])}</td></tr>"
+            f"<td>{s['misfit_after']:.4f}</td><td>{e(s['status'])}"
+            f"{', poorly fitted' if s['row'] in poor else ''}</td></tr>"
             for s in sorted(c["subjects"], key=lambda s: -s["misfit_after"]))
+        g = c.get("guard")
+        rule = ("" if not g else f"; refined maps used: {e(g['rule'])} (median leak ratio "
+                f"{g['median_leak_ratio'] or 0:.2f}, bound {g['bound']:g})")
         parts.append(
             f"<h3>{e(m)} ({e(c['mode'])}): median misfit {c['median_misfit_before']:.4f} "
-            f"before, {c['median_misfit_after']:.4f} after</h3><table class=\"t\"><tr>"
+            f"before, {c['median_misfit_after']:.4f} after{rule}</h3><table class=\"t\"><tr>"
             "<th>first row</th><th>misfit before</th><th>misfit after</th><th>status</th></tr>"
             f"{rows}</table>")
     if not parts:
@@ -380,7 +390,10 @@ def map_quality_html(params: dict) -> str:
             "into the cohort's range; <i>suspect</i>: still over the bound, distrust this "
             "subject's similarities and fields; <i>refined</i>: moved by the cohort's "
             "refinement; <i>kept</i>: refined, but the subject's own map carried smooth "
-            "functions more smoothly and was kept (<code>study.json</code>, "
+            "functions more smoothly and was kept, where the cohort's refined maps were "
+            "rougher than its own ones; <i>poorly fitted</i>: the cohort's shape model fits "
+            "this subject worst even after a second pose search, so distrust it "
+            "(<code>study.json</code>, "
             "<code>params.template.*.cohort_maps</code>)."
             "</p>" + "".join(parts))
 
