@@ -126,9 +126,19 @@ def run_one(root: Path, method: str, k: int) -> dict:
         out["map_errors"] = {m: map_errors(res, m, root) for m in res.templates}
         out["cohort"] = {m: {key: res.params["template"][m].get("cohort_maps", {}).get(key)
                              for key in ("repaired", "still_suspect", "suspect_before",
-                                         "kept", "seconds")}
+                                         "kept", "poorly_fitted", "seconds")}
                          for m in res.templates}
+        out["flagged_rows"] = {m: _flagged_rows(res, m) for m in res.templates}
     return out
+
+
+def _flagged_rows(res, m: str) -> list[bool]:
+    """Per row: whether the cohort step flagged its file's map (still suspect or poorly
+    fitted; ``study.json`` names a file by its first row)."""
+    c = res.params["template"][m].get("cohort_maps", {})
+    bad = set(c.get("still_suspect") or ()) | set(c.get("poorly_fitted") or ())
+    files = {str(x["file"]) for x in c.get("subjects", ()) if x["row"] in bad}
+    return [str(p) in files for p in res.manifest.meshes[m]]
 
 
 def map_errors(res, m: str, root: Path) -> list[float]:
@@ -173,8 +183,9 @@ def agreement(a: dict, truth: dict, m: str) -> tuple[float, float]:
 
 def table(cohort: str, runs: dict) -> list[str]:
     lines = [f"\n{cohort}\n", "| method | modality | rho vs truth | mean abs(dD) vs truth | "
-             "map error mean | max | over 5 | repaired | still suspect | own kept | wall (s) | "
-             "CPU (s) | CPU / none |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "map error mean | max | over 5 | over 5 flagged | repaired | still suspect | "
+             "poorly fitted | own kept | wall (s) | CPU (s) | CPU / none |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     base = runs.get("none", {}).get("cpus")
     for method, r in runs.items():
         if method == "truth":
@@ -184,11 +195,14 @@ def table(cohort: str, runs: dict) -> list[str]:
             e = np.asarray(r.get("map_errors", {}).get(m, []))
             c = r.get("cohort", {}).get(m) or {}
             cell = (lambda x: "-" if x is None else ", ".join(x) or "none")  # noqa: E731
+            flagged = r.get("flagged_rows", {}).get(m, [False] * len(e))
             lines.append(
                 f"| {method} | {m} | {rho:.4f} | {dd:.4f} | "
-                + (f"{e.mean():.3f} | {e.max():.3f} | {(e > 5).sum()} | " if len(e) else
-                   "- | - | - | ")
+                + (f"{e.mean():.3f} | {e.max():.3f} | {(e > 5).sum()} | "
+                   f"{sum(f for f, err in zip(flagged, e) if err > 5)} | " if len(e) else
+                   "- | - | - | - | ")
                 + f"{cell(c.get('repaired'))} | {cell(c.get('still_suspect'))} | "
+                + f"{cell(c.get('poorly_fitted'))} | "
                 + ("-" if c.get("kept") is None else str(len(c["kept"]))) + " | "
                 f"{np.median(r['walls']):.1f} | {np.median(r['cpus']):.1f} | "
                 + (f"{np.median(np.divide(r['cpus'], base)):.2f} |" if base else "- |"))

@@ -1,7 +1,7 @@
 """Template maps against ground truth: today's, refined over the cohort, repaired.
 
     python benchmarks/bench_template_maps.py --cohort FOLDER --modality skulls [--subjects 24]
-        [--k 100] [--rounds 3]
+        [--k 100] [--rounds 3] [--tolerance 1.2]
     python benchmarks/bench_template_maps.py --ict [--subjects 20]
     ... [--pairs 12]
 
@@ -18,8 +18,8 @@ through ``$HWKS_LAB_CACHE`` (their seconds count only what was computed).
 ``--pairs N``: besides, N pairs of subjects (seeded, the template left out), each mapped
 directly (the default ZoomOut A <-> B) and composed through the template with the study's
 default refinement (``template.DEFAULT_REFINE`` steps), from the own maps, from the refined
-maps and from the guarded ones (:func:`~hwks_lab.correspondence.consistent.guard`, the rule
-of a study's consistent mode: a refined map used only where it is as smooth as the own map).
+maps and from the guarded ones (:func:`~hwks_lab.correspondence.map_guard.cohort_guard`, the
+rule of a study's consistent mode).
 Error of a pair map: the mean distance on B between each vertex's image and its true image,
 the mean of both directions; ratio = composed / direct.
 """
@@ -41,6 +41,7 @@ sys.path.insert(0, str(ROOT))
 from hwks_lab.correspondence import consistent as cs  # noqa: E402
 from hwks_lab.correspondence import groundtruth as gt  # noqa: E402
 from hwks_lab.correspondence import template as tp  # noqa: E402
+from hwks_lab.correspondence.map_guard import LEAK_TOLERANCE, cohort_guard, leaks  # noqa: E402
 from hwks_lab.correspondence.map_repair import repair_maps  # noqa: E402
 from hwks_lab.mesh import load_mesh  # noqa: E402
 from hwks_lab.spectral import compute_spectrum  # noqa: E402
@@ -82,11 +83,18 @@ def errors(maps, template, new_of_old, ti) -> np.ndarray:
     return np.array([map_error(m, template, new_of_old, i, ti) for i, m in enumerate(maps)])
 
 
-def guarded(own, refined, spectra, template_spectrum, skip):
-    """The maps a study's consistent mode uses (:func:`consistent.guard`): each refined map
-    where it is as smooth as the own map, else the own map."""
-    return [r if i == skip or cs.guard(r, o, spectra[i], template_spectrum)[0] else o
-            for i, (o, r) in enumerate(zip(own, refined))]
+def guarded(own, refined, spectra, template_spectrum, skip, **rule):
+    """The maps a study's consistent mode uses (:func:`map_guard.cohort_guard` over the
+    subjects but the template; ``rule``: its ``ratio`` and ``tolerance``), and the cohort's
+    median leak ratio."""
+    subjects = [i for i in range(len(own)) if i != skip]
+    pairs = [leaks(refined[i], own[i], spectra[i], template_spectrum) for i in subjects]
+    use, ratio, _ = cohort_guard([p[0] for p in pairs], [p[1] for p in pairs], **rule)
+    chosen = list(refined)
+    for i, u in zip(subjects, use):
+        if not u:
+            chosen[i] = own[i]
+    return chosen, ratio
 
 
 def pair_error(pm, a, b, truth_ab) -> float:
@@ -147,6 +155,8 @@ def main(argv=None) -> int:
     p.add_argument("--rounds", type=int, default=cs.ROUNDS)
     p.add_argument("--polish", type=int, default=cs.POLISH_STEPS,
                    help="ZoomOut steps on the refined maps (default consistent.POLISH_STEPS)")
+    p.add_argument("--tolerance", type=float, default=LEAK_TOLERANCE,
+                   help="the guard's tolerance (default map_guard.LEAK_TOLERANCE)")
     p.add_argument("--pairs", type=int, default=0,
                    help="also this many pairs: direct ZoomOut against composed maps")
     args = p.parse_args(argv)
@@ -170,6 +180,13 @@ def main(argv=None) -> int:
     e0 = errors(ct.maps, ct.template, new_of_old, ti)
     e1 = errors(rep.maps, ct.template, new_of_old, ti)
     e2 = errors(ref.maps, ct.template, new_of_old, ti)
+    with threadpool_limits(1):
+        kept, leak_ratio = guarded(rep.maps, ref.maps, spectra, ct.spectrum, ti,
+                                   tolerance=args.tolerance)
+        # the rule before the cohort's: a refined map only where it is as smooth as the own
+        per_map, _ = guarded(rep.maps, ref.maps, spectra, ct.spectrum, ti, ratio=-np.inf)
+    e3 = errors(kept, ct.template, new_of_old, ti)
+    e4 = errors(per_map, ct.template, new_of_old, ti)
     print(f"template {ct.template.name}; {len(meshes)} subjects")
     print("| subject | error today | after repair | after refinement | score before | score after "
           "| pose change (degrees) |")
@@ -180,9 +197,14 @@ def main(argv=None) -> int:
                   f"{ref.score_before[i]:.2f} | {ref.score_after[i]:.2f} | "
                   f"{ref.pose_change[i]:.2f} |")
     others = np.arange(len(meshes)) != ti
-    for label, e in (("today", e0), ("repaired", e1), ("refined", e2)):
+    for label, e in (("today", e0), ("repaired", e1), ("refined", e2), ("guarded", e3),
+                     ("per map", e4)):
         print(f"{label}: mean {e[others].mean():.2f}, max {e[others].max():.2f}, "
               f"over 5: {int((e[others] > 5).sum())}")
+    print(f"guard: median leak ratio {leak_ratio:.3f}, "
+          f"{sum(m is not o for m, o in zip(kept, rep.maps))} refined maps used")
+    print(f"searched again {[(meshes[i].name, round(float(e2[i]), 2)) for i in ref.searched_again]}"
+          f", poorly fitted {[meshes[i].name for i in ref.poorly_fitted]}")
     print(f"suspect {[meshes[i].name for i in rep.suspect_before]}, repaired "
           f"{[meshes[i].name for i in rep.repaired]}")
     print(f"seconds: spectra {t1 - t0:.1f}, template maps {t2 - t1:.1f}, repair {t3 - t2:.1f}, "
@@ -190,7 +212,6 @@ def main(argv=None) -> int:
     if args.pairs:
         with threadpool_limits(1):
             t5 = time.perf_counter()
-            kept = guarded(rep.maps, ref.maps, spectra, ct.spectrum, ti)
             rows = pair_table(meshes, spectra, new_of_old, ti,
                               {"own": rep.maps, "refined": ref.maps, "guarded": kept},
                               args.pairs)
