@@ -33,7 +33,7 @@ subject a few hundred nearest-point queries of the template's size.
 Measured with the maps alone (renumbered 24-subject jaw cohorts of seeds 0, 1, 2,
 ``benchmarks/bench_template_maps.py``, benchmarks/README.md "Consistent template maps"):
 skulls 3.47, 4.43, 3.53 -> **0.71, 3.71, 1.55 mm** mean error, maps over 5 mm 5, 11, 6 ->
-1, 9, 3, 10-12 CPU s for 3 rounds; in a whole study of 140 such subjects 2.89 -> 1.15 mm;
+1, 9, 3, 10-12 CPU s for 3 rounds; in a whole study of 140 such subjects 2.89 -> 0.71 mm;
 sample faces 1.15, 1.53, 1.26 -> 1.21, 1.99, 1.62 and the 20 ICT faces 0.35 -> 0.46,
 worse (a nearest-point map at any pose is rougher than their unslid ZoomOut maps). So this
 is for slid poses of smooth shapes (skulls), not for faces; :mod:`.map_guard` chooses per

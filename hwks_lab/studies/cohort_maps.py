@@ -17,9 +17,10 @@ This step runs after the template is chosen and before any pair or field uses a 
    studies of three 24-subject sample cohorts (``benchmarks/bench_cohort_maps.py``) it
    brought the skulls' mean map error from 3.73, 4.85, 3.55 to 1.52, 4.04, 1.32 mm and
    their matrices' rho against the truth from 0.879, 0.896, 0.971 to 0.931, 0.947, 0.973
-   (pairwise ZoomOut 0.891, 0.932, 0.922), but on one cohort it made the face matrix
-   worse. It cost 1.19-1.52x the CPU of the study without it there (single runs) and
-   1.22x on 140 subjects. It is not the default.
+   (pairwise ZoomOut 0.891, 0.932, 0.922), and on 140 subjects from 2.89 to 0.71 mm, but
+   on two cohorts it made the face matrix worse. It cost 1.29-1.48x the CPU of the study
+   without it on 24 subjects (paired rounds, median 1.38) and 1.29x on 140. It is not the
+   default.
 3. **Repair** (``"repair"``, the default, and after a refinement): every map's misfit to the
    cohort's mean shape. A map is suspect above ``SUSPECT_FACTOR`` times the median misfit, or
    when it reverses orientation. It is redone from a fresh rigid start onto the mean
