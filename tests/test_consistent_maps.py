@@ -22,6 +22,7 @@ from hwks_lab.correspondence.template import TemplateMap, identity_template_map
 from hwks_lab.errors import HwksError
 from hwks_lab.mesh import Mesh
 from hwks_lab.cohorts.samples import make_cohort
+from stand_ins import flattened_ball
 
 N = 10
 
@@ -158,13 +159,7 @@ def test_a_map_that_cannot_be_redone_stays_suspect(cohort):
     not replaced."""
     bad = 2
     meshes = list(cohort["meshes"])
-    m = meshes[bad]
-    c = m.vertices.mean(axis=0)
-    r = np.linalg.norm(m.vertices - c, axis=1).mean()
-    d = m.vertices - c
-    ball = Mesh(c + r * d / np.linalg.norm(d, axis=1, keepdims=True) * [1.0, 0.3, 1.0],
-                m.faces, name="ball")
-    meshes[bad] = ball
+    meshes[bad] = Mesh(flattened_ball(meshes[bad].vertices), meshes[bad].faces, name="ball")
     maps = [TemplateMap(st, ts) for st, ts in zip(cohort["st"], cohort["ts"])]
     rep = map_repair.repair_maps(meshes, maps, cohort["t"], skip=0)
     assert rep.still_suspect == [bad] and rep.repaired == []
@@ -269,12 +264,7 @@ def test_a_subject_the_model_cannot_fit_is_poorly_fitted():
     on it too (here one of the 10 others)."""
     c12 = _renumbered_cohort(12)
     meshes = list(c12["meshes"])
-    m = meshes[5]
-    centre = m.vertices.mean(axis=0)
-    d = m.vertices - centre
-    r = np.linalg.norm(d, axis=1).mean()
-    meshes[5] = Mesh(centre + r * d / np.linalg.norm(d, axis=1, keepdims=True) * [1.0, 0.3, 1.0],
-                     m.faces, name="ball")
+    meshes[5] = Mesh(flattened_ball(meshes[5].vertices), meshes[5].faces, name="ball")
     maps = [TemplateMap(st, ts) for st, ts in zip(c12["st"], c12["ts"])]
     ref = cs.refine_maps(meshes, maps, c12["t"], rounds=1, skip=0, polish_steps=0)
     assert 5 in ref.poorly_fitted and 5 in ref.searched_again and len(ref.poorly_fitted) <= 2

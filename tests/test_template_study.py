@@ -24,6 +24,7 @@ from hwks_lab.correspondence import map_guard
 from hwks_lab.errors import HwksError
 from hwks_lab.studies import template_maps as tm
 from hwks_lab.manifest import read_manifest
+from stand_ins import flattened_ball
 
 K = 100   # ZoomOut's k_final
 
@@ -519,12 +520,7 @@ def test_a_subject_the_shape_model_cannot_fit_is_reported_poorly_fitted(skulls8,
     root = Path(skulls8).parent
     rows = [{"subject": f"S0{i}", "skull": str(root / f"s/skulls/S0{i}.ply")} for i in range(1, 9)]
     m = load_mesh(rows[4]["skull"])
-    centre = m.vertices.mean(axis=0)
-    d = m.vertices - centre
-    r = np.linalg.norm(d, axis=1).mean()
-    write_ply(tmp_path / "ball.ply",
-              centre + r * d / np.linalg.norm(d, axis=1, keepdims=True) * [1.0, 0.3, 1.0],
-              m.faces)
+    write_ply(tmp_path / "ball.ply", flattened_ball(m.vertices), m.faces)
     rows[4]["skull"] = str(tmp_path / "ball.ply")
     manifest = write_manifest(tmp_path / "manifest.csv", rows)
     res = study(manifest, tmp_path / "out", cache=ArrayCache(tmp_path / "c"),
