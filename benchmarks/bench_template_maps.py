@@ -10,10 +10,18 @@ ICT faces of the real data folder), every mesh renumbered (``groundtruth.rigid_p
 so that no code can see the shared numbering), so the true subject -> template map is known.
 Template maps as a template study makes them (``template.build_template``, auto template,
 default ZoomOut), then :func:`hwks_lab.correspondence.map_repair.repair_maps` and
-:func:`~hwks_lab.correspondence.consistent.refine_maps`. Error of a map: the mean distance
-on the template between each subject vertex's image and its true image (mesh units: mm for
-the sample cohorts). Prints one row per subject and a summary; spectra and template maps go
-through ``$HWKS_LAB_CACHE`` (their seconds count only what was computed).
+:func:`~hwks_lab.correspondence.consistent.refine_maps`. Error of a map, in mesh units (mm
+for the sample cohorts), each direction on its own:
+
+- subject -> template (``p2p_st``): the mean distance on the template between each subject
+  vertex's image and its true image;
+- template -> subject (``p2p_ts``): the mean distance on the subject between the vertex
+  matched to each template vertex and the true one. This is the direction a study's
+  per-vertex answers read (its aligned positions, fields and loadings, the face
+  prediction), and the one ``bench_cohort_maps.py`` measures in whole studies.
+
+Prints one row per subject (both errors, ``st / ts``) and a summary; spectra and template
+maps go through ``$HWKS_LAB_CACHE`` (their seconds count only what was computed).
 
 ``--pairs N``: besides, N pairs of subjects (seeded, the template left out), each mapped
 directly (the default ZoomOut A <-> B) and composed through the template with the study's
@@ -79,8 +87,19 @@ def map_error(tmap, template, new_of_old, i, ti) -> float:
     return float(np.linalg.norm(v[tmap.p2p_st] - v[true_p2p(new_of_old, i, ti)], axis=1).mean())
 
 
+def map_error_ts(tmap, mesh, new_of_old, i, ti) -> float:
+    """Subject i's map error the other way: the mean distance on subject i between the vertex
+    matched to each template vertex and its true vertex."""
+    v = mesh.vertices
+    return float(np.linalg.norm(v[tmap.p2p_ts] - v[true_p2p(new_of_old, ti, i)], axis=1).mean())
+
+
 def errors(maps, template, new_of_old, ti) -> np.ndarray:
     return np.array([map_error(m, template, new_of_old, i, ti) for i, m in enumerate(maps)])
+
+
+def errors_ts(maps, meshes, new_of_old, ti) -> np.ndarray:
+    return np.array([map_error_ts(m, meshes[i], new_of_old, i, ti) for i, m in enumerate(maps)])
 
 
 def guarded(own, refined, spectra, template_spectrum, skip, **rule):
@@ -187,20 +206,24 @@ def main(argv=None) -> int:
         per_map, _ = guarded(rep.maps, ref.maps, spectra, ct.spectrum, ti, ratio=-np.inf)
     e3 = errors(kept, ct.template, new_of_old, ti)
     e4 = errors(per_map, ct.template, new_of_old, ti)
+    ts = [errors_ts(x, meshes, new_of_old, ti) for x in (ct.maps, rep.maps, ref.maps, kept,
+                                                         per_map)]
     print(f"template {ct.template.name}; {len(meshes)} subjects")
-    print("| subject | error today | after repair | after refinement | score before | score after "
-          "| pose change (degrees) |")
+    print("| subject | error today (st / ts) | after repair | after refinement | score before "
+          "| score after | pose change (degrees) |")
     print("|---|---|---|---|---|---|---|")
     for i, m in enumerate(meshes):
         if i != ti:
-            print(f"| {m.name} | {e0[i]:.2f} | {e1[i]:.2f} | {e2[i]:.2f} | "
-                  f"{ref.score_before[i]:.2f} | {ref.score_after[i]:.2f} | "
-                  f"{ref.pose_change[i]:.2f} |")
+            print(f"| {m.name} | {e0[i]:.2f} / {ts[0][i]:.2f} | {e1[i]:.2f} / {ts[1][i]:.2f} | "
+                  f"{e2[i]:.2f} / {ts[2][i]:.2f} | {ref.score_before[i]:.2f} | "
+                  f"{ref.score_after[i]:.2f} | {ref.pose_change[i]:.2f} |")
     others = np.arange(len(meshes)) != ti
-    for label, e in (("today", e0), ("repaired", e1), ("refined", e2), ("guarded", e3),
-                     ("per map", e4)):
-        print(f"{label}: mean {e[others].mean():.2f}, max {e[others].max():.2f}, "
-              f"over 5: {int((e[others] > 5).sum())}")
+    for label, e, t in zip(("today", "repaired", "refined", "guarded", "per map"),
+                           (e0, e1, e2, e3, e4), ts):
+        print(f"{label}: subject -> template mean {e[others].mean():.2f}, max "
+              f"{e[others].max():.2f}, over 5: {int((e[others] > 5).sum())}; template -> "
+              f"subject mean {t[others].mean():.2f}, max {t[others].max():.2f}, over 5: "
+              f"{int((t[others] > 5).sum())}")
     print(f"guard: median leak ratio {leak_ratio:.3f}, "
           f"{sum(m is not o for m, o in zip(kept, rep.maps))} refined maps used")
     print(f"searched again {[(meshes[i].name, round(float(e2[i]), 2)) for i in ref.searched_again]}"

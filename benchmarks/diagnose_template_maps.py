@@ -1,7 +1,7 @@
 """Where wrong template maps come from: the start, ZoomOut, the model or the pose search.
 
     python benchmarks/diagnose_template_maps.py --cohort FOLDER [--modality skulls]
-        [--k-init 4 10 20 40] [--true 12] [--modes 6]
+        [--k-init 4 10 20 40] [--true 12] [--modes 6] [--offsets]
 
 On a shared-topology sample cohort, renumbered as ``bench_template_maps.py`` does (so the
 true subject -> template map is known), for every subject other than the auto template T:
@@ -14,7 +14,14 @@ true subject -> template map is known), for every subject other than the auto te
    the N subjects whose own maps err least, made from their *true* maps; for each other
    subject, ``consistent.fit_pose`` from its own map's pose, its score (the model's
    reconstruction error) against the score of the true pose, and the same search from 12
-   more starts (turned 4 and 8 degrees either way about each axis), the best score kept.
+   more starts (turned 4 and 8 degrees either way about each axis), the best score kept;
+3. **where the refined maps stop** (``--offsets``, instead of 1 and 2): ``refine_maps`` as a
+   study runs it (no final ZoomOut steps), then for each subject whose refined map errs
+   over 3 mm the similarity motion from its pose to the true one (degrees, axis, and the
+   shift of its centroid in mm), and along the straight path between them (the rotation
+   vector and the shift scaled by 0, 0.1, ..., 1) the score of the nearest-point map under
+   a perfect model: the leave-one-out model of every other subject's true map. A score
+   that rises on the way before it falls is a barrier that a local search cannot cross.
 
 Errors as in ``bench_template_maps.py``: the mean distance on T between each subject
 vertex's image and its true image (mm). One BLAS thread; spectra and maps go through
@@ -135,6 +142,41 @@ def search_table(meshes, ct, new_of_old, n_true, modes) -> None:
     print(f"\nCPU of the searches: {time.process_time() - t0:.1f} s")
 
 
+def offsets_table(meshes, ct, new_of_old, modes, steps: int = 10) -> None:
+    from hwks_lab.correspondence.map_repair import repair_maps
+
+    ti = ct.choice.index
+    verts = [np.asarray(m.vertices, dtype=np.float64) for m in meshes]
+    rep = repair_maps(meshes, ct.maps, ct.template, skip=ti)
+    ref = cs.refine_maps(meshes, rep.maps, ct.template, skip=ti, polish_steps=0, modes=modes)
+    truth = [true_map(new_of_old, i, ti).p2p_ts for i in range(len(meshes))]
+    rows = cs._pose_rows(verts, truth, ref.mean)
+    err = btm.errors_ts(ref.maps, meshes, new_of_old, ti)
+    print(f"\nrefined maps (no final steps): template -> subject error mean "
+          f"{np.delete(err, ti).mean():.2f} mm, {int((np.delete(err, ti) > 5).sum())} over 5 mm")
+    print("\n| subject | error | degrees to the true pose | axis | shift (mm) | perfect model's "
+          f"score from the found pose (0) to the true one ({steps}) |\n|---|---|---|---|---|---|")
+    for i in np.argsort(-err):
+        if i == ti or err[i] <= 3:
+            continue
+        a = cs.posed_vertices(verts[i], verts[i][ref.maps[i].p2p_ts], ref.mean)
+        b = cs.posed_vertices(verts[i], verts[i][truth[i]], ref.mean)
+        rot, scale, _ = cs.pose(a, b)
+        rv, c = Rotation.from_matrix(rot).as_rotvec(), a.mean(axis=0)
+        shift = b.mean(axis=0) - c
+        model = cs.shape_model(np.delete(rows, i, 0), modes)
+        path = []
+        for f in np.linspace(0.0, 1.0, steps + 1):
+            x = ((a - c) @ Rotation.from_rotvec(f * rv).as_matrix().T * (1 + f * (scale - 1))
+                 + c + f * shift)
+            m = x[cKDTree(x).query(ref.mean)[1]]
+            path.append(cs.reconstruction_error(cs.posed_vertices(m, m, ref.mean).ravel(), model))
+        deg = np.degrees(np.linalg.norm(rv))
+        print(f"| {meshes[i].name} | {err[i]:.2f} | {deg:.2f} | "
+              f"{np.round(rv / max(np.linalg.norm(rv), 1e-300), 2).tolist()} | "
+              f"{np.round(shift, 2).tolist()} | {' '.join(f'{x:.2f}' for x in path)} |")
+
+
 def main(argv=None) -> int:
     from threadpoolctl import threadpool_limits
 
@@ -144,6 +186,8 @@ def main(argv=None) -> int:
     p.add_argument("--k-init", type=int, nargs="*", default=[4, 10, 20, 40])
     p.add_argument("--true", type=int, default=12, help="subjects in the perfect model")
     p.add_argument("--modes", type=int, default=cs.MODES)
+    p.add_argument("--offsets", action="store_true",
+                   help="where the refined maps stop, instead of the starts and the search")
     args = p.parse_args(argv)
     args.ict, args.subjects = False, None
     print(f"# load at the start {os.getloadavg()}", flush=True)
@@ -152,6 +196,10 @@ def main(argv=None) -> int:
         spectra = [compute_spectrum(m, cs.POLISH_K, threads=1) for m in meshes]
         ct = tp.build_template(meshes, spectra, "auto", progress=False)
         print(f"template {ct.template.name}; {len(meshes)} subjects")
+        if args.offsets:
+            offsets_table(meshes, ct, new_of_old, args.modes)
+            print(f"# load at the end {os.getloadavg()}")
+            return 0
         starts_table(meshes, spectra, ct, new_of_old, args.k_init)
         if args.true:
             search_table(meshes, ct, new_of_old, args.true, args.modes)
