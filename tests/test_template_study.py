@@ -442,10 +442,28 @@ def test_a_map_the_repair_cannot_mend_stays_suspect_or_leaves_the_study(
     ({"cohort": "brain=repair"}, "brain not among the manifest's modalities"),
     ({"cohort": {"skull": "none", "face": "none"}, "leave_out_suspect": True},
      "needs cohort 'repair' or 'consistent'"),
+    ({"leave_out_poorly_fitted": True}, "give cohort 'consistent'"),
+    ({"cohort": "skull=repair,face=none", "leave_out_poorly_fitted": True},
+     "give cohort 'consistent'"),
+    ({"correspondence": "zoomout", "leave_out_poorly_fitted": True}, "act on a template study"),
+    ({"cohort": "consistent", "leave_out_poorly_fitted": 1}, "must be True or False"),
 ])
 def test_bad_cohort_options_are_refused_before_any_work(cohort, tmp_path, kw, message):
     with pytest.raises(HwksError, match=message):
         study(cohort, tmp_path / "out", cache=tmp_path / "c", **kw)
+    assert not (tmp_path / "out").exists() and not (tmp_path / "c").exists()
+
+
+def test_leaving_out_poorly_fitted_rows_needs_consistent_maps_on_the_command_line(
+        cohort, tmp_path, capsys):
+    from hwks_lab.cli import main
+
+    rc = main(["study", str(cohort), "--correspondence", "template", "--cohort-maps",
+               "skull=repair", "--leave-out-poorly-fitted", "--out", str(tmp_path / "out"),
+               "--cache", str(tmp_path / "c"), "--scheduler", "serial", "-k", str(K),
+               "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc != 0 and "leave_out_poorly_fitted" in err and "give cohort 'consistent'" in err
     assert not (tmp_path / "out").exists() and not (tmp_path / "c").exists()
 
 
@@ -531,6 +549,17 @@ def test_a_subject_the_shape_model_cannot_fit_is_reported_poorly_fitted(skulls8,
     html = (tmp_path / "out" / "index.html").read_text()
     assert f"still fits worst after a second search (over {c['second_factor']:g}x" in html
     assert f"<td>{ball}</td>" in html and "poorly fitted</td>" in html
+    # by option, the poorly fitted rows leave the study; the rows that stay compare as they did
+    left = study(manifest, tmp_path / "left", cache=ArrayCache(tmp_path / "c"),
+                 distance="template", cohort="consistent", leave_out_poorly_fitted=True)
+    assert {s["subject"] for s in left.skipped} == set(c["poorly_fitted"])
+    assert all("poorly fitted" in s["reason"] for s in left.skipped)
+    rows = list(left.matrices["skull"].index)
+    assert ball not in rows and len(rows) == 8 - len(c["poorly_fitted"])
+    np.testing.assert_allclose(left.matrices["skull"].to_numpy(),
+                               res.matrices["skull"].loc[rows, rows].to_numpy(), rtol=0,
+                               atol=1e-12)
+    assert f"Rows left out ({len(left.skipped)})" in (tmp_path / "left" / "index.html").read_text()
 
 
 def test_a_cohort_of_rougher_refined_maps_keeps_the_smoother_map_of_each(skulls8, tmp_path,

@@ -133,6 +133,11 @@ def add_map_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--leave-out-suspect", action="store_true",
                    help="template studies: leave the rows whose map is still suspect after "
                         "the repair out of the whole study (listed as rows left out)")
+    g.add_argument("--leave-out-poorly-fitted", action="store_true",
+                   help="template studies with --cohort-maps consistent: leave the rows whose "
+                        "map the cohort's shape model still fits worst after its second search "
+                        "out of the whole study too (the list can hold right maps of unusual "
+                        "subjects)")
     g.add_argument("--distance", choices=list(DISTANCES), default=DISTANCES[0],
                    help="maps (default): the paper's symmetric cosine distance over each "
                         "pair's two-way map; template (template studies): the fields pulled "
@@ -144,7 +149,7 @@ def map_options_from_args(args):
     from ..correspondence.options import MapOptions
 
     return MapOptions(args.correspondence, args.template, args.refine, args.distance,
-                      args.cohort, args.leave_out_suspect)
+                      args.cohort, args.leave_out_suspect, args.leave_out_poorly_fitted)
 
 
 def add_stats_options(p: argparse.ArgumentParser) -> None:

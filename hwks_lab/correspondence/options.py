@@ -89,6 +89,14 @@ class MapOptions:
         Template studies only: leave the rows whose map is still suspect after the repair
         out of the whole study (matrices, statistics, fields), listed with the reason as
         rows left out; default False (they stay, and the report names them).
+    leave_out_poorly_fitted : bool
+        Template studies with ``cohort`` ``consistent`` for some modality only: leave the
+        rows whose map the cohort's shape model still fits worst after its second search
+        (*poorly fitted*, :func:`hwks_lab.correspondence.consistent.search_again`) out of
+        the whole study in the same way; default False (a warning). The list also holds
+        right maps of unusual subjects: on three held-out 24-subject sample cohorts it held
+        2 of the 11 skull maps over 5 mm and 1 right one, and both wrong face maps and 1
+        right one (``benchmarks/README.md``, "Held-out cohorts").
     """
 
     correspondence: object = CORRESPONDENCE
@@ -97,6 +105,7 @@ class MapOptions:
     distance: str = DISTANCES[0]
     cohort: object = None
     leave_out_suspect: bool = False
+    leave_out_poorly_fitted: bool = False
 
     def __post_init__(self):
         if self.distance not in DISTANCES:
@@ -110,19 +119,25 @@ class MapOptions:
                 raise HwksError("template and refine choose how a template study maps its "
                                 f"pairs: give correspondence='{TEMPLATE}' (got "
                                 f"{self.correspondence!r})")
-            if self.cohort is not None or self.leave_out_suspect:
-                raise HwksError("cohort and leave_out_suspect act on a template study's "
-                                f"subject maps: give correspondence='{TEMPLATE}' (got "
-                                f"{self.correspondence!r})")
+            if (self.cohort is not None or self.leave_out_suspect
+                    or self.leave_out_poorly_fitted):
+                raise HwksError("cohort, leave_out_suspect and leave_out_poorly_fitted act on "
+                                f"a template study's subject maps: give correspondence="
+                                f"'{TEMPLATE}' (got {self.correspondence!r})")
             return
         object.__setattr__(self, "cohort", _check_cohort(self.cohort))
-        if self.leave_out_suspect is not True and self.leave_out_suspect is not False:
-            raise HwksError(f"leave_out_suspect must be True or False, got "
-                            f"{self.leave_out_suspect!r}")
+        for name in ("leave_out_suspect", "leave_out_poorly_fitted"):
+            value = getattr(self, name)
+            if value is not True and value is not False:
+                raise HwksError(f"{name} must be True or False, got {value!r}")
         modes = self.cohort.values() if isinstance(self.cohort, dict) else [self.cohort]
         if self.leave_out_suspect and all(m == "none" for m in modes):
             raise HwksError("leave_out_suspect leaves out the maps the repair could not mend: "
                             "it needs cohort 'repair' or 'consistent', not 'none'")
+        if self.leave_out_poorly_fitted and COHORT_MAPS[1] not in modes:
+            raise HwksError("leave_out_poorly_fitted leaves out the maps the shape model of "
+                            f"cohort '{COHORT_MAPS[1]}' fits worst: give cohort "
+                            f"'{COHORT_MAPS[1]}' (for some modality; got {self.cohort!r})")
         if self.distance == DISTANCES[1] and self.refine is not None:
             raise HwksError(f"refine {self.refine!r} refines the maps of pairs; distance "
                             "'template' maps no pair (each subject is compared on the "
@@ -169,4 +184,5 @@ class MapOptions:
         c = self.correspondence
         return {"correspondence": c if isinstance(c, str) else repr(c),
                 "template": self.template, "refine": self.refine, "distance": self.distance,
-                "cohort": self.cohort, "leave_out_suspect": self.leave_out_suspect}
+                "cohort": self.cohort, "leave_out_suspect": self.leave_out_suspect,
+                "leave_out_poorly_fitted": self.leave_out_poorly_fitted}

@@ -48,7 +48,9 @@ to the report: each subject's misfit before and after, and its status (``ok``, `
 ``kept``, ``repaired``, ``suspect``). The misfit is measured before the final ZoomOut steps, against
 the cohort mean. A consistent study adds the guard (its median leak ratio, bound, tolerance
 and rule), the subjects searched again and those still *poorly fitted* after it: a warning
-to distrust their maps, not a leave-out (it also lists right maps of unusual subjects).
+to distrust their maps. They leave the study only by option
+(``MapOptions.leave_out_poorly_fitted``), since the list also holds right maps of unusual
+subjects.
 """
 
 from __future__ import annotations
@@ -255,6 +257,7 @@ def run_cohort(runner, run_tasks, paths: dict, planner, options, cache, mode: st
                    "own_from_cache": bool(got[h]["info"].get("from_cache", False))})
     planner.cohort = key
     planner.still_suspect = [hashes[i] for i in rep.still_suspect]
+    planner.poorly_fitted = [] if ref is None else [hashes[i] for i in ref.poorly_fitted]
     subjects = [{"row": labels[h], "file": paths[h], "file_hash": h,
                  "misfit_before": float(before[i]),
                  "misfit_after": float(rep.misfits[i]), "status": status[i],

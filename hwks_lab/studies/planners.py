@@ -116,26 +116,30 @@ class Template(MapPlanner):
         return planners
 
     def leave_out(self, manifest, skipped: list):
-        """``leave_out_suspect``: the rows whose map the cohort step could not mend
-        (:mod:`.cohort_maps`) leave the study, each listed with the reason."""
-        if not self.options.leave_out_suspect:
-            return manifest, skipped
-        out = []
+        """``leave_out_suspect`` and ``leave_out_poorly_fitted``: the rows whose map the
+        cohort step could not mend, or that its shape model still fits worst
+        (:mod:`.cohort_maps`), leave the study, each listed with the reason."""
+        lists = [(attr, why) for attr, why, on in (
+            ("still_suspect", "is still suspect after the cohort's repair (leave_out_suspect)",
+             self.options.leave_out_suspect),
+            ("poorly_fitted", "is poorly fitted by the cohort's shape model after its second "
+             "search (leave_out_poorly_fitted)", self.options.leave_out_poorly_fitted)) if on]
+        out, rows = [], set()
         for m, p in self.planners.items():
-            bad = set(p.still_suspect)
-            for i, h in enumerate(manifest.file_hashes(m)):
-                if h in bad and i not in {o["row"] for o in out}:
-                    out.append({"line": manifest.lines[i] if manifest.lines else i + 1,
-                                "subject": manifest.subjects[i], "modality": m,
-                                "file": str(manifest.meshes[m][i]), "row": i,
-                                "reason": f"its {m} template map is still suspect after the "
-                                          "cohort's repair (leave_out_suspect)"})
+            for attr, why in lists:
+                bad = set(getattr(p, attr))
+                for i, h in enumerate(manifest.file_hashes(m)):
+                    if h in bad and i not in rows:
+                        rows.add(i)
+                        out.append({"line": manifest.lines[i] if manifest.lines else i + 1,
+                                    "subject": manifest.subjects[i], "modality": m,
+                                    "file": str(manifest.meshes[m][i]), "row": i,
+                                    "reason": f"its {m} template map {why}"})
         if not out:
             return manifest, skipped
-        rows = {o["row"] for o in out}
         manifest = manifest.subset(i for i in range(len(manifest)) if i not in rows)
         require_subjects(manifest, 2, f"a study (after leaving out {len(out)} row(s) whose "
-                                      "template map is still suspect)")
+                                      "template map is still suspect or poorly fitted)")
         return manifest, skipped + sorted(out, key=lambda o: o["row"])
 
     def add_tasks(self, plan, manifest, store) -> None:

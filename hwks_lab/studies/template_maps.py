@@ -149,6 +149,8 @@ class TemplateMaps:
         self.cohort = None
         #: file hashes whose map the cohort step could not mend
         self.still_suspect: list = []
+        #: file hashes whose map its shape model still fits worst (cohort 'consistent')
+        self.poorly_fitted: list = []
 
     def __repr__(self) -> str:  # enters the pair cache keys
         cohort = "" if self.cohort is None else f", cohort={self.cohort[:16]}"
