@@ -23,8 +23,10 @@ true subject -> template map is known), for every subject other than the auto te
    a perfect model: the leave-one-out model of every other subject's true map. A score
    that rises on the way before it falls is a barrier that a local search cannot cross.
 
-Errors as in ``bench_template_maps.py``: the mean distance on T between each subject
-vertex's image and its true image (mm). One BLAS thread; spectra and maps go through
+Errors as in ``bench_template_maps.py``: in parts 1 and 2 the mean distance on T between
+each subject vertex's image and its true image (subject -> template), in part 3 the mean
+distance on the subject between the vertex matched to each template vertex and the true one
+(template -> subject, the direction a study reads); mm. One BLAS thread; spectra and maps go through
 ``$HWKS_LAB_CACHE``.
 """
 
@@ -49,6 +51,7 @@ from hwks_lab import correspondence as corr  # noqa: E402
 from hwks_lab.correspondence import consistent as cs  # noqa: E402
 from hwks_lab.correspondence import template as tp  # noqa: E402
 from hwks_lab.correspondence.fmaps import neighbour_graph  # noqa: E402
+from hwks_lab.correspondence.map_repair import repair_maps  # noqa: E402
 from hwks_lab.spectral import compute_spectrum  # noqa: E402
 
 #: the extra starts of the multi-start search: degrees about each axis
@@ -143,8 +146,6 @@ def search_table(meshes, ct, new_of_old, n_true, modes) -> None:
 
 
 def offsets_table(meshes, ct, new_of_old, modes, steps: int = 10) -> None:
-    from hwks_lab.correspondence.map_repair import repair_maps
-
     ti = ct.choice.index
     verts = [np.asarray(m.vertices, dtype=np.float64) for m in meshes]
     rep = repair_maps(meshes, ct.maps, ct.template, skip=ti)
