@@ -1,7 +1,8 @@
 """Whole template studies against ground truth: the cohort step (issue 28) against pairwise ZoomOut.
 
     python benchmarks/bench_cohort_maps.py [--samples 24] [--coupling jaw] [--seed 0] [--ict 20] [--k 100]
-        [--methods pairwise none repair consistent] [--repeat 1] [--json FILE]
+        [--methods pairwise none repair consistent repair+zoomout ...] [--repeat 1]
+        [--json FILE]
 
 Cohorts that share one topology per modality, so the truth of every map is known: a sample
 cohort (``hwks-lab samples --subjects N --coupling C``, skulls and faces) and the first N ICT
@@ -15,7 +16,9 @@ paper's distance over each pair's maps:
 - ``truth``: ``--correspondence identity`` on the meshes as generated (the true maps);
 - ``pairwise``: pairwise ZoomOut on the renumbered meshes (the paper's method);
 - ``none``, ``repair``, ``consistent``: template studies (auto template) with
-  ``--cohort-maps`` none (each subject's own map), repair (the default) and consistent.
+  ``--cohort-maps`` none (each subject's own map), repair (the default) and consistent;
+  ``MODE+PAIRS``: the same with ``--pair-maps PAIRS``, e.g. ``none+zoomout`` or
+  ``repair+face=zoomout`` (each pair map a ZoomOut run from the composed map).
 
 Per method and modality: Spearman rho and mean abs(dD) of its matrix against the truth's
 over the off-diagonal pairs of distinct files (``D = 1 / S - 1``); for template studies the
@@ -51,6 +54,20 @@ sys.path.insert(0, str(HERE))
 from bench_template_distance import _cpu, _same_file  # noqa: E402  (their one home)
 
 METHODS = ("pairwise", "none", "repair", "consistent")
+
+
+def _method(text: str) -> str:
+    """A ``--methods`` entry, checked before any study runs."""
+    from hwks_lab.correspondence.options import MapOptions
+
+    if text in METHODS or text == "truth":
+        return text
+    mode, _, pairs = text.partition("+")
+    try:
+        MapOptions(correspondence="template", cohort=mode, pair_maps=pairs or None)
+    except Exception as exc:
+        raise argparse.ArgumentTypeError(f"{text}: {exc}") from None
+    return text
 
 
 def make_cohort(root: Path, cohort: str, n: int, coupling: str | None, seed: int = 0) -> None:
@@ -110,7 +127,9 @@ def run_one(root: Path, method: str, k: int) -> dict:
 
     folder = "original" if method == "truth" else "renumbered"
     kw = {"truth": {"correspondence": "identity"}, "pairwise": {"correspondence": "zoomout"}}
-    kw = kw.get(method, {"correspondence": "template", "cohort": method})
+    mode, _, pairs = method.partition("+")
+    kw = kw.get(method, {"correspondence": "template", "cohort": mode,
+                         **({"pair_maps": pairs} if pairs else {})})
     with tempfile.TemporaryDirectory() as tmp:
         t0, cpu0 = time.perf_counter(), _cpu()
         res = run_study(root / folder / "manifest.csv", None, **options_from_keywords(
@@ -236,7 +255,9 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0, help="samples --seed (default 0)")
     p.add_argument("--ict", type=int, default=20, help="ICT faces (0: none)")
     p.add_argument("--k", type=int, default=100, help="eigenpairs (default 100)")
-    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--methods", nargs="+", default=list(METHODS), type=_method,
+                   help="pairwise, none, repair, consistent, or MODE+PAIRS (--cohort-maps "
+                        "MODE with --pair-maps PAIRS, e.g. repair+face=zoomout)")
     p.add_argument("--repeat", type=int, default=1,
                    help="rounds of the methods in turn (default 1; the table gives medians)")
     p.add_argument("--json", help="also write every run to this file")

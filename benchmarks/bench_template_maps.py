@@ -27,7 +27,8 @@ maps go through ``$HWKS_LAB_CACHE`` (their seconds count only what was computed)
 directly (the default ZoomOut A <-> B) and composed through the template with the study's
 default refinement (``template.DEFAULT_REFINE`` steps), from the own maps, from the refined
 maps and from the guarded ones (:func:`~hwks_lab.correspondence.map_guard.cohort_guard`, the
-rule of a study's consistent mode).
+rule of a study's consistent mode), and from the guarded ones as ZoomOut runs (``guarded,
+zoomout``: ``--pair-maps zoomout``).
 Error of a pair map: the mean distance on B between each vertex's image and its true image,
 the mean of both directions; ratio = composed / direct.
 """
@@ -125,7 +126,8 @@ def pair_error(pm, a, b, truth_ab) -> float:
 
 
 def pair_table(meshes, spectra, new_of_old, ti, map_sets: dict, n_pairs: int, seed: int = 0):
-    """Rows ``(A, B, direct error, {map set: composed error})`` for ``n_pairs`` pairs."""
+    """Rows ``(A, B, direct error, {map set: composed error})`` for ``n_pairs`` pairs;
+    ``map_sets``: ``{name: (subject maps, pair_maps mode)}``."""
     from hwks_lab import correspondence as corr
 
     rng = np.random.default_rng(seed)
@@ -141,8 +143,9 @@ def pair_table(meshes, spectra, new_of_old, ti, map_sets: dict, n_pairs: int, se
         truth_ab = true_p2p(new_of_old, i, j)
         direct = pair_error(zoomout.match(a, spectra[i], b, spectra[j]), a, b, truth_ab)
         composed = {name: pair_error(tp.composed_map(maps[i], maps[j], a, spectra[i], b,
-                                                     spectra[j], score=False), a, b, truth_ab)
-                    for name, maps in map_sets.items()}
+                                                     spectra[j], score=False, pair_maps=mode),
+                                     a, b, truth_ab)
+                    for name, (maps, mode) in map_sets.items()}
         rows.append((a.name, b.name, direct, composed))
     return rows
 
@@ -236,7 +239,10 @@ def main(argv=None) -> int:
         with threadpool_limits(1):
             t5 = time.perf_counter()
             rows = pair_table(meshes, spectra, new_of_old, ti,
-                              {"own": rep.maps, "refined": ref.maps, "guarded": kept},
+                              {"own": (rep.maps, "composed"),
+                               "refined": (ref.maps, "composed"),
+                               "guarded": (kept, "composed"),
+                               "guarded, zoomout": (kept, "zoomout")},
                               args.pairs)
         print_pairs(rows)
         print(f"guarded: {sum(m is not o for m, o in zip(kept, rep.maps))} refined maps used; "

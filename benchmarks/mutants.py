@@ -63,6 +63,14 @@ GROUPS = {
                   "or slid or refused_before or moving_nearest or second_search or poorly or guard "
                   "or rougher or tolerates"],
     },
+    # issue 28: pair maps from the subject maps (composed, a ZoomOut run, the smoother one)
+    "pairmaps": {
+        "files": ["hwks_lab/correspondence/template.py", "hwks_lab/studies/template_maps.py",
+                  "hwks_lab/correspondence/options.py"],
+        "tests": ["tests/test_template.py", "tests/test_template_study.py",
+                  "tests/test_option_defaults.py", "-k",
+                  "slid or composed or via or pair_maps or nearer_the_truth"],
+    },
     # issue 26: the pair phase in tiles, wider where the row cap binds
     "tiles": {
         "files": ["hwks_lab/studies/blocks.py"],
@@ -94,6 +102,8 @@ _CM = "hwks_lab/studies/cohort_maps.py"
 _CO = "hwks_lab/correspondence/consistent.py"
 _MR = "hwks_lab/correspondence/map_repair.py"
 _MG = "hwks_lab/correspondence/map_guard.py"
+_TP = "hwks_lab/correspondence/template.py"
+_TM = "hwks_lab/studies/template_maps.py"
 
 MUTANTS = [
     # --- similarity (SPEC section 5) ---------------------------------------------------
@@ -353,6 +363,22 @@ MUTANTS = [
     M("cohort", "hwks_lab/studies/planners.py",
       "check_required_k([resolve_correspondence(tm.TEMPLATE_CORRESPONDENCE)], options.k)",
       "check_required_k([], options.k)", "a -k too small for the subject maps is not refused"),
+    # --- pair maps from the subject maps (issue 28) ---------------------------------------
+    M("pairmaps", _TP, "zo = zo.set_params(k_init=min(ZOOMOUT_START_K, zo.k_final))",
+      "zo = zo.set_params(k_init=zo.k_final)",
+      "the ZoomOut run from a composed map starts at its final size"),
+    M("pairmaps", _TP, 'kept = "zoomout" if leak["zoomout"] < leak["composed"] else "composed"',
+      'kept = "zoomout" if leak["zoomout"] > leak["composed"] else "composed"',
+      "smoother pair maps keep the rougher map"),
+    M("pairmaps", _TM, "score=False, pair_maps=self.pair_maps,",
+      "score=False, pair_maps=PAIR_MAPS[0],", "a study ignores pair_maps"),
+    M("pairmaps", _TM,
+      'pairs = "" if self.pair_maps == PAIR_MAPS[0] else f", pair_maps={self.pair_maps}"',
+      'pairs = ""', "the pair cache key ignores pair_maps (stale pairs are read)"),
+    M("pairmaps", "hwks_lab/correspondence/options.py",
+      "if self.refine is not None and self.pair_maps == PAIR_MAPS[1]:",
+      "if self.refine is not None and self.pair_maps == PAIR_MAPS[2]:",
+      "refine with ZoomOut-run pair maps accepted (and refused with smoother ones)"),
     # --- the pair tiles (tests/test_study_blocks.py) -------------------------------------
     M("tiles", "hwks_lab/studies/blocks.py", "out.setdefault((u // b, v // w), {})",
       "out.setdefault((u // b, v // b), {})", "tiles ignore their width"),

@@ -79,6 +79,18 @@ def test_refine_default_has_one_home():
     assert not hasattr(tm, "STUDY_REFINE")
 
 
+def test_pair_maps_default_has_one_home():
+    default = tp.PAIR_MAPS[0]
+    assert default == "composed"
+    assert MapOptions(correspondence="template").pair_map_modes(["face"]) == {"face": default}
+    assert _sig_default(tp.composed_map, "pair_maps") == default
+    assert _sig_default(tm.TemplateMaps.__init__, "pair_maps") == default
+    assert _default("study", "pair_maps") is None  # None: the options' default, not a copy
+    assert "composed (default" in _help("study", "pair_maps")
+    # refine refines the composed candidate of smoother pair maps: accepted there
+    assert MapOptions(correspondence="template", pair_maps="smoother", refine=2).refine == 2
+
+
 def test_map_and_run_defaults_have_one_home():
     assert _default("study", "correspondence") == CORRESPONDENCE == MapOptions().correspondence
     assert _default("study", "distance") == DISTANCES[0] == MapOptions().distance

@@ -22,6 +22,7 @@ from hwks_lab.spectral import compute_spectrum
 from conftest import requires_real
 
 K, K_FINAL = 40, 30
+N_MINOR = 20   # the base torus' rings of vertices: vertex i is on major ring i // N_MINOR
 ZO = {"k_final": K_FINAL}
 
 
@@ -40,7 +41,7 @@ def deformed(mesh: Mesh, amount: float, seed: int = 0, name: str | None = None) 
 def base():
     # stretched along x: a torus of revolution is nearly symmetric about its axis, which
     # leaves a rigid alignment (and so any map) free to turn about it
-    t = shapes.torus(40, 20, bumps=1.0, seed=3)
+    t = shapes.torus(40, N_MINOR, bumps=1.0, seed=3)
     return Mesh(t.vertices * [1.6, 1.0, 1.0], t.faces, name="torus")
 
 
@@ -182,6 +183,59 @@ def test_given_template_mesh(base, tmp_path):
                                    n_samples=None) < 0.02
 
 
+def _slid(trio, tmap, shift=3):
+    """``tmap`` (B's map to T) with a quarter of the torus slid ``shift`` rings along its
+    major circle, both directions: a local error of one subject map, the rest untouched."""
+    n = trio["a"].n_vertices
+    ident = np.arange(n)
+    rings, minor = np.divmod(ident, N_MINOR)
+    n_major = n // N_MINOR
+    region = ident[(rings >= n_major // 8) & (rings < n_major // 8 + n_major // 4)]
+    slid = ((rings + shift) % n_major) * N_MINOR + minor
+    ts, st = tmap.p2p_ts.copy(), tmap.p2p_st.copy()
+    ts[trio["truth_at"][region]] = trio["truth_ab"][slid[region]]
+    st[trio["truth_ab"][slid[region]]] = trio["truth_at"][region]
+    return tp.TemplateMap(st, ts, dict(tmap.info))
+
+
+def test_a_zoomout_run_from_the_composed_map_mends_a_slid_region_that_refinement_keeps(trio):
+    from hwks_lab import correspondence as corr
+
+    a, b, s = trio["a"], trio["b"], trio["spec"]
+    ma, mb = _maps(trio)
+    zo = corr.get("zoomout", **ZO)
+
+    def error(tmap_b, **kw):
+        pm = tp.composed_map(ma, tmap_b, a, s["A"], b, s[b.name], zoomout=zo, **kw)
+        return mean_geodesic_error(b, pm.p2p_ab, trio["truth_ab"], n_samples=None), pm
+
+    e_direct = mean_geodesic_error(b, zo.match(a, s["A"], b, s[b.name]).p2p_ab,
+                                   trio["truth_ab"], n_samples=None)
+    slid = _slid(trio, mb)
+    # refinement steps are local searches from the map before them: the slid quarter stays
+    # (measured 0.037, 0.037, 0.032 with 0, 1 and 3 steps)
+    for refine in (0, 1, 3):
+        assert error(slid, refine=refine)[0] > 0.02, refine
+    # the run from the composed map's small functional map leaves it (measured 0.0)
+    e_run, pm = error(slid, pair_maps="zoomout")
+    assert e_run <= e_direct + 0.002 and e_run < 0.005, (e_run, e_direct)
+    assert pm.info["pair_maps"] == "zoomout" and pm.info["start_k"] == tp.ZOOMOUT_START_K
+    assert pm.info["k_final"] == K_FINAL          # the given ZoomOut's parameters
+    # the smoother of the two maps: the slide's edges make the composed map rough
+    e_smoother, pm = error(slid, pair_maps="smoother")
+    leak = pm.info["leaks"]
+    assert pm.info["kept"] == "zoomout" and leak["zoomout"] < leak["composed"], leak
+    assert e_smoother == e_run and pm.info["pair_maps"] == "smoother"
+    # from the unspoiled maps both modes stay as good
+    assert error(mb, pair_maps="zoomout")[0] <= e_direct + 0.002
+    assert error(mb, pair_maps="smoother")[0] <= e_direct + 0.002
+    with pytest.raises(HwksError, match="pair_maps must be one of composed, zoomout"):
+        tp.composed_map(ma, mb, a, s["A"], b, s[b.name], pair_maps="direct")
+    for mode in ("zoomout", "smoother"):
+        with pytest.raises(HwksError, match=f"pair_maps {mode} needs both meshes"):
+            tp.composed_map(ma, mb, pair_maps=mode)
+
+
 def test_zoomout_steps_keep_the_identity_of_a_mesh_with_itself(base):
     from scipy.spatial import cKDTree
 
@@ -237,9 +291,19 @@ def test_cli_correspond_via_template(tmp_path, trio):
     p2p = np.load(out)
     assert p2p.dtype.kind == "i" and p2p.shape == (a.n_vertices + 1,) and p2p[-1] == -1
     assert mean_geodesic_error(b, p2p[:-1], trio["truth_ab"], n_samples=None) < 0.03
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["correspond", str(tmp_path / "a.ply"), str(tmp_path / "b.ply"), "--via",
+                   str(tmp_path / "t.ply"), "-p", f"k_final={K_FINAL}", "--pair-maps",
+                   "zoomout", "--json", "--cache", str(tmp_path / "c")])
+    info = json.loads(buf.getvalue())["info"]
+    assert rc == 0 and info["pair_maps"] == "zoomout" and info["k_final"] == K_FINAL
     before = out.read_bytes()
+    via = ["--via", str(tmp_path / "t.ply")]
     for bad in (["--via", str(tmp_path / "missing.ply")], ["--refine", "2"],
-                ["--via", str(tmp_path / "t.ply"), "--refine", "-1"]):
+                [*via, "--refine", "-1"], ["--pair-maps", "zoomout"],
+                [*via, "--pair-maps", "zoomout", "--refine", "1"],
+                [*via, "--pair-maps", "sideways"]):
         assert main(["correspond", str(tmp_path / "a.ply"), str(tmp_path / "b.ply"), *bad,
                      "--cache", str(tmp_path / "c")]) == 2
     assert out.read_bytes() == before

@@ -430,6 +430,42 @@ def test_a_map_the_repair_cannot_mend_stays_suspect_or_leaves_the_study(
     assert "left out" in left.summary()
 
 
+@pytest.mark.parametrize("mode", ["zoomout", "smoother"])
+def test_pair_maps_per_modality_and_nearer_the_truth(cohort, cache, template_run,
+                                                     identity_run, tmp_path, mode):
+    run = study(cohort, tmp_path / "out", cache=cache, pair_maps=f"face={mode}")
+    t = run.params["template"]
+    assert (t["face"]["pair_maps"], t["skull"]["pair_maps"]) == (mode, "composed")
+    assert t["face"]["refine"] == (0 if mode == "zoomout" else 1) and t["skull"]["refine"] == 1
+    # per modality: the skulls' pairs are the default study's, bit for bit
+    np.testing.assert_array_equal(run.matrices["skull"].to_numpy(),
+                                  template_run.matrices["skull"].to_numpy())
+    # the faces' pair maps are other maps (a cache key of their own) and nearer the truth:
+    # mean abs(dD) against the identity study measured 0.0059 (zoomout) and 0.0060 (smoother)
+    # against 0.0063 composed
+    truth = 1 / _off_diagonal(identity_run.matrices["face"].to_numpy()) - 1
+
+    def off(res):
+        return np.abs(1 / _off_diagonal(res.matrices["face"].to_numpy()) - 1 - truth).mean()
+
+    assert run.cache["face"]["pairs_computed"] > 0
+    assert off(run) < off(template_run), (off(run), off(template_run))
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"pair_maps": "direct"}, "pair_maps must be one of composed, zoomout"),
+    ({"pair_maps": "face=zoomout,face=composed"}, "face given twice"),
+    ({"pair_maps": "brain=zoomout"}, "brain not among the manifest's modalities"),
+    ({"pair_maps": "zoomout", "refine": 2}, "leave refine out"),
+    ({"pair_maps": "zoomout", "distance": "template"}, "leave pair_maps out"),
+    ({"pair_maps": "zoomout", "correspondence": "zoomout"}, "correspondence='template'"),
+])
+def test_bad_pair_maps_options_are_refused_before_any_work(cohort, tmp_path, kw, message):
+    with pytest.raises(HwksError, match=message):
+        study(cohort, tmp_path / "out", cache=tmp_path / "c", **kw)
+    assert not (tmp_path / "out").exists() and not (tmp_path / "c").exists()
+
+
 @pytest.mark.parametrize("kw, message", [
     ({"cohort": "always"}, "cohort must be one of repair, consistent, none"),
     ({"cohort": "none", "leave_out_suspect": True}, "needs cohort 'repair' or 'consistent'"),

@@ -110,7 +110,7 @@ def spectrum_options_from_args(args, k=None):
 def add_map_options(p: argparse.ArgumentParser) -> None:
     """The map option group (:class:`hwks_lab.correspondence.options.MapOptions`) of a study."""
     from ..correspondence.options import COHORT_MAPS, CORRESPONDENCE, DISTANCES, TEMPLATE
-    from ..correspondence.template import DEFAULT_REFINE
+    from ..correspondence.template import DEFAULT_REFINE, PAIR_MAPS
 
     g = p.add_argument_group("map options")
     g.add_argument("--correspondence", default=CORRESPONDENCE,
@@ -124,6 +124,12 @@ def add_map_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--refine", type=int, default=None, metavar="STEPS",
                    help="template studies: ZoomOut steps on each composed pair map "
                         f"(default {DEFAULT_REFINE})")
+    g.add_argument("--pair-maps", default=None, metavar="|".join(PAIR_MAPS),
+                   help="template studies: composed (default: each pair map composed through "
+                        "the template, then --refine steps), zoomout (a ZoomOut run from the "
+                        "composed map, about 13x the composed map's time), or smoother (both, "
+                        "and the one that carries smooth functions more smoothly); per "
+                        "modality: skull=composed,face=smoother")
     g.add_argument("--cohort-maps", dest="cohort", default=None, metavar="|".join(COHORT_MAPS),
                    help="template studies: repair (default: each subject map checked against "
                         "the cohort mean, a wrong one redone and kept only inside the cohort's "
@@ -149,7 +155,8 @@ def map_options_from_args(args):
     from ..correspondence.options import MapOptions
 
     return MapOptions(args.correspondence, args.template, args.refine, args.distance,
-                      args.cohort, args.leave_out_suspect, args.leave_out_poorly_fitted)
+                      args.cohort, args.leave_out_suspect, args.leave_out_poorly_fitted,
+                      args.pair_maps)
 
 
 def add_stats_options(p: argparse.ArgumentParser) -> None:

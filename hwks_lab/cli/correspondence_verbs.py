@@ -32,6 +32,10 @@ def register(sub) -> None:
     p.add_argument("--refine", type=int, default=None, metavar="STEPS",
                    help="with --via: ZoomOut steps on the composed map (default: the library's "
                         "DEFAULT_REFINE, see benchmarks/README.md)")
+    p.add_argument("--pair-maps", default=None, metavar="composed|zoomout|smoother",
+                   help="with --via: composed (default: the composed map, then --refine "
+                        "steps), zoomout (a ZoomOut run from the composed map) or smoother "
+                        "(both, and the smoother of the two)")
     p.add_argument("--transfer", metavar="OUT.ply",
                    help="write B coloured by the transferred coordinates of A")
     p.add_argument("--force", action="store_true",
@@ -60,25 +64,31 @@ def transfer_colours(mesh_a, mesh_b, p2p_ba):
     return np.round(255 * rgb[np.asarray(p2p_ba)]).astype(np.uint8)
 
 
-def _check_via(args) -> int:
-    """The ``--via`` / ``--refine`` options, checked before any work: the refine steps."""
-    if args.refine is not None and not args.via:
-        raise ValueError("--refine refines a map composed through a template: give --via T")
+def _check_via(args) -> tuple[int, str]:
+    """The ``--via`` / ``--refine`` / ``--pair-maps`` options, checked before any work: the
+    refine steps and the pair maps mode."""
+    for name, value in (("--refine", args.refine), ("--pair-maps", args.pair_maps)):
+        if value is not None and not args.via:
+            raise ValueError(f"{name} acts on a map composed through a template: give --via T")
     if not args.via:
-        return 0
+        return 0, "composed"
     if not Path(args.via).is_file():
         raise FileNotFoundError(f"--via: template mesh {args.via} not found")
+    # here: the template module loads the spectral stack, which --help does not need
+    from ..correspondence.template import (DEFAULT_REFINE, PAIR_MAPS, check_pair_maps,
+                                           check_refine)
+
+    mode = PAIR_MAPS[0] if args.pair_maps is None else check_pair_maps(args.pair_maps,
+                                                                       "--pair-maps")
+    if mode == PAIR_MAPS[1] and args.refine is not None:
+        raise ValueError("--refine refines composed maps; --pair-maps zoomout runs ZoomOut "
+                         "from them instead: leave --refine out")
     if args.refine is None:
-        # here: the template module loads the spectral stack, which --help does not need
-        from ..correspondence.template import DEFAULT_REFINE
-
-        return DEFAULT_REFINE
-    from ..correspondence.template import check_refine
-
-    return check_refine(args.refine, "--refine")
+        return DEFAULT_REFINE, mode
+    return check_refine(args.refine, "--refine"), mode
 
 
-def _match_via(plugin, mesh_a, mesh_b, spectra, refine, args):
+def _match_via(plugin, mesh_a, mesh_b, spectra, refine, pair_maps, args):
     """A <-> B composed through the template ``args.via`` (one map per mesh to it)."""
     from ..correspondence import template as tp   # here: see _check_via
 
@@ -88,7 +98,8 @@ def _match_via(plugin, mesh_a, mesh_b, spectra, refine, args):
     cache = False if args.no_cache else args.cache
     map_a = tp.map_to_template(mesh_a, spec_a, mesh_t, spec_t, plugin, cache=cache)
     map_b = tp.map_to_template(mesh_b, spec_b, mesh_t, spec_t, plugin, cache=cache)
-    pm = tp.composed_map(map_a, map_b, mesh_a, spec_a, mesh_b, spec_b, refine=refine)
+    pm = tp.composed_map(map_a, map_b, mesh_a, spec_a, mesh_b, spec_b, refine=refine,
+                         pair_maps=pair_maps, zoomout=plugin)
     pm.info.update(via=str(args.via), template_vertices=mesh_t.n_vertices,
                    params=plugin.get_params(),
                    maps_to_template=[{k: v for k, v in m.info.items() if k != "params"}
@@ -101,7 +112,7 @@ def cmd_correspond(args) -> int:
         return _list_methods(args)
     if not (args.mesh_a and args.mesh_b):
         raise ValueError("correspond needs two meshes, A and B")
-    refine = _check_via(args)
+    refine, pair_maps = _check_via(args)
     inputs = [args.mesh_a, args.mesh_b, args.via]
     check_out_file(args.out, suffixes=(".npy", ".npz") if args.out else None, force=args.force,
                    inputs=inputs)
@@ -112,12 +123,12 @@ def cmd_correspond(args) -> int:
     mesh_a = mesh_from_args(args.mesh_a, args)
     mesh_b = mesh_from_args(args.mesh_b, args)
     spectra = None
-    if plugin.needs_spectra or refine:
+    if plugin.needs_spectra or refine or pair_maps != "composed":
         if not args.k:
             args.k = plugin.required_k() if hasattr(plugin, "required_k") else 100
         spectra = (spectrum_from_args(mesh_a, args), spectrum_from_args(mesh_b, args))
     if args.via:
-        pm = _match_via(plugin, mesh_a, mesh_b, spectra, refine, args)
+        pm = _match_via(plugin, mesh_a, mesh_b, spectra, refine, pair_maps, args)
     else:
         pm = plugin.match(mesh_a, spectra[0] if spectra else None, mesh_b,
                           spectra[1] if spectra else None)
@@ -177,7 +188,8 @@ def _report(args, plugin, mesh_a, mesh_b, pm, seconds) -> None:
         return
     print(f"{out['method']}: {mesh_a.name} ({mesh_a.n_vertices} vertices) <-> {mesh_b.name} "
           f"({mesh_b.n_vertices}) in {seconds:.2f} s")
-    for key in ("via", "refine", "init", "alignment", "orientation_score", "flip_detected"):
+    for key in ("via", "refine", "pair_maps", "kept", "init", "alignment",
+                "orientation_score", "flip_detected"):
         if key in pm.info:
             print(f"  {key}: {pm.info[key]}")
     for path in (args.out, args.transfer):

@@ -49,6 +49,13 @@ def smoothness_leak(p2p_ts, spectrum, template_spectrum, k1: int = LEAK_K[0],
     return float(np.mean(1.0 - (C * C).sum(axis=0) / total))
 
 
+def pair_leak(p2p_ab, p2p_ba, spectrum_a, spectrum_b) -> float:
+    """:func:`smoothness_leak` of a two-way pair map, the mean of both directions (B's
+    eigenfunctions pulled back onto A through ``p2p_ab``, and A's onto B)."""
+    return 0.5 * (smoothness_leak(p2p_ab, spectrum_b, spectrum_a)
+                  + smoothness_leak(p2p_ba, spectrum_a, spectrum_b))
+
+
 def leaks(refined, own, spectrum, template_spectrum):
     """``(leak_refined, leak_own)``: :func:`smoothness_leak` of a subject's refined and own
     template maps."""

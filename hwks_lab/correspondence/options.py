@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from ..errors import HwksError
 from . import get as get_correspondence
-from .template import DEFAULT_REFINE, check_refine
+from .template import DEFAULT_REFINE, PAIR_MAPS, check_refine
 
 #: the correspondence plugin of a study's pair maps, and of a template study's subject maps
 CORRESPONDENCE = "zoomout"
@@ -46,18 +46,31 @@ def parse_per_modality(text: str, option: str, noun: str, example: str) -> dict:
     return dict(pairs)
 
 
-def _check_cohort(cohort):
-    """``cohort`` as None, a mode, or ``{modality: mode}``; an error naming a bad mode."""
-    if cohort is None:
+def _check_modes(value, option: str, choices, example: str, text_option: str):
+    """A per-modality option (``cohort``, ``pair_maps``) as None, a mode, or
+    ``{modality: mode}``; an error naming ``option`` and a bad mode (``text_option``: a
+    badly written ``"skull=A,face=B"``)."""
+    if value is None:
         return None
-    if isinstance(cohort, str) and "=" in cohort:
-        cohort = parse_per_modality(cohort, "cohort maps", "MODE",
-                                    "skull=consistent,face=repair")
-    values = cohort.values() if isinstance(cohort, dict) else [cohort]
+    if isinstance(value, str) and "=" in value:
+        value = parse_per_modality(value, text_option, "MODE", example)
+    values = value.values() if isinstance(value, dict) else [value]
     for v in values:
-        if v not in COHORT_MAPS:
-            raise HwksError(f"cohort must be one of {', '.join(COHORT_MAPS)}, got {v!r}")
-    return dict(cohort) if isinstance(cohort, dict) else cohort
+        if not isinstance(v, str) or v not in choices:
+            raise HwksError(f"{option} must be one of {', '.join(choices)}, got {v!r}")
+    return dict(value) if isinstance(value, dict) else value
+
+
+def _modes_of(value, default: str, modalities, option: str) -> dict:
+    """``{modality: mode}`` of a checked per-modality option (``default`` where it names
+    none); an error for a modality the manifest does not have."""
+    if isinstance(value, dict):
+        unknown = sorted(set(value) - set(modalities))
+        if unknown:
+            raise HwksError(f"{option}: {', '.join(unknown)} not among the manifest's "
+                            f"modalities ({', '.join(modalities)})")
+        return {m: value.get(m, default) for m in modalities}
+    return {m: default if value is None else value for m in modalities}
 
 
 @dataclass(frozen=True)
@@ -97,6 +110,14 @@ class MapOptions:
         right maps of unusual subjects: on three held-out 24-subject sample cohorts it held
         2 of the 11 skull maps over 5 mm and 1 right one, and both wrong face maps and 1
         right one (``benchmarks/README.md``, "Held-out cohorts").
+    pair_maps : {"composed", "zoomout", "smoother"}, or per modality, optional
+        Template studies with ``distance`` ``"maps"`` only: how each pair map is made from
+        the two subject maps (:data:`hwks_lab.correspondence.template.PAIR_MAPS`, default
+        ``"composed"``): composed and refined by ``refine`` steps; a whole ZoomOut run from
+        the composed map (``refine`` is not used); or both, and the smoother of the two
+        (:func:`hwks_lab.correspondence.map_guard.pair_leak`). Per modality as ``cohort``
+        (``"skull=composed,face=smoother"``). The ZoomOut runs cost about 13x the composed
+        maps (``benchmarks/README.md``, "Pair maps as ZoomOut runs from the composed map").
     """
 
     correspondence: object = CORRESPONDENCE
@@ -106,6 +127,7 @@ class MapOptions:
     cohort: object = None
     leave_out_suspect: bool = False
     leave_out_poorly_fitted: bool = False
+    pair_maps: object = None
 
     def __post_init__(self):
         if self.distance not in DISTANCES:
@@ -115,9 +137,10 @@ class MapOptions:
             if self.distance != DISTANCES[0]:
                 raise HwksError("distance 'template' compares fields on a template: give "
                                 f"correspondence='{TEMPLATE}' (got {self.correspondence!r})")
-            if self.template is not None or self.refine is not None:
-                raise HwksError("template and refine choose how a template study maps its "
-                                f"pairs: give correspondence='{TEMPLATE}' (got "
+            if (self.template is not None or self.refine is not None
+                    or self.pair_maps is not None):
+                raise HwksError("template, refine and pair_maps choose how a template study "
+                                f"maps its pairs: give correspondence='{TEMPLATE}' (got "
                                 f"{self.correspondence!r})")
             if (self.cohort is not None or self.leave_out_suspect
                     or self.leave_out_poorly_fitted):
@@ -125,7 +148,10 @@ class MapOptions:
                                 f"a template study's subject maps: give correspondence="
                                 f"'{TEMPLATE}' (got {self.correspondence!r})")
             return
-        object.__setattr__(self, "cohort", _check_cohort(self.cohort))
+        object.__setattr__(self, "cohort", _check_modes(
+            self.cohort, "cohort", COHORT_MAPS, "skull=consistent,face=repair", "cohort maps"))
+        object.__setattr__(self, "pair_maps", _check_modes(
+            self.pair_maps, "pair_maps", PAIR_MAPS, "skull=composed,face=smoother", "pair maps"))
         for name in ("leave_out_suspect", "leave_out_poorly_fitted"):
             value = getattr(self, name)
             if value is not True and value is not False:
@@ -142,6 +168,12 @@ class MapOptions:
             raise HwksError(f"refine {self.refine!r} refines the maps of pairs; distance "
                             "'template' maps no pair (each subject is compared on the "
                             "template): leave refine out")
+        if self.distance == DISTANCES[1] and self.pair_maps is not None:
+            raise HwksError(f"pair_maps {self.pair_maps!r} chooses how pair maps are made; "
+                            "distance 'template' maps no pair: leave pair_maps out")
+        if self.refine is not None and self.pair_maps == PAIR_MAPS[1]:
+            raise HwksError(f"refine {self.refine!r} refines composed pair maps; pair_maps "
+                            f"'{PAIR_MAPS[1]}' runs ZoomOut from them instead: leave refine out")
         object.__setattr__(self, "refine", None if self.refine is None
                            else check_refine(self.refine, "--refine"))
 
@@ -162,14 +194,14 @@ class MapOptions:
         names none; None for other studies), checked against the manifest's modalities."""
         if not self.through_template:
             return None
-        c = self.cohort
-        if isinstance(c, dict):
-            unknown = sorted(set(c) - set(modalities))
-            if unknown:
-                raise HwksError(f"cohort maps: {', '.join(unknown)} not among the manifest's "
-                                f"modalities ({', '.join(modalities)})")
-            return {m: c.get(m, COHORT_MAPS[0]) for m in modalities}
-        return {m: COHORT_MAPS[0] if c is None else c for m in modalities}
+        return _modes_of(self.cohort, COHORT_MAPS[0], modalities, "cohort maps")
+
+    def pair_map_modes(self, modalities) -> dict | None:
+        """``{modality: pair maps mode}`` of a template study (the default
+        ``"composed"`` where ``pair_maps`` names none; None for other studies)."""
+        if not self.through_template:
+            return None
+        return _modes_of(self.pair_maps, PAIR_MAPS[0], modalities, "pair maps")
 
     @property
     def refine_steps(self):
@@ -185,4 +217,5 @@ class MapOptions:
         return {"correspondence": c if isinstance(c, str) else repr(c),
                 "template": self.template, "refine": self.refine, "distance": self.distance,
                 "cohort": self.cohort, "leave_out_suspect": self.leave_out_suspect,
-                "leave_out_poorly_fitted": self.leave_out_poorly_fitted}
+                "leave_out_poorly_fitted": self.leave_out_poorly_fitted,
+                "pair_maps": self.pair_maps}

@@ -16,7 +16,8 @@ construction). The pieces, each usable alone on meshes and spectra:
    disk like any pair map). One independent task per subject.
 3. :func:`compose`: the pair map A -> T -> B (``p2p_ab = p2p_tb[p2p_at]``), two index
    look-ups; :func:`refine_composed` optionally runs a few ZoomOut steps at full size from
-   that start (:func:`.zoomout.zoomout_steps`).
+   that start (:func:`.zoomout.zoomout_steps`), or :func:`zoomout_from_composed` a whole
+   ZoomOut run from its small functional map (``pair_maps="zoomout"``).
 4. :func:`pull_back` and :func:`aligned_positions`: a subject's descriptor field and its
    rigidly aligned vertex positions on the template's vertices (rows of a cohort table).
 
@@ -41,10 +42,11 @@ from ..spectral import compute_spectrum
 from .base import PointMap
 from .evaluation import orientation_score
 from .fmaps import neighbour_graph
+from .map_guard import pair_leak
 from .pointmap import point_map
 from .template_choice import (DNA_EIGENVALUES, TemplateChoice, choose_from_dna,  # noqa: F401
                               choose_template, medoid, shape_dna)
-from .zoomout import K_FINAL, zoomout_steps
+from .zoomout import K_FINAL, ZoomOut, zoomout_steps
 
 #: ZoomOut steps run on a composed map by default (:func:`refine_composed`, ``hwks-lab
 #: correspond --via``, ``hwks-lab study --correspondence template``): one. Measured by
@@ -62,6 +64,22 @@ DEFAULT_REFINE = 1
 MAX_REFINE = 50
 #: Template choices besides a mesh or a path.
 TEMPLATE_CHOICES = ("auto", "mean")
+#: How a pair map is made from the two subject maps; the first is the default.
+#: ``composed``: the map composed through the template, refined by ``refine`` ZoomOut steps
+#: at the final size (:func:`refine_composed`). ``zoomout``: the composed map as the start of
+#: a whole ZoomOut run (:func:`zoomout_from_composed`). ``smoother``: both, and the one that
+#: carries smooth functions more smoothly (:func:`.map_guard.pair_leak`, which reads no
+#: descriptor). On the faces of 24-subject sample cohorts (378 pairs each, 2,409 vertices) a
+#: ZoomOut run took 0.33 s per pair against 0.63 s for a direct ZoomOut map and 0.025 s for
+#: ``composed`` (benchmarks/README.md, "Pair maps as ZoomOut runs from the composed map").
+PAIR_MAPS = ("composed", "zoomout", "smoother")
+#: ``pair_maps="zoomout"``: the size of the functional map ZoomOut starts from. The composed
+#: map's local errors (a region of one subject map that slid) live in the high frequencies, so
+#: a small start drops them; too small a start drops what the template map knows as well
+#: (at 4, ZoomOut's own start size, the run gave the direct map's results on 12 sample face
+#: pairs; at 20 a map error of 1.14 mm against 1.29 mm direct and 1.24 mm composed; at 40
+#: the slid regions partly stayed). 20 is also ZoomOut's start size from descriptors.
+ZOOMOUT_START_K = 20
 
 
 @dataclass
@@ -175,22 +193,85 @@ def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
     return PointMap(p2p_ab, p2p_ba, fmap_ab, fmap_ba, info)
 
 
+def check_pair_maps(mode, option: str = "pair_maps") -> str:
+    """``mode`` if it is one of :data:`PAIR_MAPS`, else an error naming ``option``."""
+    if not isinstance(mode, str) or mode not in PAIR_MAPS:
+        raise HwksError(f"{option} must be one of {', '.join(PAIR_MAPS)}, got {mode!r}")
+    return mode
+
+
+def zoomout_from_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
+                          zoomout=None) -> PointMap:
+    """A whole ZoomOut run from a composed map (``pair_maps="zoomout"``).
+
+    The composed map B -> A becomes a functional map of size :data:`ZOOMOUT_START_K`, which
+    ZoomOut upsamples to its final size as from any start (:meth:`.zoomout.ZoomOut.refine_from`:
+    farthest-point samples on large meshes, the local search, both directions). The start
+    keeps the template map's coarse correspondence and drops its local errors, which the few
+    steps at the final size of :func:`refine_composed` cannot leave (each is a local search
+    from the map before it).
+
+    Parameters
+    ----------
+    pm : PointMap from :func:`compose`
+    mesh_a, spectrum_a, mesh_b, spectrum_b : the pair
+    zoomout : ZoomOut, optional
+        Its parameters (final size, samples, search) are used, with ``k_init`` set to
+        :data:`ZOOMOUT_START_K` (capped by its ``k_final``); None: ZoomOut's defaults.
+
+    Returns
+    -------
+    PointMap; ``info`` has the composed map's entries, ZoomOut's, and ``pair_maps``.
+    """
+    zo = zoomout if isinstance(zoomout, ZoomOut) else ZoomOut()
+    zo = zo.set_params(k_init=min(ZOOMOUT_START_K, zo.k_final))
+    out = zo.refine_from(pm.p2p_ba, mesh_a, spectrum_a, mesh_b, spectrum_b)
+    out.info = {**pm.info, **out.info, "method": "template", "pair_maps": PAIR_MAPS[1],
+                "start_k": int(zo.k_init)}
+    return out
+
+
+def _pair_map(pm: PointMap, pair, mode: str, refine: int, neighbours, zoomout) -> PointMap:
+    """The pair map of ``mode`` from the composed map ``pm`` (:func:`composed_map`)."""
+    if mode == PAIR_MAPS[1]:
+        return zoomout_from_composed(pm, *pair, zoomout)
+    refined = refine_composed(pm, *pair, refine, neighbours=neighbours)
+    if mode == PAIR_MAPS[0]:
+        return refined
+    run = zoomout_from_composed(pm, *pair, zoomout)
+    leak = {name: pair_leak(m.p2p_ab, m.p2p_ba, pair[1], pair[3])
+            for name, m in (("composed", refined), ("zoomout", run))}
+    kept = "zoomout" if leak["zoomout"] < leak["composed"] else "composed"
+    out = run if kept == "zoomout" else refined
+    out.info = {**out.info, "pair_maps": mode, "kept": kept, "leaks": leak}
+    return out
+
+
 def composed_map(map_a: TemplateMap, map_b: TemplateMap, mesh_a=None, spectrum_a=None,
                  mesh_b=None, spectrum_b=None, refine: int = DEFAULT_REFINE,
-                 neighbours=None, score: bool = True) -> PointMap:
-    """The pair map A <-> B through the template, refined by ``refine`` ZoomOut steps.
+                 neighbours=None, score: bool = True, pair_maps: str = PAIR_MAPS[0],
+                 zoomout=None) -> PointMap:
+    """The pair map A <-> B through the template: composed and refined by ``refine``
+    ZoomOut steps (``pair_maps="composed"``), a ZoomOut run from the composed map
+    (``"zoomout"``, :func:`zoomout_from_composed`; ``refine`` is not used, ``zoomout`` gives
+    ZoomOut's parameters), or the smoother of the two (``"smoother"``: the lower
+    :func:`.map_guard.pair_leak`; ``info`` has both leaks and ``kept``).
 
-    The meshes and spectra are needed only when ``refine > 0`` (``neighbours``: see
-    :func:`refine_composed`). With the meshes and ``score``, ``info`` holds the orientation
-    score of the result (:func:`.evaluation.orientation_score`; a study, which reads no
-    pair map's score, passes ``score=False``: 12% of a 50k-vertex pair map's time).
+    The meshes and spectra are needed when ``refine > 0`` or for ``"zoomout"`` and
+    ``"smoother"`` (``neighbours``: see :func:`refine_composed`). With the meshes and
+    ``score``, ``info`` holds the orientation score of the result
+    (:func:`.evaluation.orientation_score`; a study, which reads no pair map's score, passes
+    ``score=False``: 12% of a 50k-vertex pair map's time).
     """
+    check_pair_maps(pair_maps)
     pm = compose(map_a, map_b)
-    if refine:
+    if pair_maps != PAIR_MAPS[0] or refine:
         if any(x is None for x in (mesh_a, spectrum_a, mesh_b, spectrum_b)):
-            raise HwksError("composed_map: refine > 0 needs both meshes and both spectra")
-        pm = refine_composed(pm, mesh_a, spectrum_a, mesh_b, spectrum_b, refine,
-                             neighbours=neighbours)
+            raise HwksError("composed_map: "
+                            + (f"pair_maps {pair_maps}" if pair_maps != PAIR_MAPS[0]
+                               else "refine > 0") + " needs both meshes and both spectra")
+        pm = _pair_map(pm, (mesh_a, spectrum_a, mesh_b, spectrum_b), pair_maps, refine,
+                       neighbours, zoomout)
     if score and mesh_a is not None and mesh_b is not None:
         pm.info["orientation_score"] = orientation_score(mesh_a, mesh_b, pm.p2p_ab)
     return pm

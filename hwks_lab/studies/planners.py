@@ -94,6 +94,7 @@ class Template(MapPlanner):
     def check(self, modalities) -> None:
         self.per_modality = tm.check_template_options(self.options, modalities)
         self.cohort = self.options.cohort_modes(list(modalities))
+        self.pair_maps = self.options.pair_map_modes(list(modalities))
 
     def check_study(self, options) -> None:
         # the pairs have no single plugin (``correspondence`` is None), but the subject maps
@@ -111,7 +112,7 @@ class Template(MapPlanner):
     def prepare(self, manifest, options, store, run) -> dict:
         planners, self.info = tm.plan_templates(
             manifest, options, store, run.scheduler, run.workers, run.progress,
-            self.per_modality, self.options.refine_steps, self.cohort)
+            self.per_modality, self.options.refine_steps, self.cohort, self.pair_maps)
         self.planners = planners
         return planners
 

@@ -41,7 +41,7 @@ import numpy as np
 from ..correspondence import template as tp
 from ..correspondence.fmaps import neighbour_graph
 from ..correspondence.options import CORRESPONDENCE, parse_per_modality
-from ..correspondence.template import DEFAULT_REFINE, TEMPLATE_CHOICES
+from ..correspondence.template import DEFAULT_REFINE, PAIR_MAPS, TEMPLATE_CHOICES
 from ..errors import HwksError
 from ..measure import canonical, descriptor_field
 from ..mesh import Mesh
@@ -132,17 +132,22 @@ class TemplateMaps:
         ZoomOut steps on each composed map.
     kind : {"auto", "mean", "given"}
     correspondence : str or Correspondence, optional
-        Of the subject <-> template maps (default :data:`TEMPLATE_CORRESPONDENCE`).
+        Of the subject <-> template maps (default :data:`TEMPLATE_CORRESPONDENCE`); with
+        ``pair_maps="zoomout"`` also the ZoomOut of the pair maps.
+    pair_maps : {"composed", "zoomout", "smoother"}
+        How a pair map is made from the two subject maps
+        (:func:`hwks_lab.correspondence.template.composed_map`).
     """
 
     name = "template"
 
     def __init__(self, template, template_key, options, refine=DEFAULT_REFINE, kind="auto",
-                 correspondence=None):
+                 correspondence=None, pair_maps=PAIR_MAPS[0]):
         self.template = template
         self.template_key = template_key
         self.options = options
         self.refine = int(refine)
+        self.pair_maps = pair_maps
         self.kind = kind
         self.correspondence = resolve_correspondence(correspondence or TEMPLATE_CORRESPONDENCE)
         #: the key of the cohort's maps (:mod:`.cohort_maps`), None: each subject's own map
@@ -154,8 +159,15 @@ class TemplateMaps:
 
     def __repr__(self) -> str:  # enters the pair cache keys
         cohort = "" if self.cohort is None else f", cohort={self.cohort[:16]}"
+        pairs = "" if self.pair_maps == PAIR_MAPS[0] else f", pair_maps={self.pair_maps}"
         return (f"TemplateMaps(template={self.template.content_hash()[:16]}, "
-                f"correspondence={self.correspondence!r}, refine={self.refine}{cohort})")
+                f"correspondence={self.correspondence!r}, refine={self.refine}{cohort}{pairs})")
+
+    @property
+    def composed_refine(self) -> int:
+        """The refine steps of the composed pair maps (none where the pair maps are ZoomOut
+        runs only, ``pair_maps="zoomout"``)."""
+        return 0 if self.pair_maps == PAIR_MAPS[1] else self.refine
 
     def template_spectrum(self, cache):
         """The template's spectrum, solved (or read) once per process."""
@@ -182,7 +194,8 @@ class TemplateMaps:
                 tmap = tp.map_to_template(md.mesh, md.spectrum, self.template,
                                           self.template_spectrum(cache), self.correspondence,
                                           cache if cache is not None else False)
-            nb = neighbour_graph(md.mesh.vertices, N_NEIGHBOURS) if self.refine else None
+            nb = (neighbour_graph(md.mesh.vertices, N_NEIGHBOURS) if self.composed_refine
+                  else None)
         info = {**md.info, "template_map_seconds": time.perf_counter() - t0,
                 "template_map_from_cache": bool(tmap.info.get("from_cache", False)),
                 "flip_detected": bool(tmap.info.get("flip_detected", False))}
@@ -196,13 +209,17 @@ class TemplateMaps:
         return _PER_PROCESS[key]
 
     def pair_map(self, md_i, md_j, cache):
-        """The composed, refined map from row i's mesh to row j's (canonical order inside)."""
+        """The map from row i's mesh to row j's through the template (composed and refined,
+        a ZoomOut run from the composed map, or the smoother of the two; canonical order
+        inside)."""
         a, b, swapped = canonical(md_i, md_j)
+        refine = self.composed_refine
         t0 = time.perf_counter()
         with one_blas_thread():
             pm = tp.composed_map(a.tmap, b.tmap, a.mesh, a.spectrum, b.mesh, b.spectrum,
-                              refine=self.refine, neighbours=(a.neighbours, b.neighbours)
-                              if self.refine else None, score=False)
+                                 refine=refine, neighbours=(a.neighbours, b.neighbours)
+                                 if refine else None, score=False, pair_maps=self.pair_maps,
+                                 zoomout=self.correspondence)
         pm.info["seconds"] = time.perf_counter() - t0
         return pm.reversed() if swapped else pm
 
@@ -238,10 +255,11 @@ def _run(runner, tasks, desc, progress):
 
 
 def plan_templates(manifest, options, cache, scheduler, workers, progress, template,
-                   refine=DEFAULT_REFINE, cohort=None) -> tuple[dict, dict]:
+                   refine=DEFAULT_REFINE, cohort=None, pair_maps=None) -> tuple[dict, dict]:
     """``({modality: TemplateMaps}, {modality: choice info, "seconds": ...})``.
 
-    ``template``: ``{modality: "auto" | "mean" | path}`` (:func:`check_template_options`).
+    ``template``: ``{modality: "auto" | "mean" | path}`` (:func:`check_template_options`);
+    ``cohort`` and ``pair_maps``: ``{modality: mode}`` (a modality not named: the default).
     The shape-DNA (and, for ``mean``, first-round map) tasks of every modality run on the
     study's scheduler; only a few numbers per subject (and, for ``mean``, its positions on
     the medoid) come back.
@@ -249,6 +267,7 @@ def plan_templates(manifest, options, cache, scheduler, workers, progress, templ
     import dask  # heavy (and its scheduler): loaded only when a study plans its tasks
 
     cohort = cohort or {}
+    pairs = {m: (pair_maps or {}).get(m, PAIR_MAPS[0]) for m in manifest.modalities}
     for m, mode in cohort.items():
         if mode == "consistent":
             check_consistent(m, len(_distinct_paths(manifest, m)))
@@ -259,7 +278,8 @@ def plan_templates(manifest, options, cache, scheduler, workers, progress, templ
     for m in manifest.modalities:
         if m not in chosen:
             mesh_t = options.mesh.load(str(template[m]))
-            planners[m] = TemplateMaps(mesh_t, mesh_t.content_hash(), options, refine, "given")
+            planners[m] = TemplateMaps(mesh_t, mesh_t.content_hash(), options, refine, "given",
+                                       pair_maps=pairs[m])
             info[m] = {"kind": "given", "path": str(template[m])}
     with open_scheduler(scheduler, workers) as runner:
         tasks = {(m, h): dask.delayed(dna_task, pure=False)(
@@ -270,7 +290,8 @@ def plan_templates(manifest, options, cache, scheduler, workers, progress, templ
             hashes = list(paths[m])
             choice = tp.choose_from_dna([dna[(m, h)] for h in hashes], hashes)
             h_t = hashes[choice.index]
-            planners[m] = TemplateMaps(options.mesh.load(paths[m][h_t]), h_t, options, refine)
+            planners[m] = TemplateMaps(options.mesh.load(paths[m][h_t]), h_t, options, refine,
+                                       pair_maps=pairs[m])
             label = manifest.labels[manifest.file_hashes(m).index(h_t)]
             info[m] = {"kind": "auto", "criterion": choice.criterion, "row": label,
                        "file": paths[m][h_t]}
@@ -289,8 +310,8 @@ def plan_templates(manifest, options, cache, scheduler, workers, progress, templ
                     runner, lambda r, t, d: _run(r, t, d, progress), hashes, planners[m],
                     options, cache, cohort[m], labels)
     for m, p in planners.items():
-        info[m].update(vertices=int(p.template.n_vertices), refine=p.refine,
-                       correspondence=repr(p.correspondence))
+        info[m].update(vertices=int(p.template.n_vertices), refine=p.composed_refine,
+                       pair_maps=p.pair_maps, correspondence=repr(p.correspondence))
     info["seconds"] = time.perf_counter() - t0
     return planners, info
 
@@ -309,7 +330,8 @@ def _mean_round(runner, paths, planners, options, cache, progress):
         total = sum(pos[(m, h)] for h in paths[m])
         t = planner.template
         mean = Mesh(total / len(paths[m]), t.faces, name=f"mean-on-{t.name}")
-        planners[m] = TemplateMaps(mean, mean.content_hash(), options, planner.refine, "mean")
+        planners[m] = TemplateMaps(mean, mean.content_hash(), options, planner.refine, "mean",
+                                   pair_maps=planner.pair_maps)
 
 
 # ---------------------------------------------------------------------------------------
