@@ -457,6 +457,7 @@ def test_pair_maps_per_modality_and_nearer_the_truth(cohort, cache, template_run
     ({"pair_maps": "face=zoomout,face=composed"}, "face given twice"),
     ({"pair_maps": "brain=zoomout"}, "brain not among the manifest's modalities"),
     ({"pair_maps": "zoomout", "refine": 2}, "leave refine out"),
+    ({"pair_maps": "skull=zoomout,face=zoomout", "refine": 2}, "leave refine out"),
     ({"pair_maps": "zoomout", "distance": "template"}, "leave pair_maps out"),
     ({"pair_maps": "zoomout", "correspondence": "zoomout"}, "correspondence='template'"),
 ])

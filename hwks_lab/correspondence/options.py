@@ -198,10 +198,16 @@ class MapOptions:
 
     def pair_map_modes(self, modalities) -> dict | None:
         """``{modality: pair maps mode}`` of a template study (the default
-        ``"composed"`` where ``pair_maps`` names none; None for other studies)."""
+        ``"composed"`` where ``pair_maps`` names none; None for other studies); an error
+        where ``refine`` is given and no modality has composed pair maps to refine."""
         if not self.through_template:
             return None
-        return _modes_of(self.pair_maps, PAIR_MAPS[0], modalities, "pair maps")
+        modes = _modes_of(self.pair_maps, PAIR_MAPS[0], modalities, "pair maps")
+        if self.refine is not None and all(v == PAIR_MAPS[1] for v in modes.values()):
+            raise HwksError(f"refine {self.refine!r} refines composed pair maps; pair_maps "
+                            f"{self.pair_maps!r} makes every pair map a ZoomOut run instead: "
+                            "leave refine out")
+        return modes
 
     @property
     def refine_steps(self):
