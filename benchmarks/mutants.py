@@ -375,9 +375,8 @@ MUTANTS = [
     M("pairmaps", _TM,
       'pairs = "" if self.pair_maps == PAIR_MAPS[0] else f", pair_maps={self.pair_maps}"',
       'pairs = ""', "the pair cache key ignores pair_maps (stale pairs are read)"),
-    M("pairmaps", "hwks_lab/correspondence/options.py",
-      "if self.refine is not None and self.pair_maps == PAIR_MAPS[1]:",
-      "if self.refine is not None and self.pair_maps == PAIR_MAPS[2]:",
+    M("pairmaps", _TP, "if refine is not None and mode == PAIR_MAPS[1]:",
+      "if refine is not None and mode == PAIR_MAPS[2]:",
       "refine with ZoomOut-run pair maps accepted (and refused with smoother ones)"),
     # --- the pair tiles (tests/test_study_blocks.py) -------------------------------------
     M("tiles", "hwks_lab/studies/blocks.py", "out.setdefault((u // b, v // w), {})",

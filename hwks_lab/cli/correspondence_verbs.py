@@ -78,11 +78,8 @@ def _check_via(args) -> tuple[int, str]:
     from ..correspondence.template import (DEFAULT_REFINE, PAIR_MAPS, check_pair_maps,
                                            check_refine)
 
-    mode = PAIR_MAPS[0] if args.pair_maps is None else check_pair_maps(args.pair_maps,
-                                                                       "--pair-maps")
-    if mode == PAIR_MAPS[1] and args.refine is not None:
-        raise ValueError("--refine refines composed maps; --pair-maps zoomout runs ZoomOut "
-                         "from them instead: leave --refine out")
+    mode = PAIR_MAPS[0] if args.pair_maps is None else check_pair_maps(
+        args.pair_maps, "--pair-maps", args.refine)
     if args.refine is None:
         return DEFAULT_REFINE, mode
     return check_refine(args.refine, "--refine"), mode

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from ..errors import HwksError
 from . import get as get_correspondence
-from .template import DEFAULT_REFINE, PAIR_MAPS, check_refine
+from .template import DEFAULT_REFINE, PAIR_MAPS, check_pair_maps, check_refine
 
 #: the correspondence plugin of a study's pair maps, and of a template study's subject maps
 CORRESPONDENCE = "zoomout"
@@ -171,9 +171,8 @@ class MapOptions:
         if self.distance == DISTANCES[1] and self.pair_maps is not None:
             raise HwksError(f"pair_maps {self.pair_maps!r} chooses how pair maps are made; "
                             "distance 'template' maps no pair: leave pair_maps out")
-        if self.refine is not None and self.pair_maps == PAIR_MAPS[1]:
-            raise HwksError(f"refine {self.refine!r} refines composed pair maps; pair_maps "
-                            f"'{PAIR_MAPS[1]}' runs ZoomOut from them instead: leave refine out")
+        if isinstance(self.pair_maps, str):
+            check_pair_maps(self.pair_maps, "pair_maps", self.refine)
         object.__setattr__(self, "refine", None if self.refine is None
                            else check_refine(self.refine, "--refine"))
 

@@ -193,10 +193,14 @@ def refine_composed(pm: PointMap, mesh_a, spectrum_a, mesh_b, spectrum_b,
     return PointMap(p2p_ab, p2p_ba, fmap_ab, fmap_ba, info)
 
 
-def check_pair_maps(mode, option: str = "pair_maps") -> str:
-    """``mode`` if it is one of :data:`PAIR_MAPS`, else an error naming ``option``."""
+def check_pair_maps(mode, option: str = "pair_maps", refine=None) -> str:
+    """``mode`` if it is one of :data:`PAIR_MAPS`, else an error naming ``option``; an
+    error too where ``refine`` is given for ZoomOut-run pair maps, which it cannot refine."""
     if not isinstance(mode, str) or mode not in PAIR_MAPS:
         raise HwksError(f"{option} must be one of {', '.join(PAIR_MAPS)}, got {mode!r}")
+    if refine is not None and mode == PAIR_MAPS[1]:
+        raise HwksError(f"refine {refine!r} refines composed pair maps; {option} "
+                        f"'{mode}' runs ZoomOut from them instead: leave refine out")
     return mode
 
 
